@@ -1,0 +1,3 @@
+//! The `granterra` binary.
+
+fn main() {}

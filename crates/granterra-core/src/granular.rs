@@ -1,0 +1,1 @@
+//! granular (under construction).

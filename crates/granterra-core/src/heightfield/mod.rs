@@ -1,0 +1,213 @@
+//! The authoritative CPU heightfield: an `f32` grid of heights in metres.
+//!
+//! Samples are indexed `(x, z)`; rows run along `z`, so sample `(x, z)` lives at
+//! `data[z * width + x]` and sits at world position
+//! `(origin[0] + x * cell_size, height, origin[1] + z * cell_size)`.
+//! Every write marks a dirty rectangle that the renderer consumes (see [`Heightfield::take_dirty`]).
+
+mod dirty;
+
+pub use dirty::{DirtyTracker, Rect};
+
+/// Errors of the heightfield subsystem.
+#[derive(Debug, thiserror::Error)]
+pub enum HeightfieldError {
+    /// A grid dimension is zero or too large to allocate sensibly.
+    #[error("invalid heightfield size {width} x {depth}: {reason}")]
+    InvalidSize {
+        /// Samples along x.
+        width: usize,
+        /// Samples along z.
+        depth: usize,
+        /// Why it is refused.
+        reason: &'static str,
+    },
+    /// The cell size is not a positive finite number.
+    #[error("invalid cell size {0}: must be positive and finite")]
+    InvalidCellSize(f32),
+    /// A height is NaN or infinite.
+    #[error("non-finite height at sample ({x}, {z})")]
+    NonFinite {
+        /// Sample x index.
+        x: usize,
+        /// Sample z index.
+        z: usize,
+    },
+    /// A data buffer does not match the grid.
+    #[error("data length {got} does not match {width} x {depth}")]
+    LengthMismatch {
+        /// Provided length.
+        got: usize,
+        /// Samples along x.
+        width: usize,
+        /// Samples along z.
+        depth: usize,
+    },
+    /// A rectangle does not lie inside the grid.
+    #[error("region {0:?} lies outside the {1} x {2} heightfield")]
+    RegionOutside(Rect, usize, usize),
+}
+
+/// Largest accepted number of samples along one axis (65,536: 64 km at 1 m cells).
+pub const MAX_SIDE: usize = 65_536;
+/// Largest accepted number of samples in total (2^28, 1 GiB of `f32`).
+pub const MAX_SAMPLES: usize = 1 << 28;
+
+/// A regular grid of heights (metres), the source of truth of the terrain.
+#[derive(Debug, Clone)]
+pub struct Heightfield {
+    width: usize,
+    depth: usize,
+    cell_size: f32,
+    origin: [f32; 2],
+    data: Vec<f32>,
+    dirty: DirtyTracker,
+}
+
+impl Heightfield {
+    /// A flat heightfield of `width` x `depth` samples at height 0.
+    pub fn new(width: usize, depth: usize, cell_size: f32) -> Result<Self, HeightfieldError> {
+        Self::from_vec(
+            width,
+            depth,
+            cell_size,
+            vec![0.0; checked_len(width, depth)?],
+        )
+    }
+
+    /// A heightfield over existing heights (`data[z * width + x]`). Refuses NaN and infinities.
+    pub fn from_vec(
+        width: usize,
+        depth: usize,
+        cell_size: f32,
+        data: Vec<f32>,
+    ) -> Result<Self, HeightfieldError> {
+        let len = checked_len(width, depth)?;
+        if !(cell_size.is_finite() && cell_size > 0.0) {
+            return Err(HeightfieldError::InvalidCellSize(cell_size));
+        }
+        if data.len() != len {
+            return Err(HeightfieldError::LengthMismatch {
+                got: data.len(),
+                width,
+                depth,
+            });
+        }
+        if let Some(i) = data.iter().position(|h| !h.is_finite()) {
+            return Err(HeightfieldError::NonFinite {
+                x: i % width,
+                z: i / width,
+            });
+        }
+        Ok(Self {
+            width,
+            depth,
+            cell_size,
+            origin: [0.0, 0.0],
+            data,
+            dirty: DirtyTracker::default(),
+        })
+    }
+
+    /// Samples along x.
+    pub fn width(&self) -> usize {
+        self.width
+    }
+    /// Samples along z.
+    pub fn depth(&self) -> usize {
+        self.depth
+    }
+    /// Distance between neighbouring samples, metres.
+    pub fn cell_size(&self) -> f32 {
+        self.cell_size
+    }
+    /// World (x, z) of sample (0, 0), metres.
+    pub fn origin(&self) -> [f32; 2] {
+        self.origin
+    }
+    /// Moves the grid in the world.
+    pub fn set_origin(&mut self, origin: [f32; 2]) {
+        self.origin = origin;
+    }
+    /// World extent along x and z, metres (`(width - 1) * cell_size`, …).
+    pub fn extent(&self) -> [f32; 2] {
+        [
+            (self.width.saturating_sub(1)) as f32 * self.cell_size,
+            (self.depth.saturating_sub(1)) as f32 * self.cell_size,
+        ]
+    }
+    /// All heights, rows along z.
+    pub fn data(&self) -> &[f32] {
+        &self.data
+    }
+    /// Height of sample (x, z). Panics when out of range.
+    #[inline]
+    pub fn get(&self, x: usize, z: usize) -> f32 {
+        self.data[z * self.width + x]
+    }
+    /// Height of sample (x, z) with the indices clamped to the grid.
+    #[inline]
+    pub fn get_clamped(&self, x: i64, z: i64) -> f32 {
+        let x = x.clamp(0, self.width as i64 - 1) as usize;
+        let z = z.clamp(0, self.depth as i64 - 1) as usize;
+        self.data[z * self.width + x]
+    }
+    /// Sets one sample and marks it dirty.
+    pub fn set(&mut self, x: usize, z: usize, h: f32) {
+        self.data[z * self.width + x] = h;
+        self.dirty.mark(Rect {
+            x0: x,
+            z0: z,
+            w: 1,
+            h: 1,
+        });
+    }
+    /// Mutable access to all heights; the whole grid is marked dirty.
+    pub fn data_mut(&mut self) -> &mut [f32] {
+        self.dirty.mark(self.full_rect());
+        &mut self.data
+    }
+    /// The rectangle covering the whole grid.
+    pub fn full_rect(&self) -> Rect {
+        Rect {
+            x0: 0,
+            z0: 0,
+            w: self.width,
+            h: self.depth,
+        }
+    }
+    /// Marks a rectangle as edited (it must lie inside the grid).
+    pub fn mark_dirty(&mut self, rect: Rect) {
+        self.dirty.mark(rect);
+    }
+    /// Takes the rectangles edited since the last call (merged, inside the grid).
+    pub fn take_dirty(&mut self) -> Vec<Rect> {
+        self.dirty.take()
+    }
+    /// Whether any edit is pending.
+    pub fn has_dirty(&self) -> bool {
+        !self.dirty.is_empty()
+    }
+}
+
+fn checked_len(width: usize, depth: usize) -> Result<usize, HeightfieldError> {
+    let reason = if width == 0 || depth == 0 {
+        Some("a side is zero")
+    } else if width < 2 || depth < 2 {
+        Some("at least 2 x 2 samples are needed")
+    } else if width > MAX_SIDE || depth > MAX_SIDE {
+        Some("a side exceeds 65536 samples")
+    } else if width.saturating_mul(depth) > MAX_SAMPLES {
+        Some("more than 2^28 samples")
+    } else {
+        None
+    };
+    match reason {
+        Some(reason) => Err(HeightfieldError::InvalidSize {
+            width,
+            depth,
+            reason,
+        }),
+        None => Ok(width * depth),
+    }
+}

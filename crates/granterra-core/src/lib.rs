@@ -1,0 +1,13 @@
+//! granterra-core: everything of granterra that needs no GPU.
+//!
+//! - [`heightfield`]: the authoritative CPU heightfield (I/O, sampling, filters, generators,
+//!   dirty-rectangle tracking).
+//! - [`granular`]: the granular model (tetrahedral granules, objects, Bell et al. contacts) and
+//!   the deterministic CPU reference stepper.
+//! - [`scene`]: the scene TOML schema.
+//! - [`metrics`]: per-frame metrics, events and run summaries.
+
+pub mod granular;
+pub mod heightfield;
+pub mod metrics;
+pub mod scene;

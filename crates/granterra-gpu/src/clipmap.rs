@@ -1,0 +1,1 @@
+//! clipmap (under construction).
