@@ -6,8 +6,17 @@
 //! Every write marks a dirty rectangle that the renderer consumes (see [`Heightfield::take_dirty`]).
 
 mod dirty;
+pub mod generate;
+pub mod io;
+mod npy;
+mod region;
+mod sample;
 
 pub use dirty::{DirtyTracker, Rect};
+pub use generate::{GeneratorKind, GeneratorSpec, NoiseKind, generate};
+pub use io::{LoadOptions, load, save_npy, save_png16, save_tiff_f32};
+
+use std::path::PathBuf;
 
 /// Errors of the heightfield subsystem.
 #[derive(Debug, thiserror::Error)]
@@ -46,6 +55,98 @@ pub enum HeightfieldError {
     /// A rectangle does not lie inside the grid.
     #[error("region {0:?} lies outside the {1} x {2} heightfield")]
     RegionOutside(Rect, usize, usize),
+    /// Data handed to a region write does not match the rectangle.
+    #[error("region {rect:?} needs {expected} heights, got {got}")]
+    RegionLength {
+        /// The rectangle written.
+        rect: Rect,
+        /// `rect.w * rect.h`.
+        expected: usize,
+        /// Provided length.
+        got: usize,
+    },
+    /// A heightmap file does not exist.
+    #[error("{}: heightmap file not found", path.display())]
+    NotFound {
+        /// The file.
+        path: PathBuf,
+    },
+    /// Reading or writing a file failed at the operating-system level.
+    #[error("{}: cannot {op}: {source}", path.display())]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// What was attempted ("read", "write", "rename into place", …).
+        op: &'static str,
+        /// The underlying error.
+        source: std::io::Error,
+    },
+    /// The file's extension names no supported heightmap format.
+    #[error(
+        "{}: unknown heightmap extension (expected .png, .tif, .tiff or .npy)",
+        path.display()
+    )]
+    UnknownExtension {
+        /// The file.
+        path: PathBuf,
+    },
+    /// The file is corrupt or truncated.
+    #[error("{}: cannot decode: {reason}", path.display())]
+    Decode {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong with it.
+        reason: String,
+    },
+    /// The file is well formed but holds a kind of image or array granterra does not read
+    /// (bit depth, colour type, dtype, memory order, dimensionality).
+    #[error("{}: unsupported heightmap: {reason}", path.display())]
+    Unsupported {
+        /// The file.
+        path: PathBuf,
+        /// What is unsupported, and what is accepted instead.
+        reason: String,
+    },
+    /// The file's header declares a grid size that is refused (checked before any allocation).
+    #[error("{}: invalid heightmap size {width} x {depth}: {reason}", path.display())]
+    FileSize {
+        /// The file.
+        path: PathBuf,
+        /// Samples along x (columns) declared by the header.
+        width: u64,
+        /// Samples along z (rows) declared by the header.
+        depth: u64,
+        /// Why it is refused.
+        reason: &'static str,
+    },
+    /// The file holds a NaN or infinite height.
+    #[error("{}: non-finite height {value} at sample ({x}, {z})", path.display())]
+    FileNonFinite {
+        /// The file.
+        path: PathBuf,
+        /// Sample x index (column).
+        x: usize,
+        /// Sample z index (row).
+        z: usize,
+        /// The offending value.
+        value: f64,
+    },
+    /// Encoding a heightmap for writing failed.
+    #[error("{}: cannot encode: {reason}", path.display())]
+    Encode {
+        /// The file.
+        path: PathBuf,
+        /// What went wrong.
+        reason: String,
+    },
+    /// An option of loading, saving or generation is out of range.
+    #[error("invalid {field}: {reason}")]
+    InvalidOption {
+        /// The option, named as in the scene file (e.g. `height_range_m`, `octaves`).
+        field: &'static str,
+        /// Why it is refused and what is accepted.
+        reason: String,
+    },
 }
 
 /// Largest accepted number of samples along one axis (65,536: 64 km at 1 m cells).
@@ -176,9 +277,18 @@ impl Heightfield {
             h: self.depth,
         }
     }
-    /// Marks a rectangle as edited (it must lie inside the grid).
+    /// Marks a rectangle as edited; the part outside the grid is ignored.
     pub fn mark_dirty(&mut self, rect: Rect) {
-        self.dirty.mark(rect);
+        let x0 = rect.x0.min(self.width);
+        let z0 = rect.z0.min(self.depth);
+        let x1 = rect.x0.saturating_add(rect.w).min(self.width);
+        let z1 = rect.z0.saturating_add(rect.h).min(self.depth);
+        self.dirty.mark(Rect {
+            x0,
+            z0,
+            w: x1 - x0,
+            h: z1 - z0,
+        });
     }
     /// Takes the rectangles edited since the last call (merged, inside the grid).
     pub fn take_dirty(&mut self) -> Vec<Rect> {
@@ -191,23 +301,27 @@ impl Heightfield {
 }
 
 fn checked_len(width: usize, depth: usize) -> Result<usize, HeightfieldError> {
-    let reason = if width == 0 || depth == 0 {
-        Some("a side is zero")
-    } else if width < 2 || depth < 2 {
-        Some("at least 2 x 2 samples are needed")
-    } else if width > MAX_SIDE || depth > MAX_SIDE {
-        Some("a side exceeds 65536 samples")
-    } else if width.saturating_mul(depth) > MAX_SAMPLES {
-        Some("more than 2^28 samples")
-    } else {
-        None
-    };
-    match reason {
+    match size_problem(width as u64, depth as u64) {
         Some(reason) => Err(HeightfieldError::InvalidSize {
             width,
             depth,
             reason,
         }),
         None => Ok(width * depth),
+    }
+}
+
+/// Why a `width` x `depth` grid is refused, or `None` when it is accepted.
+pub(crate) fn size_problem(width: u64, depth: u64) -> Option<&'static str> {
+    if width == 0 || depth == 0 {
+        Some("a side is zero")
+    } else if width < 2 || depth < 2 {
+        Some("at least 2 x 2 samples are needed")
+    } else if width > MAX_SIDE as u64 || depth > MAX_SIDE as u64 {
+        Some("a side exceeds 65536 samples")
+    } else if width.saturating_mul(depth) > MAX_SAMPLES as u64 {
+        Some("more than 2^28 samples")
+    } else {
+        None
     }
 }
