@@ -1,1 +1,462 @@
-//! metrics (under construction).
+//! Per-frame metrics (`metrics.csv`), the event log (`events.jsonl`) and run summaries
+//! (`summary.json`), as DESIGN.md describes them.
+//!
+//! A run pushes one [`FrameRow`] per frame into a [`MetricsCsv`], events into an [`EventLog`],
+//! and at the end builds a [`RunSummary`] from all rows.
+
+use std::fs::File;
+use std::io::{BufWriter, Write};
+use std::path::{Path, PathBuf};
+
+use serde::Serialize;
+
+/// Errors of writing metrics files.
+#[derive(Debug, thiserror::Error)]
+pub enum MetricsError {
+    /// A file could not be created or written.
+    #[error("{}: {source}", path.display())]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The I/O error.
+        source: std::io::Error,
+    },
+    /// A value could not be encoded as JSON.
+    #[error("{}: {source}", path.display())]
+    Json {
+        /// The file.
+        path: PathBuf,
+        /// The encoding error.
+        source: serde_json::Error,
+    },
+}
+
+/// Number of patches in each lifecycle state (DESIGN.md: settle, fade in, step, rest, revert).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
+pub struct PatchCounts {
+    /// Settling hidden after upload.
+    pub settling: u32,
+    /// Fading in over the terrain.
+    pub fading: u32,
+    /// Stepped every frame.
+    pub active: u32,
+    /// At rest: not stepped, still drawn.
+    pub resting: u32,
+    /// Being converted back into the heightfield.
+    pub reverting: u32,
+}
+
+/// One frame of a run: one row of `metrics.csv`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct FrameRow {
+    /// Frame index from 0.
+    pub frame: u64,
+    /// Simulated time at the end of the frame, seconds.
+    pub sim_time_s: f64,
+    /// Wall time of the whole frame, milliseconds.
+    pub frame_ms: f64,
+    /// Wall time of the update (terrain edits, clipmap update, simulation steps), milliseconds.
+    pub update_ms: f64,
+    /// Wall time of rendering (including read-back of a written frame), milliseconds.
+    pub render_ms: f64,
+    /// Wall time spent converting between heightfield and particles, milliseconds.
+    pub convert_ms: f64,
+    /// Bytes uploaded to the GPU this frame.
+    pub upload_bytes: u64,
+    /// Patches by state.
+    pub patches: PatchCounts,
+    /// Particles being simulated.
+    pub particles_active: u64,
+    /// Particles drawn.
+    pub particles_drawn: u64,
+    /// Resident set size of the process, bytes (0 where unknown).
+    pub rss_bytes: u64,
+    /// GPU memory allocated by the renderer and simulations, bytes.
+    pub gpu_bytes: u64,
+    /// Terrain triangles drawn (0 without rendering).
+    pub triangles: u64,
+}
+
+/// The columns of `metrics.csv`, in order.
+pub const CSV_COLUMNS: [&str; 17] = [
+    "frame",
+    "sim_time_s",
+    "frame_ms",
+    "update_ms",
+    "render_ms",
+    "convert_ms",
+    "upload_bytes",
+    "patches_settling",
+    "patches_fading",
+    "patches_active",
+    "patches_resting",
+    "patches_reverting",
+    "particles_active",
+    "particles_drawn",
+    "rss_bytes",
+    "gpu_bytes",
+    "triangles",
+];
+
+/// Writer of `metrics.csv`: a header line, then one line per frame.
+pub struct MetricsCsv {
+    path: PathBuf,
+    out: BufWriter<File>,
+}
+
+impl MetricsCsv {
+    /// Creates (or truncates) the file and writes the header.
+    pub fn create(path: &Path) -> Result<Self, MetricsError> {
+        let io = |source| MetricsError::Io {
+            path: path.to_path_buf(),
+            source,
+        };
+        let mut out = BufWriter::new(File::create(path).map_err(io)?);
+        writeln!(out, "{}", CSV_COLUMNS.join(",")).map_err(io)?;
+        Ok(Self {
+            path: path.to_path_buf(),
+            out,
+        })
+    }
+
+    /// Appends one frame.
+    pub fn write_row(&mut self, r: &FrameRow) -> Result<(), MetricsError> {
+        let p = &r.patches;
+        writeln!(
+            self.out,
+            "{},{:.4},{:.4},{:.4},{:.4},{:.4},{},{},{},{},{},{},{},{},{},{},{}",
+            r.frame,
+            r.sim_time_s,
+            r.frame_ms,
+            r.update_ms,
+            r.render_ms,
+            r.convert_ms,
+            r.upload_bytes,
+            p.settling,
+            p.fading,
+            p.active,
+            p.resting,
+            p.reverting,
+            r.particles_active,
+            r.particles_drawn,
+            r.rss_bytes,
+            r.gpu_bytes,
+            r.triangles
+        )
+        .map_err(|source| MetricsError::Io {
+            path: self.path.clone(),
+            source,
+        })
+    }
+
+    /// Flushes what is buffered.
+    pub fn finish(mut self) -> Result<(), MetricsError> {
+        self.out.flush().map_err(|source| MetricsError::Io {
+            path: self.path.clone(),
+            source,
+        })
+    }
+}
+
+/// One line of `events.jsonl`: a patch lifecycle step or a fault.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Event {
+    /// Simulated time, seconds.
+    pub time_s: f64,
+    /// The patch the event concerns (none for run-wide events).
+    pub patch: Option<u64>,
+    /// What happened, e.g. `run_started`, `patch_at_rest`, `sim_blew_up`.
+    pub kind: String,
+    /// Further fields of the event, merged into the line's object.
+    #[serde(flatten)]
+    pub fields: serde_json::Map<String, serde_json::Value>,
+}
+
+impl Event {
+    /// An event with no further fields.
+    pub fn new(time_s: f64, patch: Option<u64>, kind: impl Into<String>) -> Self {
+        Self {
+            time_s,
+            patch,
+            kind: kind.into(),
+            fields: Default::default(),
+        }
+    }
+
+    /// Adds a field (a value that does not encode as JSON is stored as null).
+    pub fn with(mut self, key: &str, value: impl Serialize) -> Self {
+        self.fields.insert(
+            key.to_owned(),
+            serde_json::to_value(value).unwrap_or(serde_json::Value::Null),
+        );
+        self
+    }
+}
+
+/// Writer of `events.jsonl`: one JSON object per line.
+pub struct EventLog {
+    path: PathBuf,
+    out: BufWriter<File>,
+    count: u64,
+}
+
+impl EventLog {
+    /// Creates (or truncates) the file.
+    pub fn create(path: &Path) -> Result<Self, MetricsError> {
+        let out = File::create(path).map_err(|source| MetricsError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        Ok(Self {
+            path: path.to_path_buf(),
+            out: BufWriter::new(out),
+            count: 0,
+        })
+    }
+
+    /// Appends one event.
+    pub fn log(&mut self, e: &Event) -> Result<(), MetricsError> {
+        serde_json::to_writer(&mut self.out, e).map_err(|source| MetricsError::Json {
+            path: self.path.clone(),
+            source,
+        })?;
+        self.out
+            .write_all(b"\n")
+            .map_err(|source| MetricsError::Io {
+                path: self.path.clone(),
+                source,
+            })?;
+        self.count += 1;
+        Ok(())
+    }
+
+    /// Events written so far.
+    pub fn count(&self) -> u64 {
+        self.count
+    }
+
+    /// Flushes what is buffered.
+    pub fn finish(mut self) -> Result<(), MetricsError> {
+        self.out.flush().map_err(|source| MetricsError::Io {
+            path: self.path.clone(),
+            source,
+        })
+    }
+}
+
+/// Order statistics of a series of milliseconds.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct MsStats {
+    /// Arithmetic mean.
+    pub mean: f64,
+    /// Median (the 50th percentile).
+    pub median: f64,
+    /// 95th percentile.
+    pub p95: f64,
+    /// 99th percentile.
+    pub p99: f64,
+    /// Largest value.
+    pub max: f64,
+}
+
+/// The `q`-quantile (0..=1) of sorted values, nearest rank; 0 for no values.
+pub fn quantile(sorted: &[f64], q: f64) -> f64 {
+    if sorted.is_empty() {
+        return 0.0;
+    }
+    let rank = (q.clamp(0.0, 1.0) * sorted.len() as f64).ceil() as usize;
+    sorted[rank.clamp(1, sorted.len()) - 1]
+}
+
+impl MsStats {
+    /// Statistics of `values` (NaN values are ignored).
+    pub fn of(values: impl IntoIterator<Item = f64>) -> Self {
+        let mut v: Vec<f64> = values.into_iter().filter(|x| !x.is_nan()).collect();
+        if v.is_empty() {
+            return Self::default();
+        }
+        v.sort_by(f64::total_cmp);
+        Self {
+            mean: v.iter().sum::<f64>() / v.len() as f64,
+            median: quantile(&v, 0.5),
+            p95: quantile(&v, 0.95),
+            p99: quantile(&v, 0.99),
+            max: *v.last().unwrap(),
+        }
+    }
+}
+
+/// `summary.json`: totals and statistics of a whole run.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct RunSummary {
+    /// Scene name.
+    pub scene: String,
+    /// `cpu` or `gpu`: the backend that ran the simulation (`none` when nothing was simulated).
+    pub backend: String,
+    /// Adapter name (none when no adapter was used).
+    pub adapter: Option<String>,
+    /// Whether frames were rendered.
+    pub rendered: bool,
+    /// Frames run.
+    pub frames: u64,
+    /// Simulated time, seconds.
+    pub sim_time_s: f64,
+    /// Wall time of the whole run, seconds.
+    pub wall_time_s: f64,
+    /// Frame times.
+    pub frame_ms: MsStats,
+    /// Update times.
+    pub update_ms: MsStats,
+    /// Render times.
+    pub render_ms: MsStats,
+    /// Mean frames per second over the run (1000 / mean frame ms).
+    pub mean_fps: f64,
+    /// Worst frame during a conversion over the median frame; none when no conversion happened.
+    pub stutter_ratio: Option<f64>,
+    /// Frames in which a conversion ran.
+    pub conversion_frames: u64,
+    /// Bytes uploaded to the GPU in total.
+    pub upload_bytes_total: u64,
+    /// Largest number of simulated particles in a frame.
+    pub particles_peak: u64,
+    /// Largest resident set size seen, bytes.
+    pub rss_peak_bytes: u64,
+    /// Largest GPU memory seen, bytes.
+    pub gpu_peak_bytes: u64,
+    /// Events logged.
+    pub events: u64,
+    /// Output files written, relative to the output folder.
+    pub files: Vec<String>,
+}
+
+impl RunSummary {
+    /// Builds the statistics from the frame rows; the caller fills in the rest.
+    pub fn from_rows(rows: &[FrameRow]) -> Self {
+        let frame_ms = MsStats::of(rows.iter().map(|r| r.frame_ms));
+        let converting: Vec<&FrameRow> = rows.iter().filter(|r| r.convert_ms > 0.0).collect();
+        let stutter_ratio = if converting.is_empty() || frame_ms.median <= 0.0 {
+            None
+        } else {
+            let worst = converting.iter().map(|r| r.frame_ms).fold(0.0, f64::max);
+            Some(worst / frame_ms.median)
+        };
+        Self {
+            scene: String::new(),
+            backend: String::new(),
+            adapter: None,
+            rendered: false,
+            frames: rows.len() as u64,
+            sim_time_s: rows.last().map_or(0.0, |r| r.sim_time_s),
+            wall_time_s: 0.0,
+            frame_ms,
+            update_ms: MsStats::of(rows.iter().map(|r| r.update_ms)),
+            render_ms: MsStats::of(rows.iter().map(|r| r.render_ms)),
+            mean_fps: if frame_ms.mean > 0.0 {
+                1000.0 / frame_ms.mean
+            } else {
+                0.0
+            },
+            stutter_ratio,
+            conversion_frames: converting.len() as u64,
+            upload_bytes_total: rows.iter().map(|r| r.upload_bytes).sum(),
+            particles_peak: rows.iter().map(|r| r.particles_active).max().unwrap_or(0),
+            rss_peak_bytes: rows.iter().map(|r| r.rss_bytes).max().unwrap_or(0),
+            gpu_peak_bytes: rows.iter().map(|r| r.gpu_bytes).max().unwrap_or(0),
+            events: 0,
+            files: Vec::new(),
+        }
+    }
+
+    /// Writes the summary as pretty JSON.
+    pub fn write(&self, path: &Path) -> Result<(), MetricsError> {
+        let text = serde_json::to_string_pretty(self).map_err(|source| MetricsError::Json {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        std::fs::write(path, text + "\n").map_err(|source| MetricsError::Io {
+            path: path.to_path_buf(),
+            source,
+        })
+    }
+}
+
+/// Resident set size of this process in bytes, from `/proc/self/status` (`VmRSS`); 0 where
+/// that is not available.
+pub fn rss_bytes() -> u64 {
+    proc_status_kib("VmRSS:").map_or(0, |k| k * 1024)
+}
+
+/// Peak resident set size of this process in bytes (`VmHWM`); 0 where not available.
+pub fn peak_rss_bytes() -> u64 {
+    proc_status_kib("VmHWM:").map_or(0, |k| k * 1024)
+}
+
+fn proc_status_kib(key: &str) -> Option<u64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    parse_status_kib(&status, key)
+}
+
+fn parse_status_kib(status: &str, key: &str) -> Option<u64> {
+    status
+        .lines()
+        .find_map(|l| l.strip_prefix(key))
+        .and_then(|rest| rest.split_whitespace().next())
+        .and_then(|n| n.parse().ok())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn quantiles_nearest_rank() {
+        let v: Vec<f64> = (1..=100).map(f64::from).collect();
+        assert_eq!(quantile(&v, 0.5), 50.0);
+        assert_eq!(quantile(&v, 0.95), 95.0);
+        assert_eq!(quantile(&v, 0.99), 99.0);
+        assert_eq!(quantile(&v, 1.0), 100.0);
+        assert_eq!(quantile(&[7.0], 0.5), 7.0);
+    }
+
+    #[test]
+    fn stutter_ratio_only_with_conversions() {
+        let mut rows: Vec<FrameRow> = (0..10)
+            .map(|i| FrameRow {
+                frame: i,
+                frame_ms: 10.0,
+                ..Default::default()
+            })
+            .collect();
+        assert_eq!(RunSummary::from_rows(&rows).stutter_ratio, None);
+        rows[3].frame_ms = 40.0;
+        rows[3].convert_ms = 25.0;
+        rows[7].frame_ms = 80.0; // the worst frame, but not during a conversion
+        let s = RunSummary::from_rows(&rows);
+        assert_eq!(s.stutter_ratio, Some(4.0));
+        assert_eq!(s.conversion_frames, 1);
+        assert_eq!(s.frame_ms.max, 80.0);
+        assert_eq!(s.frame_ms.median, 10.0);
+    }
+
+    #[test]
+    fn proc_status_parsing() {
+        let s = "Name:\tx\nVmHWM:\t  2048 kB\nVmRSS:\t  1024 kB\n";
+        assert_eq!(parse_status_kib(s, "VmRSS:"), Some(1024));
+        assert_eq!(parse_status_kib(s, "VmHWM:"), Some(2048));
+        assert_eq!(parse_status_kib(s, "VmSwap:"), None);
+        if cfg!(target_os = "linux") {
+            assert!(rss_bytes() > 0);
+        }
+    }
+
+    #[test]
+    fn event_lines_are_flat_objects() {
+        let e = Event::new(1.5, Some(3), "patch_at_rest").with("particles", 120);
+        let line = serde_json::to_string(&e).unwrap();
+        let v: serde_json::Value = serde_json::from_str(&line).unwrap();
+        assert_eq!(v["time_s"], 1.5);
+        assert_eq!(v["patch"], 3);
+        assert_eq!(v["kind"], "patch_at_rest");
+        assert_eq!(v["particles"], 120);
+    }
+}

@@ -1,1 +1,743 @@
-//! scene (under construction).
+//! The scene TOML schema: terrain, material, camera, manager, objects, patches, blocks, run.
+//!
+//! Every field has a default, so an empty file is a valid scene. Every table refuses unknown
+//! fields. [`Scene::load`] parses and validates a file; errors are one line naming the file, the
+//! field and the problem, e.g.
+//! `scenes/x.toml: unknown field `hieght` in [terrain] (line 3); expected one of …`.
+//!
+//! Paths inside a scene (`terrain.heightmap`, `object.mesh`) are relative to the scene file and
+//! are resolved by [`Scene::load`].
+//!
+//! ```toml
+//! [terrain]                  # or [terrain.generate] with a generator spec
+//! heightmap = "../assets/terrain/dunes16.png"
+//! cell_size_m = 1.0
+//! height_range_m = [0.0, 60.0]
+//! [camera]
+//! position = [0.0, 80.0, 0.0]
+//! look_at = [256.0, 0.0, 256.0]   # or path = [[t, x, y, z, lx, ly, lz], …]
+//! [run]
+//! seconds = 10.0
+//! ```
+
+use std::path::{Path, PathBuf};
+
+use glam::Vec3;
+use serde::Deserialize;
+
+use crate::heightfield::Heightfield;
+use pending::{BlockSpec, GeneratorSpec, MaterialSpec};
+
+/// Errors of loading and validating a scene.
+#[derive(Debug, thiserror::Error)]
+pub enum SceneError {
+    /// The scene file could not be read.
+    #[error("{}: cannot read the scene: {source}", file.display())]
+    Read {
+        /// The scene file.
+        file: PathBuf,
+        /// The I/O error.
+        source: std::io::Error,
+    },
+    /// The TOML is malformed, a field is unknown or has the wrong type (one-line message with
+    /// the table, the key and the line).
+    #[error("{}: {message}", file.display())]
+    Parse {
+        /// The scene file.
+        file: PathBuf,
+        /// What is wrong, where.
+        message: String,
+    },
+    /// A field holds a value outside its valid range.
+    #[error("{}: {field}: {problem}", file.display())]
+    Invalid {
+        /// The scene file.
+        file: PathBuf,
+        /// The field path, e.g. `terrain.cell_size_m` or `block[2].radius_m`.
+        field: String,
+        /// What is wrong with it.
+        problem: String,
+    },
+    /// A file named by a field does not exist.
+    #[error("{}: {field}: file not found: {}", file.display(), path.display())]
+    MissingFile {
+        /// The scene file.
+        file: PathBuf,
+        /// The field naming the file.
+        field: String,
+        /// The resolved path that does not exist.
+        path: PathBuf,
+    },
+    /// The terrain could not be loaded or generated.
+    #[error("{}: {field}: {message}", file.display())]
+    Terrain {
+        /// The scene file.
+        file: PathBuf,
+        /// `terrain.heightmap` or `terrain.generate`.
+        field: String,
+        /// The heightfield subsystem's message (it names the heightmap file where it has one).
+        message: String,
+    },
+}
+
+/// A parsed, validated scene.
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Scene {
+    /// The file the scene came from (set by [`Scene::load`]; not a TOML field).
+    #[serde(skip)]
+    pub source: PathBuf,
+    /// The terrain heightfield: loaded from a file or generated.
+    pub terrain: TerrainSpec,
+    /// The granular material of patches and blocks.
+    pub material: MaterialSpec,
+    /// The terrain manager's settings (pool, patch size, revert time).
+    pub manager: ManagerSpec,
+    /// The camera: fixed or along a path.
+    pub camera: CameraSpec,
+    /// Dynamic objects dropped onto the terrain (`[[object]]`).
+    #[serde(rename = "object")]
+    pub objects: Vec<ObjectSpec>,
+    /// Patches placed by hand (`[[patch]]`).
+    #[serde(rename = "patch")]
+    pub patches: Vec<PatchSpec>,
+    /// Blocks of granules on flat ground for laboratory set-ups (`[[block]]`).
+    #[serde(rename = "block")]
+    pub blocks: Vec<BlockSpec>,
+    /// Run settings used by `granterra run` unless the command line overrides them.
+    pub run: RunSpec,
+}
+
+/// `[terrain]`: where the heightfield comes from and how it maps to metres.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TerrainSpec {
+    /// A greyscale PNG (8/16-bit), float32 TIFF or `.npy` heightmap, relative to the scene file
+    /// (resolved to a full path by [`Scene::load`]). (default: none; the generator is used)
+    pub heightmap: Option<PathBuf>,
+    /// A seeded generator (`[terrain.generate]`); used when no heightmap is given.
+    /// (default: the generator's defaults)
+    pub generate: Option<GeneratorSpec>,
+    /// Distance between neighbouring samples, metres. (default: 1.0)
+    pub cell_size_m: f32,
+    /// Heights the image's 0 and its maximum value map to, metres. (default: [0.0, 60.0])
+    pub height_range_m: [f32; 2],
+    /// World (x, z) of sample (0, 0), metres. (default: [0.0, 0.0])
+    pub origin_m: [f32; 2],
+}
+
+impl Default for TerrainSpec {
+    fn default() -> Self {
+        Self {
+            heightmap: None,
+            generate: None,
+            cell_size_m: 1.0,
+            height_range_m: [0.0, 60.0],
+            origin_m: [0.0, 0.0],
+        }
+    }
+}
+
+/// `[manager]`: the terrain manager's settings (stored and validated; the manager uses them).
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ManagerSpec {
+    /// Number of pooled simulations, allocated once. (default: 10)
+    pub pool_size: u32,
+    /// Side of a square patch, metres. (default: 16.0)
+    pub patch_size_m: f32,
+    /// Depth of sand a patch turns into particles, metres. (default: 2.0)
+    pub patch_depth_m: f32,
+    /// Idle time after which a patch at rest is converted back to heightfield, seconds.
+    /// (default: 120.0)
+    pub revert_after_s: f32,
+    /// Time over which a new patch's particles fade in, seconds. (default: 1.0)
+    pub fade_in_s: f32,
+    /// Upload budget for staged patch uploads, bytes per frame. (default: 4 MiB)
+    pub upload_budget_bytes: u64,
+}
+
+impl Default for ManagerSpec {
+    fn default() -> Self {
+        Self {
+            pool_size: 10,
+            patch_size_m: 16.0,
+            patch_depth_m: 2.0,
+            revert_after_s: 120.0,
+            fade_in_s: 1.0,
+            upload_budget_bytes: 4 << 20,
+        }
+    }
+}
+
+/// `[camera]`: a fixed camera (`position`, `look_at`), a path, or (neither) a view of the whole
+/// terrain from a corner.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CameraSpec {
+    /// Eye position, metres. (default: none, framed from the terrain)
+    pub position: Option<[f32; 3]>,
+    /// Point looked at, metres. (default: none, the terrain's centre)
+    pub look_at: Option<[f32; 3]>,
+    /// Key poses `[t, x, y, z, lx, ly, lz]` (time in seconds, eye, point looked at), with
+    /// strictly increasing times, interpolated linearly. (default: empty)
+    pub path: Vec<[f32; 7]>,
+    /// Vertical field of view, degrees. (default: 60.0)
+    pub fov_deg: f32,
+}
+
+impl Default for CameraSpec {
+    fn default() -> Self {
+        Self {
+            position: None,
+            look_at: None,
+            path: Vec::new(),
+            fov_deg: 60.0,
+        }
+    }
+}
+
+/// A camera pose: eye and point looked at, metres.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CameraPose {
+    /// Eye position.
+    pub eye: Vec3,
+    /// Point looked at.
+    pub target: Vec3,
+}
+
+impl CameraSpec {
+    /// The pose at time `t` seconds: the path interpolated linearly (held before the first and
+    /// after the last key), else the fixed pose; `frame` supplies the whole-terrain view for
+    /// whatever is not given.
+    pub fn pose_at(&self, t: f32, frame: CameraPose) -> CameraPose {
+        if let Some(first) = self.path.first() {
+            let key = |k: &[f32; 7]| CameraPose {
+                eye: Vec3::new(k[1], k[2], k[3]),
+                target: Vec3::new(k[4], k[5], k[6]),
+            };
+            if t <= first[0] || self.path.len() == 1 {
+                return key(first);
+            }
+            for w in self.path.windows(2) {
+                let (a, b) = (&w[0], &w[1]);
+                if t <= b[0] {
+                    let s = ((t - a[0]) / (b[0] - a[0])).clamp(0.0, 1.0);
+                    let (ka, kb) = (key(a), key(b));
+                    return CameraPose {
+                        eye: ka.eye.lerp(kb.eye, s),
+                        target: ka.target.lerp(kb.target, s),
+                    };
+                }
+            }
+            return key(self.path.last().unwrap());
+        }
+        CameraPose {
+            eye: self.position.map(Vec3::from).unwrap_or(frame.eye),
+            target: self.look_at.map(Vec3::from).unwrap_or(frame.target),
+        }
+    }
+
+    /// Time of the last path key, seconds (0 for a fixed camera).
+    pub fn path_duration(&self) -> f32 {
+        self.path.last().map_or(0.0, |k| k[0])
+    }
+}
+
+/// The view of a whole heightfield from a corner: the eye outside the (0, 0) corner, above the
+/// highest sample, looking at the centre. Used when the scene gives no camera.
+pub fn frame_terrain(hf: &Heightfield) -> CameraPose {
+    let [ox, oz] = hf.origin();
+    let [ex, ez] = hf.extent();
+    let (lo, hi) = hf
+        .data()
+        .iter()
+        .fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), &h| {
+            (lo.min(h), hi.max(h))
+        });
+    let span = ex.max(ez).max(1.0);
+    let centre = Vec3::new(ox + 0.5 * ex, 0.5 * (lo + hi), oz + 0.5 * ez);
+    CameraPose {
+        eye: Vec3::new(ox - 0.15 * ex, hi + 0.35 * span, oz - 0.15 * ez),
+        target: centre,
+    }
+}
+
+/// `[[object]]`: a dynamic rigid object (parsed and validated; spawned by the manager).
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ObjectSpec {
+    /// Triangle mesh (`.obj`), relative to the scene file (resolved by [`Scene::load`]).
+    /// Required.
+    pub mesh: PathBuf,
+    /// Uniform scale applied to the mesh. (default: 1.0)
+    pub scale: f32,
+    /// Density, kg/m³. (default: 700.0)
+    pub density_kg_m3: f32,
+    /// Initial position of the mesh origin, metres. (default: [0.0, 10.0, 0.0])
+    pub position: [f32; 3],
+    /// Initial velocity, m/s. (default: [0.0, 0.0, 0.0])
+    pub velocity: [f32; 3],
+    /// Time the object appears, seconds. (default: 0.0)
+    pub spawn_at_s: f32,
+}
+
+impl Default for ObjectSpec {
+    fn default() -> Self {
+        Self {
+            mesh: PathBuf::new(),
+            scale: 1.0,
+            density_kg_m3: 700.0,
+            position: [0.0, 10.0, 0.0],
+            velocity: [0.0; 3],
+            spawn_at_s: 0.0,
+        }
+    }
+}
+
+/// `[[patch]]`: a patch placed by hand, not triggered by contact (parsed and validated).
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PatchSpec {
+    /// Centre (x, z), metres. (default: [0.0, 0.0])
+    pub center: [f32; 2],
+    /// Side of the square patch, metres. (default: 16.0)
+    pub size_m: f32,
+    /// Particle diameter in the world, metres. (default: 0.25)
+    pub particle_scale_m: f32,
+}
+
+impl Default for PatchSpec {
+    fn default() -> Self {
+        Self {
+            center: [0.0, 0.0],
+            size_m: 16.0,
+            particle_scale_m: 0.25,
+        }
+    }
+}
+
+/// `[run]`: defaults for `granterra run` (the command line overrides them).
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RunSpec {
+    /// Simulated time, seconds (50 frames of 20 ms per second). (default: 10.0)
+    pub seconds: f64,
+    /// Write a PNG frame every this many frames; 0 writes none. (default: 25)
+    pub frames_every: u32,
+    /// Image width, pixels. (default: 1280)
+    pub width: u32,
+    /// Image height, pixels. (default: 720)
+    pub height: u32,
+    /// Seed of the simulation's random choices. (default: 1)
+    pub seed: u64,
+}
+
+impl Default for RunSpec {
+    fn default() -> Self {
+        Self {
+            seconds: 10.0,
+            frames_every: 25,
+            width: 1280,
+            height: 720,
+            seed: 1,
+        }
+    }
+}
+
+/// Largest accepted image side, pixels.
+pub const MAX_IMAGE_SIDE: u32 = 16_384;
+
+impl Scene {
+    /// Reads, parses and validates a scene file; relative paths in it are resolved against the
+    /// file's folder, and files it names must exist.
+    pub fn load(path: &Path) -> Result<Scene, SceneError> {
+        let text = std::fs::read_to_string(path).map_err(|source| SceneError::Read {
+            file: path.to_path_buf(),
+            source,
+        })?;
+        let base = path.parent().unwrap_or(Path::new("."));
+        Self::parse(&text, path, base)
+    }
+
+    /// Parses and validates scene text; `file` names it in errors, `base` is the folder its
+    /// relative paths are resolved against.
+    pub fn parse(text: &str, file: &Path, base: &Path) -> Result<Scene, SceneError> {
+        let mut scene: Scene = toml::from_str(text).map_err(|e| SceneError::Parse {
+            file: file.to_path_buf(),
+            message: one_line_toml_error(&e, text),
+        })?;
+        scene.source = file.to_path_buf();
+        scene.resolve_paths(base);
+        scene.validate()?;
+        Ok(scene)
+    }
+
+    /// The scene's name: the file stem (`scenes/dunes.toml` is `dunes`).
+    pub fn name(&self) -> String {
+        self.source
+            .file_stem()
+            .map(|s| s.to_string_lossy().into_owned())
+            .filter(|s| !s.is_empty())
+            .unwrap_or_else(|| "scene".to_owned())
+    }
+
+    fn resolve_paths(&mut self, base: &Path) {
+        if let Some(p) = &mut self.terrain.heightmap {
+            if p.is_relative() {
+                *p = base.join(&*p);
+            }
+        }
+        for o in &mut self.objects {
+            if o.mesh.is_relative() && !o.mesh.as_os_str().is_empty() {
+                o.mesh = base.join(&o.mesh);
+            }
+        }
+    }
+
+    fn invalid(&self, field: impl Into<String>, problem: impl Into<String>) -> SceneError {
+        SceneError::Invalid {
+            file: self.source.clone(),
+            field: field.into(),
+            problem: problem.into(),
+        }
+    }
+
+    /// Checks every number and every named file; the error names the first bad field.
+    pub fn validate(&self) -> Result<(), SceneError> {
+        let v = Validator { scene: self };
+        let t = &self.terrain;
+        if t.heightmap.is_some() && t.generate.is_some() {
+            return Err(self.invalid(
+                "terrain",
+                "give either `heightmap` or [terrain.generate], not both",
+            ));
+        }
+        if let Some(p) = &t.heightmap {
+            if !p.is_file() {
+                return Err(SceneError::MissingFile {
+                    file: self.source.clone(),
+                    field: "terrain.heightmap".into(),
+                    path: p.clone(),
+                });
+            }
+        }
+        v.positive("terrain.cell_size_m", t.cell_size_m)?;
+        v.finite_all("terrain.height_range_m", &t.height_range_m)?;
+        if t.height_range_m[1] < t.height_range_m[0] {
+            return Err(self.invalid(
+                "terrain.height_range_m",
+                format!(
+                    "the top {} is below the bottom {}",
+                    t.height_range_m[1], t.height_range_m[0]
+                ),
+            ));
+        }
+        v.finite_all("terrain.origin_m", &t.origin_m)?;
+
+        let m = &self.manager;
+        if m.pool_size == 0 {
+            return Err(self.invalid("manager.pool_size", "must be at least 1"));
+        }
+        v.positive("manager.patch_size_m", m.patch_size_m)?;
+        v.positive("manager.patch_depth_m", m.patch_depth_m)?;
+        v.positive("manager.revert_after_s", m.revert_after_s)?;
+        v.non_negative("manager.fade_in_s", m.fade_in_s)?;
+        if m.upload_budget_bytes == 0 {
+            return Err(self.invalid("manager.upload_budget_bytes", "must be at least 1"));
+        }
+
+        let c = &self.camera;
+        if !(c.fov_deg.is_finite() && c.fov_deg > 1.0 && c.fov_deg < 179.0) {
+            return Err(self.invalid(
+                "camera.fov_deg",
+                format!("{} is not between 1 and 179 degrees", c.fov_deg),
+            ));
+        }
+        if let Some(p) = &c.position {
+            v.finite_all("camera.position", p)?;
+        }
+        if let Some(p) = &c.look_at {
+            v.finite_all("camera.look_at", p)?;
+        }
+        if let (Some(p), Some(l)) = (&c.position, &c.look_at) {
+            if p == l {
+                return Err(self.invalid("camera.look_at", "equals camera.position"));
+            }
+        }
+        if !c.path.is_empty() && (c.position.is_some() || c.look_at.is_some()) {
+            return Err(self.invalid(
+                "camera.path",
+                "give either a path or position/look_at, not both",
+            ));
+        }
+        for (i, k) in c.path.iter().enumerate() {
+            let f = format!("camera.path[{i}]");
+            v.finite_all(&f, k)?;
+            if k[0] < 0.0 {
+                return Err(self.invalid(f, format!("time {} is negative", k[0])));
+            }
+            if k[1..4] == k[4..7] {
+                return Err(self.invalid(f, "the eye equals the point looked at"));
+            }
+            if i > 0 && k[0] <= c.path[i - 1][0] {
+                return Err(self.invalid(
+                    f,
+                    format!(
+                        "time {} does not follow {} (times must increase)",
+                        k[0],
+                        c.path[i - 1][0]
+                    ),
+                ));
+            }
+        }
+
+        for (i, o) in self.objects.iter().enumerate() {
+            let f = |name: &str| format!("object[{i}].{name}");
+            if o.mesh.as_os_str().is_empty() {
+                return Err(self.invalid(f("mesh"), "is required"));
+            }
+            if !o.mesh.is_file() {
+                return Err(SceneError::MissingFile {
+                    file: self.source.clone(),
+                    field: f("mesh"),
+                    path: o.mesh.clone(),
+                });
+            }
+            v.positive(&f("scale"), o.scale)?;
+            v.positive(&f("density_kg_m3"), o.density_kg_m3)?;
+            v.finite_all(&f("position"), &o.position)?;
+            v.finite_all(&f("velocity"), &o.velocity)?;
+            v.non_negative(&f("spawn_at_s"), o.spawn_at_s)?;
+        }
+        for (i, p) in self.patches.iter().enumerate() {
+            let f = |name: &str| format!("patch[{i}].{name}");
+            v.finite_all(&f("center"), &p.center)?;
+            v.positive(&f("size_m"), p.size_m)?;
+            v.positive(&f("particle_scale_m"), p.particle_scale_m)?;
+            if p.particle_scale_m > p.size_m {
+                return Err(self.invalid(
+                    f("particle_scale_m"),
+                    format!("{} exceeds the patch size {}", p.particle_scale_m, p.size_m),
+                ));
+            }
+        }
+
+        let r = &self.run;
+        if !(r.seconds.is_finite() && r.seconds > 0.0) {
+            return Err(self.invalid(
+                "run.seconds",
+                format!("{} is not a positive finite number", r.seconds),
+            ));
+        }
+        if r.seconds > 1.0e6 {
+            return Err(self.invalid("run.seconds", format!("{} is absurdly long", r.seconds)));
+        }
+        for (name, side) in [("run.width", r.width), ("run.height", r.height)] {
+            if side == 0 || side > MAX_IMAGE_SIDE {
+                return Err(self.invalid(
+                    name,
+                    format!("{side} is not between 1 and {MAX_IMAGE_SIDE} pixels"),
+                ));
+            }
+        }
+        self.validate_specs()
+    }
+
+    /// Validation of the tables whose types belong to other subsystems (material, blocks).
+    fn validate_specs(&self) -> Result<(), SceneError> {
+        self.material
+            .validate()
+            .map_err(|e| self.invalid("material", e.to_string()))?;
+        for (i, b) in self.blocks.iter().enumerate() {
+            b.validate()
+                .map_err(|e| self.invalid(format!("block[{i}]"), e.to_string()))?;
+        }
+        Ok(())
+    }
+
+    /// Loads or generates the terrain heightfield, with the scene's origin.
+    pub fn build_heightfield(&self) -> Result<Heightfield, SceneError> {
+        let t = &self.terrain;
+        let mut hf = if let Some(path) = &t.heightmap {
+            let opts = pending::LoadOptions {
+                cell_size: t.cell_size_m,
+                height_range: t.height_range_m,
+                ..Default::default()
+            };
+            pending::load(path, &opts).map_err(|e| SceneError::Terrain {
+                file: self.source.clone(),
+                field: "terrain.heightmap".into(),
+                message: e.to_string(),
+            })?
+        } else {
+            let spec = t.generate.clone().unwrap_or_default();
+            pending::generate(&spec).map_err(|e| SceneError::Terrain {
+                file: self.source.clone(),
+                field: "terrain.generate".into(),
+                message: e.to_string(),
+            })?
+        };
+        hf.set_origin(t.origin_m);
+        Ok(hf)
+    }
+}
+
+struct Validator<'a> {
+    scene: &'a Scene,
+}
+
+impl Validator<'_> {
+    fn positive(&self, field: &str, x: f32) -> Result<(), SceneError> {
+        if x.is_finite() && x > 0.0 {
+            Ok(())
+        } else {
+            Err(self
+                .scene
+                .invalid(field, format!("{x} is not a positive finite number")))
+        }
+    }
+    fn non_negative(&self, field: &str, x: f32) -> Result<(), SceneError> {
+        if x.is_finite() && x >= 0.0 {
+            Ok(())
+        } else {
+            Err(self
+                .scene
+                .invalid(field, format!("{x} is not a finite number >= 0")))
+        }
+    }
+    fn finite_all(&self, field: &str, xs: &[f32]) -> Result<(), SceneError> {
+        match xs.iter().position(|x| !x.is_finite()) {
+            None => Ok(()),
+            Some(i) => Err(self
+                .scene
+                .invalid(format!("{field}[{i}]"), format!("{} is not finite", xs[i]))),
+        }
+    }
+}
+
+/// Turns toml's multi-line error into one line: the problem, the table and key it sits in, and
+/// the line number.
+fn one_line_toml_error(e: &toml::de::Error, text: &str) -> String {
+    let message = e.message().replace('\n', " ");
+    let message = message.trim().trim_end_matches('.').to_owned();
+    let Some(span) = e.span() else {
+        return message;
+    };
+    let start = span.start.min(text.len());
+    let line_no = text[..start].matches('\n').count() + 1;
+    let lines: Vec<&str> = text.lines().collect();
+    let line_idx = line_no - 1;
+    let this_line = lines.get(line_idx).copied().unwrap_or("").trim();
+
+    // The table the error sits in: the last header above (not counting the error's own line
+    // when that line is a header, which then names a field of the enclosing table).
+    let mut table: Option<String> = None;
+    let mut counts: std::collections::HashMap<String, usize> = Default::default();
+    let header_end = if is_header(this_line) {
+        line_idx
+    } else {
+        line_idx + 1
+    };
+    for l in lines.iter().take(header_end) {
+        let l = l.trim();
+        if !is_header(l) {
+            continue;
+        }
+        if let Some(name) = l.strip_prefix("[[").and_then(|r| r.split("]]").next()) {
+            let name = name.trim().to_owned();
+            let n = counts.entry(name.clone()).or_insert(0);
+            table = Some(format!("{name}[{n}]"));
+            *n += 1;
+        } else if let Some(name) = l.strip_prefix('[').and_then(|r| r.split(']').next()) {
+            table = Some(name.trim().to_owned());
+        }
+    }
+    let place = match &table {
+        Some(t) => format!("[{t}]"),
+        None => "the top level".to_owned(),
+    };
+    if message.starts_with("unknown field") {
+        let (head, expected) = match message.split_once(", expected") {
+            Some((h, rest)) => (h.to_owned(), format!("; expected{rest}")),
+            None => (message.clone(), String::new()),
+        };
+        return format!("{head} in {place} (line {line_no}){expected}");
+    }
+    // The key: on the error's line, or the nearest line above it inside the same table (a
+    // value spread over several lines).
+    let key = lines[..=line_idx.min(lines.len().saturating_sub(1))]
+        .iter()
+        .rev()
+        .take_while(|l| !is_header(l.trim()))
+        .find_map(|l| l.split_once('=').map(|(k, _)| k.trim().to_owned()))
+        .filter(|k| !k.is_empty() && !k.starts_with('#'));
+    let field = match (&table, key) {
+        (Some(t), Some(k)) => format!("{t}.{k}"),
+        (None, Some(k)) => k,
+        (Some(t), None) => t.clone(),
+        (None, None) => return format!("{message} (line {line_no})"),
+    };
+    format!("{field}: {message} (line {line_no})")
+}
+
+/// Whether a (trimmed) line is a table header, `[name]` or `[[name]]`, rather than a line of
+/// a multi-line array.
+fn is_header(line: &str) -> bool {
+    let Some(inner) = line.strip_prefix('[') else {
+        return false;
+    };
+    let inner = inner.strip_prefix('[').unwrap_or(inner);
+    let Some((name, _)) = inner.split_once(']') else {
+        return false;
+    };
+    let name = name.trim();
+    name.starts_with(|c: char| c.is_ascii_alphabetic() || c == '_' || c == '"' || c == '\'')
+        && name
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || "_-. \"'".contains(c))
+}
+
+/// Stand-ins for the heightfield I/O, generator and granular types until they land.
+mod pending {
+    use super::*;
+    #[derive(Debug, Clone, Default, Deserialize)]
+    #[serde(transparent)]
+    pub struct MaterialSpec(toml::Table);
+    impl MaterialSpec {
+        pub fn validate(&self) -> Result<(), String> {
+            Ok(())
+        }
+    }
+    #[derive(Debug, Clone, Default, Deserialize)]
+    #[serde(transparent)]
+    pub struct BlockSpec(toml::Table);
+    impl BlockSpec {
+        pub fn validate(&self) -> Result<(), String> {
+            Ok(())
+        }
+    }
+    #[derive(Debug, Clone, Default, Deserialize)]
+    #[serde(transparent)]
+    pub struct GeneratorSpec(toml::Table);
+    #[derive(Default)]
+    pub struct LoadOptions {
+        pub cell_size: f32,
+        pub height_range: [f32; 2],
+    }
+    pub fn load(_p: &Path, _o: &LoadOptions) -> Result<Heightfield, String> {
+        Err("heightmap loading is not available yet".into())
+    }
+    pub fn generate(
+        _s: &GeneratorSpec,
+    ) -> Result<Heightfield, crate::heightfield::HeightfieldError> {
+        let n = 129;
+        let data = (0..n * n)
+            .map(|i| {
+                let (x, z) = ((i % n) as f32, (i / n) as f32);
+                4.0 * (x * 0.1).sin() * (z * 0.07).cos() + 5.0
+            })
+            .collect();
+        Heightfield::from_vec(n, n, 1.0, data)
+    }
+}

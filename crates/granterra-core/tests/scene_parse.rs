@@ -1,0 +1,322 @@
+//! Scene TOML: defaults, valid files, and one-line errors naming file and field for bad ones.
+
+use std::path::{Path, PathBuf};
+
+use glam::Vec3;
+use granterra_core::scene::{CameraPose, Scene, SceneError};
+
+/// A fresh folder under the system temp dir for one test.
+fn temp_dir(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("granterra-scene-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+fn write_scene(dir: &Path, text: &str) -> PathBuf {
+    let p = dir.join("scene.toml");
+    std::fs::write(&p, text).unwrap();
+    p
+}
+
+/// Loads `text` as a scene file and returns the error message, checking it is one line that
+/// names the file.
+fn load_err(name: &str, text: &str) -> String {
+    let dir = temp_dir(name);
+    let p = write_scene(&dir, text);
+    let err = Scene::load(&p).expect_err("the scene should be refused");
+    let msg = err.to_string();
+    assert!(!msg.contains('\n'), "not one line: {msg:?}");
+    assert!(
+        msg.starts_with(&p.display().to_string()),
+        "does not name the file first: {msg}"
+    );
+    msg
+}
+
+#[test]
+fn empty_scene_fills_every_default() {
+    let dir = temp_dir("empty");
+    let s = Scene::load(&write_scene(&dir, "")).unwrap();
+    assert_eq!(s.name(), "scene");
+    assert!(s.terrain.heightmap.is_none());
+    assert_eq!(s.terrain.cell_size_m, 1.0);
+    assert_eq!(s.terrain.height_range_m, [0.0, 60.0]);
+    assert_eq!(s.terrain.origin_m, [0.0, 0.0]);
+    assert_eq!(s.manager.pool_size, 10);
+    assert_eq!(s.manager.patch_size_m, 16.0);
+    assert_eq!(s.manager.patch_depth_m, 2.0);
+    assert_eq!(s.manager.revert_after_s, 120.0);
+    assert_eq!(s.manager.fade_in_s, 1.0);
+    assert_eq!(s.camera.fov_deg, 60.0);
+    assert!(s.camera.position.is_none() && s.camera.path.is_empty());
+    assert!(s.objects.is_empty() && s.patches.is_empty() && s.blocks.is_empty());
+    assert_eq!(s.run.seconds, 10.0);
+    assert_eq!(s.run.frames_every, 25);
+    assert_eq!((s.run.width, s.run.height), (1280, 720));
+}
+
+#[test]
+fn full_scene_parses_and_resolves_paths() {
+    let dir = temp_dir("full");
+    std::fs::create_dir_all(dir.join("maps")).unwrap();
+    std::fs::write(dir.join("maps/h.png"), b"not read at load time").unwrap();
+    std::fs::write(dir.join("barrel.obj"), b"v 0 0 0\n").unwrap();
+    let p = write_scene(
+        &dir,
+        r#"
+[terrain]
+heightmap = "maps/h.png"
+cell_size_m = 0.5
+height_range_m = [-2.0, 30.0]
+[manager]
+pool_size = 4
+patch_size_m = 8.0
+[camera]
+position = [0.0, 80.0, 0.0]
+look_at = [256.0, 0.0, 256.0]
+fov_deg = 45.0
+[[object]]
+mesh = "barrel.obj"
+position = [10.0, 30.0, 12.0]
+velocity = [0.0, -5.0, 0.0]
+[[patch]]
+center = [128.0, 128.0]
+[[patch]]
+center = [10.0, 20.0]
+size_m = 4.0
+[run]
+seconds = 2.5
+frames_every = 5
+width = 64
+height = 32
+"#,
+    );
+    let s = Scene::load(&p).unwrap();
+    assert_eq!(
+        s.terrain.heightmap.as_deref(),
+        Some(dir.join("maps/h.png").as_path())
+    );
+    assert_eq!(s.terrain.cell_size_m, 0.5);
+    assert_eq!(s.terrain.height_range_m, [-2.0, 30.0]);
+    assert_eq!(s.manager.pool_size, 4);
+    assert_eq!(s.manager.patch_size_m, 8.0);
+    assert_eq!(
+        s.manager.patch_depth_m, 2.0,
+        "unset fields keep their defaults"
+    );
+    assert_eq!(s.objects.len(), 1);
+    assert_eq!(s.objects[0].mesh, dir.join("barrel.obj"));
+    assert_eq!(s.objects[0].density_kg_m3, 700.0);
+    assert_eq!(s.patches.len(), 2);
+    assert_eq!(s.patches[1].size_m, 4.0);
+    assert_eq!(s.patches[0].particle_scale_m, 0.25);
+    assert_eq!(s.run.seconds, 2.5);
+    assert_eq!((s.run.width, s.run.height, s.run.frames_every), (64, 32, 5));
+    let pose = s.camera.pose_at(
+        3.0,
+        CameraPose {
+            eye: Vec3::ZERO,
+            target: Vec3::ONE,
+        },
+    );
+    assert_eq!(pose.eye, Vec3::new(0.0, 80.0, 0.0));
+    assert_eq!(pose.target, Vec3::new(256.0, 0.0, 256.0));
+}
+
+#[test]
+fn camera_path_is_interpolated_linearly_and_held_at_the_ends() {
+    let dir = temp_dir("path");
+    let p = write_scene(
+        &dir,
+        "[camera]\npath = [\n  [1.0, 0.0, 10.0, 0.0, 5.0, 0.0, 5.0],\n  [3.0, 20.0, 30.0, 0.0, 5.0, 0.0, 25.0],\n]\n",
+    );
+    let s = Scene::load(&p).unwrap();
+    let any = CameraPose {
+        eye: Vec3::splat(99.0),
+        target: Vec3::ZERO,
+    };
+    assert_eq!(s.camera.pose_at(0.0, any).eye, Vec3::new(0.0, 10.0, 0.0));
+    let mid = s.camera.pose_at(2.5, any);
+    assert!(
+        (mid.eye - Vec3::new(15.0, 25.0, 0.0)).length() < 1e-5,
+        "{mid:?}"
+    );
+    assert!(
+        (mid.target - Vec3::new(5.0, 0.0, 20.0)).length() < 1e-5,
+        "{mid:?}"
+    );
+    assert_eq!(s.camera.pose_at(10.0, any).eye, Vec3::new(20.0, 30.0, 0.0));
+    assert_eq!(s.camera.path_duration(), 3.0);
+}
+
+#[test]
+fn no_camera_uses_the_terrain_framing() {
+    let s = Scene::parse("", Path::new("inline.toml"), Path::new(".")).unwrap();
+    let frame = CameraPose {
+        eye: Vec3::new(1.0, 2.0, 3.0),
+        target: Vec3::new(4.0, 5.0, 6.0),
+    };
+    assert_eq!(s.camera.pose_at(0.0, frame), frame);
+}
+
+#[test]
+fn unknown_field_names_table_key_and_line() {
+    let msg = load_err("unknown", "[terrain]\ncell_size_m = 1.0\nhieght = 3\n");
+    assert!(msg.contains("unknown field `hieght`"), "{msg}");
+    assert!(msg.contains("in [terrain] (line 3)"), "{msg}");
+    assert!(msg.contains("cell_size_m"), "lists the valid fields: {msg}");
+}
+
+#[test]
+fn unknown_table_is_named_at_the_top_level() {
+    let msg = load_err("unknown-table", "[terain]\ncell_size_m = 1.0\n");
+    assert!(msg.contains("unknown field `terain`"), "{msg}");
+    assert!(msg.contains("the top level (line 1)"), "{msg}");
+}
+
+#[test]
+fn unknown_field_in_second_array_entry_names_the_index() {
+    let msg = load_err(
+        "unknown-patch",
+        "[[patch]]\nsize_m = 4.0\n[[patch]]\nsize = 4.0\n",
+    );
+    assert!(msg.contains("unknown field `size`"), "{msg}");
+    assert!(msg.contains("[patch[1]] (line 4)"), "{msg}");
+}
+
+#[test]
+fn wrong_type_names_the_field() {
+    let msg = load_err("wrong-type", "[terrain]\n\ncell_size_m = \"big\"\n");
+    assert!(msg.contains("terrain.cell_size_m"), "{msg}");
+    assert!(msg.contains("invalid type"), "{msg}");
+    assert!(msg.contains("(line 3)"), "{msg}");
+    let msg = load_err("wrong-type-int", "[run]\nwidth = -5\n");
+    assert!(msg.contains("run.width"), "{msg}");
+    let msg = load_err(
+        "wrong-type-path",
+        "[camera]\npath = [\n  [0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0],\n  [1.0, 1.0, 2.0],\n]\n",
+    );
+    assert!(msg.contains("camera.path"), "{msg}");
+}
+
+#[test]
+fn malformed_toml_is_one_line() {
+    let msg = load_err("syntax", "[terrain\ncell_size_m = 1.0\n");
+    assert!(msg.contains("line 1"), "{msg}");
+}
+
+#[test]
+fn nan_and_infinity_are_refused_by_name() {
+    let msg = load_err("nan", "[terrain]\ncell_size_m = nan\n");
+    assert!(msg.contains("terrain.cell_size_m: NaN"), "{msg}");
+    let msg = load_err("inf", "[camera]\nposition = [0.0, inf, 0.0]\n");
+    assert!(
+        msg.contains("camera.position[1]: inf is not finite"),
+        "{msg}"
+    );
+    let msg = load_err("nan-run", "[run]\nseconds = nan\n");
+    assert!(msg.contains("run.seconds"), "{msg}");
+}
+
+#[test]
+fn negative_and_zero_sizes_are_refused_by_name() {
+    for (name, text, field) in [
+        (
+            "cell",
+            "[terrain]\ncell_size_m = -1.0\n",
+            "terrain.cell_size_m",
+        ),
+        (
+            "cell0",
+            "[terrain]\ncell_size_m = 0.0\n",
+            "terrain.cell_size_m",
+        ),
+        (
+            "range",
+            "[terrain]\nheight_range_m = [10.0, 0.0]\n",
+            "terrain.height_range_m",
+        ),
+        (
+            "patch",
+            "[manager]\npatch_size_m = -16.0\n",
+            "manager.patch_size_m",
+        ),
+        ("pool", "[manager]\npool_size = 0\n", "manager.pool_size"),
+        ("width", "[run]\nwidth = 0\n", "run.width"),
+        ("height", "[run]\nheight = 100000\n", "run.height"),
+        ("seconds", "[run]\nseconds = -1.0\n", "run.seconds"),
+        ("fov", "[camera]\nfov_deg = 0.0\n", "camera.fov_deg"),
+        (
+            "hpatch",
+            "[[patch]]\n[[patch]]\nsize_m = -2.0\n",
+            "patch[1].size_m",
+        ),
+        (
+            "scale",
+            "[[patch]]\nparticle_scale_m = 0.0\n",
+            "patch[0].particle_scale_m",
+        ),
+    ] {
+        let msg = load_err(name, text);
+        assert!(msg.contains(&format!(": {field}: ")), "{name}: {msg}");
+    }
+}
+
+#[test]
+fn camera_path_times_must_increase() {
+    let msg = load_err(
+        "path-order",
+        "[camera]\npath = [[2.0, 0.0, 1.0, 0.0, 1.0, 0.0, 1.0], [1.0, 0.0, 1.0, 0.0, 1.0, 0.0, 2.0]]\n",
+    );
+    assert!(msg.contains("camera.path[1]"), "{msg}");
+    let msg = load_err(
+        "path-and-fixed",
+        "[camera]\nposition = [0.0, 1.0, 0.0]\npath = [[0.0, 0.0, 1.0, 0.0, 1.0, 0.0, 1.0]]\n",
+    );
+    assert!(msg.contains("camera.path"), "{msg}");
+}
+
+#[test]
+fn missing_heightmap_file_names_field_and_path() {
+    let dir = temp_dir("missing");
+    let p = write_scene(&dir, "[terrain]\nheightmap = \"nowhere/h.png\"\n");
+    let err = Scene::load(&p).unwrap_err();
+    assert!(matches!(err, SceneError::MissingFile { .. }), "{err:?}");
+    let msg = err.to_string();
+    assert!(msg.contains("terrain.heightmap: file not found"), "{msg}");
+    assert!(
+        msg.contains(&dir.join("nowhere/h.png").display().to_string()),
+        "{msg}"
+    );
+}
+
+#[test]
+fn missing_object_mesh_is_refused() {
+    let msg = load_err("mesh", "[[object]]\nmesh = \"none.obj\"\n");
+    assert!(msg.contains("object[0].mesh: file not found"), "{msg}");
+    let msg = load_err("mesh-empty", "[[object]]\nscale = 2.0\n");
+    assert!(msg.contains("object[0].mesh: is required"), "{msg}");
+}
+
+#[test]
+fn heightmap_and_generator_together_are_refused() {
+    let dir = temp_dir("both");
+    std::fs::write(dir.join("h.png"), b"x").unwrap();
+    let p = write_scene(
+        &dir,
+        "[terrain]\nheightmap = \"h.png\"\n[terrain.generate]\n",
+    );
+    let msg = Scene::load(&p).unwrap_err().to_string();
+    assert!(msg.contains(": terrain: give either"), "{msg}");
+}
+
+#[test]
+fn missing_scene_file_is_a_read_error() {
+    let err = Scene::load(Path::new("/nonexistent/granterra/scene.toml")).unwrap_err();
+    assert!(matches!(err, SceneError::Read { .. }));
+    assert!(
+        err.to_string()
+            .starts_with("/nonexistent/granterra/scene.toml: cannot read")
+    );
+}
