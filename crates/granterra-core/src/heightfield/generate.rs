@@ -148,17 +148,37 @@ impl GeneratorSpec {
             return bad("size", format!("[{w}, {d}]: {reason}"));
         }
         let checks: [(&'static str, f32, bool, &str); 11] = [
-            ("cell_size_m", self.cell_size_m, self.cell_size_m > 0.0, "must be > 0"),
-            ("amplitude_m", self.amplitude_m, self.amplitude_m >= 0.0, "must be >= 0"),
+            (
+                "cell_size_m",
+                self.cell_size_m,
+                self.cell_size_m > 0.0,
+                "must be > 0",
+            ),
+            (
+                "amplitude_m",
+                self.amplitude_m,
+                self.amplitude_m >= 0.0,
+                "must be >= 0",
+            ),
             ("base_m", self.base_m, true, ""),
-            ("wavelength_m", self.wavelength_m, self.wavelength_m > 0.0, "must be > 0"),
+            (
+                "wavelength_m",
+                self.wavelength_m,
+                self.wavelength_m > 0.0,
+                "must be > 0",
+            ),
             (
                 "lacunarity",
                 self.lacunarity,
                 (1.0..=8.0).contains(&self.lacunarity),
                 "must lie in [1, 8]",
             ),
-            ("gain", self.gain, self.gain > 0.0 && self.gain <= 1.0, "must lie in (0, 1]"),
+            (
+                "gain",
+                self.gain,
+                self.gain > 0.0 && self.gain <= 1.0,
+                "must lie in (0, 1]",
+            ),
             ("direction_deg", self.direction_deg, true, ""),
             (
                 "slip_fraction",
@@ -376,8 +396,7 @@ impl Fbm {
                 NoiseKind::Gradient => {
                     let g = GRADIENTS[(h >> 61) as usize];
                     // sqrt(2) scales Perlin's +-sqrt(1/2) range to about +-1.
-                    std::f64::consts::SQRT_2
-                        * (g[0] * (tx - dx as f64) + g[1] * (tz - dz as f64))
+                    std::f64::consts::SQRT_2 * (g[0] * (tx - dx as f64) + g[1] * (tz - dz as f64))
                 }
             }
         };
@@ -388,28 +407,40 @@ impl Fbm {
 
     /// fBm in about [-1, 1]: the amplitude-weighted mean of the octaves.
     fn sample(&self, x: f64, z: f64) -> f64 {
-        let (mut f, mut a, mut sum, mut norm) = (1.0, 1.0, 0.0, 0.0);
+        let (mut x, mut z) = (x, z);
+        let (mut a, mut sum, mut norm) = (1.0, 0.0, 0.0);
         for o in 0..self.octaves {
-            sum += a * self.noise(x * f, z * f, o);
+            sum += a * self.noise(x, z, o);
             norm += a;
-            f *= self.lacunarity;
+            (x, z) = self.next_octave(x, z);
             a *= self.gain;
         }
         sum / norm
     }
 
+    /// Coordinates of the next octave: scaled by the lacunarity and rotated by
+    /// atan(3/4) (about 36.9 degrees, cosine 0.8, sine 0.6) so the lattices of successive
+    /// octaves do not line up into visible axis-aligned streaks.
+    #[inline]
+    fn next_octave(&self, x: f64, z: f64) -> (f64, f64) {
+        let l = self.lacunarity;
+        (l * (0.8 * x - 0.6 * z), l * (0.6 * x + 0.8 * z))
+    }
+
     /// Musgrave's ridged multifractal, normalised to [0, 1].
     fn ridged(&self, x: f64, z: f64, offset: f64) -> f64 {
-        let (mut f, mut a, mut weight) = (1.0, 1.0, 1.0f64);
+        let (mut x, mut z) = (x, z);
+        let (mut a, mut weight) = (1.0, 1.0f64);
         let (mut sum, mut norm) = (0.0, 0.0);
         for o in 0..self.octaves {
-            let mut s = offset - self.noise(x * f, z * f, o).abs();
+            let mut s = offset - self.noise(x, z, o).abs();
             s *= s;
             s *= weight;
+            // Finer ridges grow only on the crests of coarser ones.
             weight = (s * 2.0).clamp(0.0, 1.0);
             sum += a * s;
             norm += a * offset * offset;
-            f *= self.lacunarity;
+            (x, z) = self.next_octave(x, z);
             a *= self.gain;
         }
         (sum / norm).clamp(0.0, 1.0)

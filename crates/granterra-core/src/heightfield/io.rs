@@ -85,8 +85,7 @@ pub fn load(path: &Path, opts: &LoadOptions) -> Result<Heightfield, HeightfieldE
         .extension()
         .and_then(|e| e.to_str())
         .map(str::to_ascii_lowercase);
-    let loader: fn(&Path, &LoadOptions) -> Result<Grid, HeightfieldError> = match ext.as_deref()
-    {
+    let loader: fn(&Path, &LoadOptions) -> Result<Grid, HeightfieldError> = match ext.as_deref() {
         Some("png") => load_png,
         Some("tif" | "tiff") => load_tiff,
         Some("npy") => load_npy,
@@ -214,7 +213,10 @@ fn read_png_header(path: &Path, r: &mut impl Read) -> Result<PngHeader, Heightfi
         return Err(decode(path, "not a PNG file (bad signature)"));
     }
     if &b[12..16] != b"IHDR" || u32::from_be_bytes([b[8], b[9], b[10], b[11]]) != 13 {
-        return Err(decode(path, "corrupt PNG: the first chunk is not a valid IHDR"));
+        return Err(decode(
+            path,
+            "corrupt PNG: the first chunk is not a valid IHDR",
+        ));
     }
     Ok(PngHeader {
         width: u32::from_be_bytes([b[16], b[17], b[18], b[19]]),
@@ -259,7 +261,8 @@ fn load_png(path: &Path, opts: &LoadOptions) -> Result<Grid, HeightfieldError> {
         op: "read",
         source,
     })?;
-    let decoder = image::codecs::png::PngDecoder::new(file).map_err(|e| decode(path, e.to_string()))?;
+    let decoder =
+        image::codecs::png::PngDecoder::new(file).map_err(|e| decode(path, e.to_string()))?;
     let ct = decoder.color_type();
     let (dw, dh) = decoder.dimensions();
     if (dw as usize, dh as usize) != (width, depth) {
@@ -327,7 +330,10 @@ fn load_tiff(path: &Path, opts: &LoadOptions) -> Result<Grid, HeightfieldError> 
         if len == n {
             Ok(())
         } else {
-            Err(decode(path, format!("TIFF holds {len} samples, expected {n}")))
+            Err(decode(
+                path,
+                format!("TIFF holds {len} samples, expected {n}"),
+            ))
         }
     };
     let data = match img {
@@ -390,15 +396,19 @@ fn load_npy(path: &Path, opts: &LoadOptions) -> Result<Grid, HeightfieldError> {
     if have > data_len {
         return Err(decode(
             path,
-            format!("{} unexpected bytes after the {rows} x {cols} array", have - data_len),
+            format!(
+                "{} unexpected bytes after the {rows} x {cols} array",
+                have - data_len
+            ),
         ));
     }
     let mut bytes = vec![0u8; data_len as usize];
-    r.read_exact(&mut bytes).map_err(|source| HeightfieldError::Io {
-        path: path.to_owned(),
-        op: "read",
-        source,
-    })?;
+    r.read_exact(&mut bytes)
+        .map_err(|source| HeightfieldError::Io {
+            path: path.to_owned(),
+            op: "read",
+            source,
+        })?;
     let data = match hdr.dtype {
         npy::Dtype::F4 => map_floats(
             path,
@@ -449,7 +459,7 @@ fn write_atomic(
             source,
         }
     };
-    let file = File::create(&tmp).map_err(io("create a temporary file for"))?;
+    let file = File::create(&tmp).map_err(io("create a temporary file beside it"))?;
     let mut w = BufWriter::new(file);
     let result = body(&mut w)
         .and_then(|()| w.flush().map_err(io("write")))

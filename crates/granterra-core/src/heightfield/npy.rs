@@ -267,7 +267,8 @@ impl Parser<'_> {
 /// Writes a version 1.0 header for a `rows` x `cols` little-endian `f4` array, padded so the
 /// data starts on a 64-byte boundary as numpy does.
 pub(crate) fn write_header_f4(w: &mut impl Write, rows: usize, cols: usize) -> std::io::Result<()> {
-    let mut dict = format!("{{'descr': '<f4', 'fortran_order': False, 'shape': ({rows}, {cols}), }}");
+    let mut dict =
+        format!("{{'descr': '<f4', 'fortran_order': False, 'shape': ({rows}, {cols}), }}");
     let unpadded = 10 + dict.len() + 1;
     let pad = (64 - unpadded % 64) % 64;
     dict.extend(std::iter::repeat_n(' ', pad));
@@ -313,9 +314,14 @@ mod tests {
             parse_dict("{'descr': '<f4', 'fortran_order': False, 'shape': (-1, 4), }"),
             Err(HeaderError::Decode(_))
         ));
-        assert!(matches!(parse_dict("{'descr': '<f4'"), Err(HeaderError::Decode(_))));
         assert!(matches!(
-            parse_dict("{'descr': '<f4', 'fortran_order': False, 'shape': (99999999999999999999999, 4)}"),
+            parse_dict("{'descr': '<f4'"),
+            Err(HeaderError::Decode(_))
+        ));
+        assert!(matches!(
+            parse_dict(
+                "{'descr': '<f4', 'fortran_order': False, 'shape': (99999999999999999999999, 4)}"
+            ),
             Err(HeaderError::Decode(_))
         ));
     }

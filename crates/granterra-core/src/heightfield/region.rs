@@ -23,7 +23,9 @@ impl Heightfield {
         if inside {
             Ok(())
         } else {
-            Err(HeightfieldError::RegionOutside(rect, self.width, self.depth))
+            Err(HeightfieldError::RegionOutside(
+                rect, self.width, self.depth,
+            ))
         }
     }
 
@@ -172,23 +174,48 @@ mod tests {
     fn read_write_round_trip_and_refusals() {
         let mut hf = ramp(8, 6);
         hf.take_dirty();
-        let r = Rect { x0: 2, z0: 1, w: 3, h: 2 };
-        assert_eq!(hf.read_region(r).unwrap(), vec![10.0, 11.0, 12.0, 18.0, 19.0, 20.0]);
+        let r = Rect {
+            x0: 2,
+            z0: 1,
+            w: 3,
+            h: 2,
+        };
+        assert_eq!(
+            hf.read_region(r).unwrap(),
+            vec![10.0, 11.0, 12.0, 18.0, 19.0, 20.0]
+        );
         hf.write_region(r, &[1.0; 6]).unwrap();
         assert_eq!(hf.get(2, 1), 1.0);
         assert_eq!(hf.get(5, 1), 13.0);
         assert_eq!(hf.take_dirty(), vec![r]);
-        let outside = Rect { x0: 6, z0: 0, w: 3, h: 1 };
-        assert!(matches!(hf.read_region(outside), Err(HeightfieldError::RegionOutside(..))));
+        let outside = Rect {
+            x0: 6,
+            z0: 0,
+            w: 3,
+            h: 1,
+        };
+        assert!(matches!(
+            hf.read_region(outside),
+            Err(HeightfieldError::RegionOutside(..))
+        ));
         assert!(matches!(
             hf.write_region(outside, &[0.0; 3]),
             Err(HeightfieldError::RegionOutside(..))
         ));
-        let huge = Rect { x0: usize::MAX, z0: 0, w: 2, h: 1 };
+        let huge = Rect {
+            x0: usize::MAX,
+            z0: 0,
+            w: 2,
+            h: 1,
+        };
         assert!(hf.check_rect(huge).is_err());
         assert!(matches!(
             hf.write_region(r, &[0.0; 5]),
-            Err(HeightfieldError::RegionLength { expected: 6, got: 5, .. })
+            Err(HeightfieldError::RegionLength {
+                expected: 6,
+                got: 5,
+                ..
+            })
         ));
         let mut bad = [0.0; 6];
         bad[4] = f32::NAN;
@@ -196,7 +223,11 @@ mod tests {
             hf.write_region(r, &bad),
             Err(HeightfieldError::NonFinite { x: 3, z: 2 })
         ));
-        assert_eq!(hf.get(3, 2), 1.0, "a refused write leaves the grid untouched");
+        assert_eq!(
+            hf.get(3, 2),
+            1.0,
+            "a refused write leaves the grid untouched"
+        );
         assert!(!hf.has_dirty(), "refused writes mark nothing");
     }
 
