@@ -311,7 +311,10 @@ fn load_tiff(path: &Path, opts: &LoadOptions) -> Result<Grid, HeightfieldError> 
     use tiff::decoder::{Decoder, DecodingResult as D};
     let file = BufReader::new(open(path)?);
     let tiff_err = |e: tiff::TiffError| decode(path, e.to_string());
-    let mut dec = Decoder::new(file).map_err(tiff_err)?;
+    // The grid size is checked below; allow a whole float64 image of the largest grid.
+    let mut limits = tiff::decoder::Limits::default();
+    limits.decoding_buffer_size = super::MAX_SAMPLES * 8;
+    let mut dec = Decoder::new(file).map_err(tiff_err)?.with_limits(limits);
     let (w, h) = dec.dimensions().map_err(tiff_err)?;
     let (width, depth) = check_size(path, u64::from(w), u64::from(h))?;
     let ct = dec.colortype().map_err(tiff_err)?;
