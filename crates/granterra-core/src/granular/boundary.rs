@@ -1,0 +1,100 @@
+//! Static boundaries of a patch: the bedrock surface below the sand and optional walls.
+
+use glam::Vec3;
+
+use crate::heightfield::Heightfield;
+
+/// The static bedrock surface, in sim units.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Bedrock {
+    /// No floor (free flight).
+    None,
+    /// A horizontal floor at sim height `height`.
+    Flat {
+        /// Floor height, sim units.
+        height: f32,
+    },
+    /// A height grid resampled from a [`Heightfield`], bilinear between samples; outside the
+    /// grid the border heights continue.
+    Grid {
+        /// Sim (x, z) of sample (0, 0).
+        origin: [f32; 2],
+        /// Sample spacing, sim units.
+        cell: f32,
+        /// Samples along x.
+        width: usize,
+        /// Samples along z.
+        depth: usize,
+        /// Heights, sim units, rows along z.
+        heights: Vec<f32>,
+    },
+}
+
+impl Bedrock {
+    /// The heightfield mapped into the sim units of a patch (`world = origin_m + s * sim`),
+    /// with `depth_m` metres subtracted (the patch depth, 0 for a laboratory floor).
+    pub fn from_heightfield(hf: &Heightfield, origin_m: Vec3, scale_m: f32, depth_m: f32) -> Self {
+        let o = hf.origin();
+        let heights = hf
+            .data()
+            .iter()
+            .map(|h| (h - depth_m - origin_m.y) / scale_m)
+            .collect();
+        Bedrock::Grid {
+            origin: [(o[0] - origin_m.x) / scale_m, (o[1] - origin_m.z) / scale_m],
+            cell: hf.cell_size() / scale_m,
+            width: hf.width(),
+            depth: hf.depth(),
+            heights,
+        }
+    }
+
+    /// Height and gradient `(h, dh/dx, dh/dz)` at sim (x, z); `None` without a floor.
+    #[inline]
+    pub fn sample(&self, x: f32, z: f32) -> Option<(f32, f32, f32)> {
+        match self {
+            Bedrock::None => None,
+            Bedrock::Flat { height } => Some((*height, 0.0, 0.0)),
+            Bedrock::Grid {
+                origin,
+                cell,
+                width,
+                depth,
+                heights,
+            } => {
+                let fx = ((x - origin[0]) / cell).clamp(0.0, (*width - 1) as f32);
+                let fz = ((z - origin[1]) / cell).clamp(0.0, (*depth - 1) as f32);
+                let ix = (fx.floor() as usize).min(width - 2);
+                let iz = (fz.floor() as usize).min(depth - 2);
+                let tx = fx - ix as f32;
+                let tz = fz - iz as f32;
+                let h = |i: usize, k: usize| heights[k * width + i];
+                let (h00, h10, h01, h11) = (h(ix, iz), h(ix + 1, iz), h(ix, iz + 1), h(ix + 1, iz + 1));
+                let hx0 = h00 + (h10 - h00) * tx;
+                let hx1 = h01 + (h11 - h01) * tx;
+                let hh = hx0 + (hx1 - hx0) * tz;
+                let dx = ((h10 - h00) * (1.0 - tz) + (h11 - h01) * tz) / cell;
+                let dz = (hx1 - hx0) / cell;
+                Some((hh, dx, dz))
+            }
+        }
+    }
+    /// Lowest height of the surface (sim units), or `None`.
+    pub fn min_height(&self) -> Option<f32> {
+        match self {
+            Bedrock::None => None,
+            Bedrock::Flat { height } => Some(*height),
+            Bedrock::Grid { heights, .. } => heights.iter().copied().reduce(f32::min),
+        }
+    }
+}
+
+/// Optional vertical walls at `x = min[0]`, `x = max[0]`, `z = min[1]`, `z = max[1]` (sim units),
+/// facing inwards: with the bedrock they close the patch into a box.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Walls {
+    /// Lower x and z.
+    pub min: [f32; 2],
+    /// Upper x and z.
+    pub max: [f32; 2],
+}

@@ -1,0 +1,437 @@
+//! The per-substep stages after the grid: `contact_forces`, `body_reduce`, `integrate`,
+//! `particle_update`, and the per-frame `rest_detect`.
+//!
+//! Each stage reads and writes plain slices, gather-style: a particle sums its own contacts in
+//! the fixed order of the sorted grid, a body sums its own particles in index order, so results
+//! are bit-identical whatever the number of threads. These are the CPU twins of the GPU
+//! backend's WGSL stages of the same names.
+
+use glam::{Mat3, Quat, Vec3, Vec3A, Vec4};
+use rayon::prelude::*;
+
+use super::boundary::{Bedrock, Walls};
+use super::grid::GridParams;
+use super::material::ContactParams;
+use super::state::{HISTORY_SLOTS, NO_PARTNER, PARTNER_BEDROCK, PARTNER_WALL0};
+
+/// Particles per parallel work item.
+pub const PARTICLE_CHUNK: usize = 1024;
+/// Bodies per parallel work item.
+pub const BODY_CHUNK: usize = 512;
+
+/// Counters of one contact pass (integers, so their sums are deterministic).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct ContactCounts {
+    /// Contacts seen from each side (a particle pair counts twice, a boundary contact once).
+    pub contacts: u64,
+    /// Contacts that found no free history slot and acted without stored displacement.
+    pub history_overflow: u64,
+}
+
+impl std::ops::Add for ContactCounts {
+    type Output = Self;
+    fn add(self, o: Self) -> Self {
+        Self {
+            contacts: self.contacts + o.contacts,
+            history_overflow: self.history_overflow + o.history_overflow,
+        }
+    }
+}
+
+/// Inputs of [`contact_forces`] shared by all particles.
+#[derive(Debug, Clone, Copy)]
+pub struct ContactInputs<'a> {
+    /// Contact constants.
+    pub params: &'a ContactParams,
+    /// Grid geometry.
+    pub grid: &'a GridParams,
+    /// Start of each cell in the sorted list (cells + 1 entries).
+    pub cell_start: &'a [u32],
+    /// Positions in cell order (`w` = body id).
+    pub sorted_pos: &'a [Vec4],
+    /// Velocities in cell order.
+    pub sorted_vel: &'a [Vec4],
+    /// Particle index of each sorted entry.
+    pub sorted_index: &'a [u32],
+    /// Positions in particle order (`w` = body id).
+    pub positions: &'a [Vec4],
+    /// Velocities in particle order.
+    pub velocities: &'a [Vec4],
+    /// Cell of each particle.
+    pub particle_cell: &'a [u32],
+    /// Angular velocity of each body (world).
+    pub body_omega: &'a [Vec3],
+    /// Bedrock surface.
+    pub bedrock: &'a Bedrock,
+    /// Optional walls.
+    pub walls: Option<&'a Walls>,
+}
+
+/// Force on particle 1 of one contact, Bell et al.: normal `N` from 1 to 2, overlap `xi`,
+/// relative contact velocity `v = v1 - v2`. Returns the force and, for the spring model, the new
+/// tangential displacement (written into `disp`).
+#[inline(always)]
+fn contact_force(p: &ContactParams, n: Vec3A, xi: f32, v: Vec3A, disp: &mut Vec3A, spring: bool) -> Vec3A {
+    let sq = xi.sqrt();
+    let xi_dot = v.dot(n);
+    let fn_ = (-(p.k_d * sq * xi_dot + p.k_r * xi * sq)).min(0.0);
+    let vt = v - xi_dot * n;
+    let cap = p.mu * -fn_;
+    let ft = if spring {
+        // Rotate the stored displacement into the current tangent plane, accumulate, spring
+        // plus dashpot, Coulomb cap (the spring then carries the capped force).
+        let mut u = *disp - disp.dot(n) * n;
+        u += vt * p.dt;
+        let ks = p.k_s * sq;
+        let mut ft = -ks * u - p.k_t * vt;
+        let f2 = ft.length_squared();
+        if f2 > cap * cap {
+            ft *= cap / f2.sqrt();
+            u = -ft / ks;
+        }
+        *disp = u;
+        ft
+    } else {
+        let vt_len = vt.length();
+        if vt_len > 1e-12 {
+            -(cap.min(p.k_t * vt_len) / vt_len) * vt
+        } else {
+            Vec3A::ZERO
+        }
+    };
+    fn_ * n + ft
+}
+
+/// Finds `partner` in a particle's old history.
+#[inline(always)]
+fn history_find(partners: &[u32; HISTORY_SLOTS], disp: &[Vec3A; HISTORY_SLOTS], partner: u32) -> Vec3A {
+    for k in 0..HISTORY_SLOTS {
+        if partners[k] == partner {
+            return disp[k];
+        }
+    }
+    Vec3A::ZERO
+}
+
+/// Contact forces: every particle sums the forces (`force`, `w` = contact count) and the torque
+/// about its centre (`torque`) of its contacts with particles of other bodies in the 27 cells
+/// around it, then with the bedrock and walls. Updates its own history slots (spring model).
+pub fn contact_forces(
+    inp: &ContactInputs<'_>,
+    force: &mut [Vec4],
+    torque: &mut [Vec4],
+    hist_partner: &mut [u32],
+    hist_disp: &mut [Vec3],
+) -> ContactCounts {
+    force
+        .par_chunks_mut(PARTICLE_CHUNK)
+        .zip(torque.par_chunks_mut(PARTICLE_CHUNK))
+        .zip(hist_partner.par_chunks_mut(PARTICLE_CHUNK * HISTORY_SLOTS))
+        .zip(hist_disp.par_chunks_mut(PARTICLE_CHUNK * HISTORY_SLOTS))
+        .enumerate()
+        .map(|(chunk, (((f, t), hp), hd))| {
+            let base = chunk * PARTICLE_CHUNK;
+            let mut counts = ContactCounts::default();
+            for k in 0..f.len() {
+                let (fo, to, c) = particle_contacts(
+                    inp,
+                    base + k,
+                    &mut hp[k * HISTORY_SLOTS..(k + 1) * HISTORY_SLOTS],
+                    &mut hd[k * HISTORY_SLOTS..(k + 1) * HISTORY_SLOTS],
+                );
+                f[k] = fo;
+                t[k] = to;
+                counts = counts + c;
+            }
+            counts
+        })
+        .reduce(ContactCounts::default, |a, b| a + b)
+}
+
+/// The contacts of one particle `i` (see [`contact_forces`]).
+#[inline]
+pub fn particle_contacts(
+    inp: &ContactInputs<'_>,
+    i: usize,
+    hp: &mut [u32],
+    hd: &mut [Vec3],
+) -> (Vec4, Vec4, ContactCounts) {
+    let p = inp.params;
+    let spring = p.spring != 0;
+    let r = p.radius;
+    let d = 2.0 * r;
+    let pi4 = inp.positions[i];
+    let pi = Vec3A::from(pi4.truncate());
+    let bi = pi4.w;
+    let vi = Vec3A::from(inp.velocities[i].truncate());
+    let wi = Vec3A::from(inp.body_omega[bi as usize]);
+
+    let mut old_p = [NO_PARTNER; HISTORY_SLOTS];
+    let mut old_d = [Vec3A::ZERO; HISTORY_SLOTS];
+    let mut new_p = [NO_PARTNER; HISTORY_SLOTS];
+    let mut new_d = [Vec3A::ZERO; HISTORY_SLOTS];
+    let mut n_new = 0usize;
+    if spring {
+        old_p.copy_from_slice(hp);
+        for k in 0..HISTORY_SLOTS {
+            old_d[k] = Vec3A::from(hd[k]);
+        }
+    }
+    let mut counts = ContactCounts::default();
+    let mut f = Vec3A::ZERO;
+    let mut t = Vec3A::ZERO;
+
+    // One contact: normal from i to the partner, overlap, relative contact velocity.
+    let mut apply = |n: Vec3A, xi: f32, v: Vec3A, partner: u32, counts: &mut ContactCounts| {
+        let mut disp = Vec3A::ZERO;
+        if spring {
+            disp = history_find(&old_p, &old_d, partner);
+        }
+        let fc = contact_force(p, n, xi, v, &mut disp, spring);
+        if spring {
+            if n_new < HISTORY_SLOTS {
+                new_p[n_new] = partner;
+                new_d[n_new] = disp;
+                n_new += 1;
+            } else {
+                counts.history_overflow += 1;
+            }
+        }
+        counts.contacts += 1;
+        f += fc;
+        t += ((r - 0.5 * xi) * n).cross(fc);
+    };
+
+    let g = inp.grid;
+    let c = inp.particle_cell[i];
+    let nx = g.dims[0];
+    let ny = g.dims[1];
+    let nz = g.dims[2];
+    let cx = c % nx;
+    let cy = (c / nx) % ny;
+    let cz = c / (nx * ny);
+    let x0 = cx.saturating_sub(1);
+    let x1 = (cx + 1).min(nx - 1);
+    for z in cz.saturating_sub(1)..=(cz + 1).min(nz - 1) {
+        for y in cy.saturating_sub(1)..=(cy + 1).min(ny - 1) {
+            let row = (z * ny + y) * nx;
+            let start = inp.cell_start[(row + x0) as usize] as usize;
+            let end = inp.cell_start[(row + x1 + 1) as usize] as usize;
+            for k in start..end {
+                let pj4 = inp.sorted_pos[k];
+                let dv = Vec3A::from(pj4.truncate()) - pi;
+                let dist2 = dv.length_squared();
+                if dist2 >= d * d || pj4.w == bi {
+                    continue;
+                }
+                let dist = dist2.sqrt();
+                let n = if dist > 1e-6 { dv / dist } else { Vec3A::Y };
+                let xi = d - dist;
+                let vj = Vec3A::from(inp.sorted_vel[k].truncate());
+                let wj = Vec3A::from(inp.body_omega[pj4.w as usize]);
+                let v = vi - vj + (wi + wj).cross(r * n);
+                apply(n, xi, v, inp.sorted_index[k], &mut counts);
+            }
+        }
+    }
+
+    // Bedrock: contact with the tangent plane below the particle.
+    if let Some((h, hx, hz)) = inp.bedrock.sample(pi.x, pi.z) {
+        let up = Vec3A::new(-hx, 1.0, -hz).normalize();
+        let dist = (pi.y - h) * up.y;
+        let xi = r - dist;
+        if xi > 0.0 {
+            let n = -up;
+            let v = vi + wi.cross(r * n);
+            apply(n, xi, v, PARTNER_BEDROCK, &mut counts);
+        }
+    }
+    if let Some(w) = inp.walls {
+        let planes = [
+            (pi.x - w.min[0], Vec3A::NEG_X),
+            (w.max[0] - pi.x, Vec3A::X),
+            (pi.z - w.min[1], Vec3A::NEG_Z),
+            (w.max[1] - pi.z, Vec3A::Z),
+        ];
+        for (k, (dist, n)) in planes.into_iter().enumerate() {
+            let xi = r - dist;
+            if xi > 0.0 {
+                let v = vi + wi.cross(r * n);
+                apply(n, xi, v, PARTNER_WALL0 - k as u32, &mut counts);
+            }
+        }
+    }
+    if spring {
+        hp.copy_from_slice(&new_p);
+        for k in 0..HISTORY_SLOTS {
+            hd[k] = Vec3::from(new_d[k]);
+        }
+    }
+    (
+        Vec3::from(f).extend(counts.contacts as f32),
+        Vec3::from(t).extend(0.0),
+        counts,
+    )
+}
+
+/// Body reduce: each body sums the forces and torques of its own particles in index order,
+/// plus gravity `gravity * mass`. Outputs the total force and torque about the centre of mass.
+pub fn body_reduce(
+    first_particle: &[u32],
+    particle_count: &[u32],
+    body_pos: &[Vec3],
+    mass: &[f32],
+    gravity: Vec3,
+    particle_pos: &[Vec4],
+    particle_force: &[Vec4],
+    particle_torque: &[Vec4],
+    body_force: &mut [Vec3],
+    body_torque: &mut [Vec3],
+) {
+    body_force
+        .par_chunks_mut(BODY_CHUNK)
+        .zip(body_torque.par_chunks_mut(BODY_CHUNK))
+        .enumerate()
+        .for_each(|(chunk, (bf, bt))| {
+            let base = chunk * BODY_CHUNK;
+            for k in 0..bf.len() {
+                let b = base + k;
+                let x = Vec3A::from(body_pos[b]);
+                let first = first_particle[b] as usize;
+                let n = particle_count[b] as usize;
+                let mut f = Vec3A::ZERO;
+                let mut t = Vec3A::ZERO;
+                for p in first..first + n {
+                    let fp = Vec3A::from(particle_force[p].truncate());
+                    let arm = Vec3A::from(particle_pos[p].truncate()) - x;
+                    f += fp;
+                    t += arm.cross(fp) + Vec3A::from(particle_torque[p].truncate());
+                }
+                bf[k] = Vec3::from(f) + gravity * mass[b];
+                bt[k] = Vec3::from(t);
+            }
+        });
+}
+
+/// Integrate (semi-implicit Euler): momenta from forces, then positions and orientations
+/// (normalised) from the new velocities; frozen bodies (`inv_mass == 0`) do not move.
+/// Updates the derived velocity and angular velocity. Returns the first body whose state is
+/// not finite, if any.
+pub fn integrate(
+    dt: f32,
+    body_force: &[Vec3],
+    body_torque: &[Vec3],
+    inv_mass: &[f32],
+    inv_inertia: &[Mat3],
+    position: &mut [Vec3],
+    orientation: &mut [Quat],
+    momentum: &mut [Vec3],
+    angular_momentum: &mut [Vec3],
+    velocity: &mut [Vec3],
+    omega: &mut [Vec3],
+) -> Option<u32> {
+    position
+        .par_chunks_mut(BODY_CHUNK)
+        .zip(orientation.par_chunks_mut(BODY_CHUNK))
+        .zip(momentum.par_chunks_mut(BODY_CHUNK))
+        .zip(angular_momentum.par_chunks_mut(BODY_CHUNK))
+        .zip(velocity.par_chunks_mut(BODY_CHUNK))
+        .zip(omega.par_chunks_mut(BODY_CHUNK))
+        .enumerate()
+        .map(|(chunk, (((((x, q), pm), l), v), w))| {
+            let base = chunk * BODY_CHUNK;
+            let mut bad = None;
+            for k in 0..x.len() {
+                let b = base + k;
+                let im = inv_mass[b];
+                if im == 0.0 {
+                    continue;
+                }
+                pm[k] += body_force[b] * dt;
+                l[k] += body_torque[b] * dt;
+                v[k] = pm[k] * im;
+                x[k] += v[k] * dt;
+                let rot = Mat3::from_quat(q[k]);
+                let wk = rot * (inv_inertia[b] * (rot.transpose() * l[k]));
+                let dq = Quat::from_xyzw(wk.x, wk.y, wk.z, 0.0) * q[k];
+                let qn = Quat::from_xyzw(
+                    q[k].x + 0.5 * dt * dq.x,
+                    q[k].y + 0.5 * dt * dq.y,
+                    q[k].z + 0.5 * dt * dq.z,
+                    q[k].w + 0.5 * dt * dq.w,
+                )
+                .normalize();
+                q[k] = qn;
+                let rot = Mat3::from_quat(qn);
+                w[k] = rot * (inv_inertia[b] * (rot.transpose() * l[k]));
+                if bad.is_none() && !(x[k].is_finite() && pm[k].is_finite() && l[k].is_finite() && qn.is_finite()) {
+                    bad = Some(b as u32);
+                }
+            }
+            bad
+        })
+        .reduce(|| None, |a, b| a.or(b))
+}
+
+/// Particle update: world position and velocity of every particle from its body
+/// (`x = X + R o`, `v = V + w x (R o)`); `w` of the position is the body id.
+pub fn particle_update(
+    particle_body: &[u32],
+    offset: &[Vec3],
+    body_pos: &[Vec3],
+    orientation: &[Quat],
+    velocity: &[Vec3],
+    omega: &[Vec3],
+    positions: &mut [Vec4],
+    velocities: &mut [Vec4],
+) {
+    positions
+        .par_chunks_mut(PARTICLE_CHUNK)
+        .zip(velocities.par_chunks_mut(PARTICLE_CHUNK))
+        .enumerate()
+        .for_each(|(chunk, (xs, vs))| {
+            let base = chunk * PARTICLE_CHUNK;
+            for k in 0..xs.len() {
+                let p = base + k;
+                let b = particle_body[p] as usize;
+                let r = orientation[b] * offset[p];
+                xs[k] = (body_pos[b] + r).extend(b as f32);
+                vs[k] = (velocity[b] + omega[b].cross(r)).extend(0.0);
+            }
+        });
+}
+
+/// Rest detection (once per frame of `frame_dt` seconds): a body whose kinetic energy per mass
+/// is under `0.5 rest_speed^2` accumulates rest time, any other body's timer restarts. Returns
+/// the total kinetic energy and whether every moving body has rested for `rest_time_s`.
+pub fn rest_detect(
+    frame_dt: f32,
+    rest_speed: f32,
+    rest_time_s: f32,
+    mass: &[f32],
+    inv_mass: &[f32],
+    velocity: &[Vec3],
+    omega: &[Vec3],
+    angular_momentum: &[Vec3],
+    rest_time: &mut [f32],
+) -> (f64, bool) {
+    let limit = 0.5 * rest_speed * rest_speed;
+    let mut ke = 0.0f64;
+    let mut all = true;
+    for b in 0..mass.len() {
+        if inv_mass[b] == 0.0 {
+            continue;
+        }
+        let e = 0.5 * mass[b] * velocity[b].length_squared() + 0.5 * omega[b].dot(angular_momentum[b]);
+        ke += e as f64;
+        if e / mass[b] < limit {
+            rest_time[b] += frame_dt;
+        } else {
+            rest_time[b] = 0.0;
+        }
+        if rest_time[b] < rest_time_s {
+            all = false;
+        }
+    }
+    (ke, all)
+}

@@ -1,0 +1,285 @@
+//! Material presets (sand, gravel, rubble) and their resolution into contact parameters.
+//!
+//! Every parameter is given in the patch's *natural units*: length = particle diameter `d`,
+//! mass = one particle's mass `m`, force = one particle's weight `m g0 / s` and time
+//! `t0 = sqrt(d s / g0)` (standard gravity `g0 = 9.80665 m/s^2`, particle scale `s` in metres).
+//! A material therefore behaves the same at every particle scale (Froude scaling), and the
+//! stepper converts it to sim units (diameter 1, particle mass 1, seconds) with
+//! [`Material::contact_params`].
+
+use serde::Deserialize;
+
+use super::GranularError;
+
+/// Standard gravity, m/s^2: the unit of force and time of the natural units.
+pub const STANDARD_GRAVITY: f32 = 9.806_65;
+
+/// How the tangential (shear) force is computed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ShearModel {
+    /// Bell et al. 2005: `-min(mu |f_n|, k_t |V_t|) V_t/|V_t|`, a velocity-capped viscous
+    /// friction with no memory. Static friction only comes from the interlocking of granules.
+    Bell,
+    /// Cundall-Strack tangential spring with contact history (as LAMMPS gran/*/history):
+    /// `f_t = -k_s xi^(1/2) u_t - k_t V_t`, capped at `mu |f_n|`, where `u_t` is the tangential
+    /// displacement accumulated while the contact lasts. Holds slopes at rest.
+    Spring,
+}
+
+/// Named material presets.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Preset {
+    /// Dry sand, calibrated to an angle of repose of 30-35 degrees (docs/dem-repose.md).
+    Sand,
+    /// Gravel: stiffer contacts, more friction, less restitution damping.
+    Gravel,
+    /// Rubble: rough, highly frictional, strongly damped.
+    Rubble,
+}
+
+/// A material as written in a scene: a preset and optional overrides of each parameter.
+///
+/// Parameters are in natural units (see the module documentation). A missing field takes the
+/// preset's value; an unknown field is an error.
+#[derive(Debug, Clone, Deserialize, serde::Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct MaterialSpec {
+    /// The preset the overrides apply to (default: `sand`).
+    #[serde(default = "default_preset")]
+    pub preset: Preset,
+    /// Hertzian normal stiffness `k_r` in `f_n = -(k_d xi^(1/2) xi_dot + k_r xi^(3/2))`, in
+    /// particle weights per diameter^(3/2) (sand 1e4: one weight gives 0.2% of a diameter of
+    /// overlap, fifty weights 3%).
+    pub stiffness: Option<f32>,
+    /// Normal viscoelastic damping `k_d`, in weights x t0 per diameter^(3/2) (sand 100:
+    /// restitution about 0.58 at an impact speed of `sqrt(g d)`; restitution falls slowly with
+    /// speed, see docs/dem-model.md).
+    pub damping: Option<f32>,
+    /// Coulomb friction coefficient `mu`, dimensionless (sand 0.5).
+    pub friction: Option<f32>,
+    /// Tangential viscosity `k_t`, in weights x t0 per diameter: Bell's velocity cap, and the
+    /// dashpot of the spring model (sand 50).
+    pub shear_viscosity: Option<f32>,
+    /// Tangential spring stiffness `k_s` of the spring model (scaled by `xi^(1/2)`), in
+    /// weights per diameter^(3/2) (sand 4e3).
+    pub shear_stiffness: Option<f32>,
+    /// Which shear law: `"bell"` or `"spring"` (sand: `spring`, see docs/dem-repose.md).
+    pub shear_model: Option<ShearModel>,
+    /// Substeps per contact time: the stable step is the contact time (at the reference
+    /// overlap) divided by this (default 20; REFERENCES.md advises 20-50).
+    pub substeps_per_contact: Option<f32>,
+    /// Overlap at which the contact time for the step is evaluated, diameters (default 0.02).
+    pub reference_overlap: Option<f32>,
+    /// A body whose speed (translational plus rotational, as kinetic energy per mass) stays
+    /// under this is resting, in diameters per t0 (default 0.02).
+    pub rest_speed: Option<f32>,
+    /// How long, in seconds, every body of a patch must rest for the patch to be at rest
+    /// (default 0.5 s).
+    pub rest_time_s: Option<f32>,
+}
+
+fn default_preset() -> Preset {
+    Preset::Sand
+}
+
+impl Default for MaterialSpec {
+    fn default() -> Self {
+        Self::preset(Preset::Sand)
+    }
+}
+
+impl MaterialSpec {
+    /// A spec of a preset with no overrides.
+    pub fn preset(preset: Preset) -> Self {
+        Self {
+            preset,
+            stiffness: None,
+            damping: None,
+            friction: None,
+            shear_viscosity: None,
+            shear_stiffness: None,
+            shear_model: None,
+            substeps_per_contact: None,
+            reference_overlap: None,
+            rest_speed: None,
+            rest_time_s: None,
+        }
+    }
+
+    /// Resolves the preset and overrides into a validated [`Material`]. A NaN, infinite or
+    /// non-positive parameter is an error naming the field (`material.<field>`).
+    pub fn resolve(&self) -> Result<Material, GranularError> {
+        let mut m = Material::preset(self.preset);
+        let o = |v: Option<f32>, d: f32| v.unwrap_or(d);
+        m.stiffness = o(self.stiffness, m.stiffness);
+        m.damping = o(self.damping, m.damping);
+        m.friction = o(self.friction, m.friction);
+        m.shear_viscosity = o(self.shear_viscosity, m.shear_viscosity);
+        m.shear_stiffness = o(self.shear_stiffness, m.shear_stiffness);
+        m.shear_model = self.shear_model.unwrap_or(m.shear_model);
+        m.substeps_per_contact = o(self.substeps_per_contact, m.substeps_per_contact);
+        m.reference_overlap = o(self.reference_overlap, m.reference_overlap);
+        m.rest_speed = o(self.rest_speed, m.rest_speed);
+        m.rest_time_s = o(self.rest_time_s, m.rest_time_s);
+        m.validate()?;
+        Ok(m)
+    }
+}
+
+/// A resolved material: every parameter of [`MaterialSpec`], in natural units.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct Material {
+    /// See [`MaterialSpec::stiffness`].
+    pub stiffness: f32,
+    /// See [`MaterialSpec::damping`].
+    pub damping: f32,
+    /// See [`MaterialSpec::friction`].
+    pub friction: f32,
+    /// See [`MaterialSpec::shear_viscosity`].
+    pub shear_viscosity: f32,
+    /// See [`MaterialSpec::shear_stiffness`].
+    pub shear_stiffness: f32,
+    /// See [`MaterialSpec::shear_model`].
+    pub shear_model: ShearModel,
+    /// See [`MaterialSpec::substeps_per_contact`].
+    pub substeps_per_contact: f32,
+    /// See [`MaterialSpec::reference_overlap`].
+    pub reference_overlap: f32,
+    /// See [`MaterialSpec::rest_speed`].
+    pub rest_speed: f32,
+    /// See [`MaterialSpec::rest_time_s`].
+    pub rest_time_s: f32,
+}
+
+impl Default for Material {
+    fn default() -> Self {
+        Self::preset(Preset::Sand)
+    }
+}
+
+impl Material {
+    /// The parameters of a preset.
+    pub fn preset(preset: Preset) -> Self {
+        let sand = Self {
+            stiffness: 1.0e4,
+            damping: 100.0,
+            friction: 0.5,
+            shear_viscosity: 50.0,
+            shear_stiffness: 4.0e3,
+            shear_model: ShearModel::Spring,
+            substeps_per_contact: 20.0,
+            reference_overlap: 0.02,
+            rest_speed: 0.02,
+            rest_time_s: 0.5,
+        };
+        match preset {
+            Preset::Sand => sand,
+            Preset::Gravel => Self {
+                stiffness: 2.0e4,
+                damping: 150.0,
+                friction: 0.6,
+                shear_stiffness: 8.0e3,
+                ..sand
+            },
+            Preset::Rubble => Self {
+                stiffness: 2.0e4,
+                damping: 250.0,
+                friction: 0.8,
+                shear_stiffness: 8.0e3,
+                shear_viscosity: 80.0,
+                ..sand
+            },
+        }
+    }
+
+    /// Checks that every parameter is finite and positive, naming the first that is not.
+    pub fn validate(&self) -> Result<(), GranularError> {
+        let fields = [
+            ("stiffness", self.stiffness),
+            ("damping", self.damping),
+            ("friction", self.friction),
+            ("shear_viscosity", self.shear_viscosity),
+            ("shear_stiffness", self.shear_stiffness),
+            ("substeps_per_contact", self.substeps_per_contact),
+            ("reference_overlap", self.reference_overlap),
+            ("rest_speed", self.rest_speed),
+            ("rest_time_s", self.rest_time_s),
+        ];
+        for (name, v) in fields {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(GranularError::InvalidParameter {
+                    field: format!("material.{name}"),
+                    value: v,
+                    reason: "must be positive and finite",
+                });
+            }
+        }
+        if self.reference_overlap >= 0.5 {
+            return Err(GranularError::InvalidParameter {
+                field: "material.reference_overlap".into(),
+                value: self.reference_overlap,
+                reason: "must be below half a diameter",
+            });
+        }
+        Ok(())
+    }
+
+    /// The contact constants in sim units (diameter 1, particle mass 1, seconds) for a patch of
+    /// particle scale `particle_scale_m`, with the substep `dt` (seconds) filled in by the caller.
+    pub fn contact_params(&self, particle_scale_m: f32) -> ContactParams {
+        let g = STANDARD_GRAVITY / particle_scale_m; // weight of one particle, sim units
+        let sg = g.sqrt(); // force x t0 = g * sqrt(1/g)
+        ContactParams {
+            radius: super::PARTICLE_RADIUS,
+            k_r: self.stiffness * g,
+            k_d: self.damping * sg,
+            k_t: self.shear_viscosity * sg,
+            k_s: self.shear_stiffness * g,
+            mu: self.friction,
+            spring: matches!(self.shear_model, ShearModel::Spring) as u32,
+            dt: 0.0,
+        }
+    }
+
+    /// The stable substep (seconds) for a patch of scale `particle_scale_m` whose lightest
+    /// contact has effective mass `m_eff` (sim units): the linearised Hertz contact time at the
+    /// reference overlap, `pi sqrt(m_eff / (1.5 k_r xi_ref^(1/2)))`, over
+    /// `substeps_per_contact`.
+    pub fn stable_dt(&self, particle_scale_m: f32, m_eff: f32) -> f32 {
+        let c = self.contact_params(particle_scale_m);
+        let k_eff = 1.5 * c.k_r * self.reference_overlap.sqrt();
+        let t_contact = std::f32::consts::PI * (m_eff / k_eff).sqrt();
+        t_contact / self.substeps_per_contact
+    }
+
+    /// Speed (sim units per second) under which a body rests, at particle scale `s`.
+    pub fn rest_speed_sim(&self, particle_scale_m: f32) -> f32 {
+        self.rest_speed * (STANDARD_GRAVITY / particle_scale_m).sqrt()
+    }
+}
+
+/// Contact constants in sim units, the uniform block of the contact kernel.
+///
+/// Keep in sync with the GPU backend's uniform of the same name.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct ContactParams {
+    /// Particle radius (0.5).
+    pub radius: f32,
+    /// Hertzian stiffness `k_r`.
+    pub k_r: f32,
+    /// Normal damping `k_d`.
+    pub k_d: f32,
+    /// Tangential viscosity `k_t`.
+    pub k_t: f32,
+    /// Tangential spring stiffness `k_s` (spring model).
+    pub k_s: f32,
+    /// Friction coefficient.
+    pub mu: f32,
+    /// 1 for the spring (history) shear model, 0 for Bell's.
+    pub spring: u32,
+    /// Substep, seconds.
+    pub dt: f32,
+}

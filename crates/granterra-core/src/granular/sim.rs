@@ -1,0 +1,566 @@
+//! The CPU reference stepper: one patch simulation, advanced 20 ms per frame in stable substeps.
+
+use glam::{Quat, Vec3, Vec4};
+use serde::Serialize;
+
+use super::boundary::{Bedrock, Walls};
+use super::grid::{self, GridParams};
+use super::kernels::{self, ContactCounts, ContactInputs};
+use super::material::{ContactParams, Material};
+use super::state::{BodyKind, State};
+use super::{FRAME_DT, GranularError};
+
+/// How a patch simulation is set up (sim units unless named otherwise).
+#[derive(Debug, Clone)]
+pub struct SimConfig {
+    /// Most bodies the sim can hold (fixed at creation).
+    pub body_capacity: usize,
+    /// Most particles the sim can hold (fixed at creation).
+    pub particle_capacity: usize,
+    /// Particle scale `s`, metres per sim unit (the particle diameter in metres).
+    pub particle_scale_m: f32,
+    /// World position of the sim origin, metres (`world = origin_m + s * sim`).
+    pub origin_m: Vec3,
+    /// Gravity in the world, m/s^2 (default `(0, -9.80665, 0)`); the sim uses `g / s`.
+    pub gravity_m_s2: Vec3,
+    /// Lower corner of the grid volume, sim units.
+    pub bounds_min: Vec3,
+    /// Upper corner of the grid volume, sim units.
+    pub bounds_max: Vec3,
+    /// The bedrock surface.
+    pub bedrock: Bedrock,
+    /// Optional walls closing the patch into a box.
+    pub walls: Option<Walls>,
+    /// The resolved material.
+    pub material: Material,
+}
+
+/// Per-frame statistics.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct FrameStats {
+    /// Frames stepped so far (including this one).
+    pub frame: u64,
+    /// Simulated time, seconds.
+    pub sim_time_s: f64,
+    /// Substeps taken this frame (0 while at rest).
+    pub substeps: u32,
+    /// Substeps per frame the material needs.
+    pub substeps_per_frame: u32,
+    /// Particles in the sim.
+    pub particles: usize,
+    /// Bodies in the sim.
+    pub bodies: usize,
+    /// Total kinetic energy (sim units) at the end of the frame.
+    pub kinetic_energy: f64,
+    /// Contacts in the last substep (pairs counted from both sides).
+    pub contacts: u64,
+    /// Contacts of the frame that had no free history slot (acted without history).
+    pub history_overflow: u64,
+    /// Whether the patch is at rest (not stepping).
+    pub at_rest: bool,
+    /// Whether the patch just came to rest in this frame.
+    pub came_to_rest: bool,
+}
+
+/// Energy of the sim in sim units (mass 1 per particle, sim lengths, seconds).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct Energy {
+    /// Translational plus rotational kinetic energy.
+    pub kinetic: f64,
+    /// Gravitational potential energy `-m g . x`.
+    pub potential: f64,
+    /// Elastic energy stored in the normal overlaps, `(2/5) k_r xi^(5/2)` per contact, and in
+    /// the tangential springs, `(1/2) k_s xi^(1/2) |u|^2`.
+    pub elastic: f64,
+}
+
+impl Energy {
+    /// Sum of all terms.
+    pub fn total(&self) -> f64 {
+        self.kinetic + self.potential + self.elastic
+    }
+}
+
+/// One patch simulation on the CPU.
+#[derive(Debug, Clone)]
+pub struct GranularSim {
+    config: SimConfig,
+    state: State,
+    params: ContactParams,
+    grid: GridParams,
+    gravity: Vec3,
+    substeps: u32,
+    frame: u64,
+    time: f64,
+    at_rest: bool,
+    fault: Option<GranularError>,
+    last_counts: ContactCounts,
+    // Scratch, sized at creation.
+    particle_cell: Vec<u32>,
+    cell_count: Vec<u32>,
+    cell_start: Vec<u32>,
+    cursor: Vec<u32>,
+    sorted_index: Vec<u32>,
+    sorted_pos: Vec<Vec4>,
+    sorted_vel: Vec<Vec4>,
+    body_force: Vec<Vec3>,
+    body_torque: Vec<Vec3>,
+}
+
+impl GranularSim {
+    /// A sim with fixed capacities and no bodies yet.
+    pub fn new(config: SimConfig) -> Result<Self, GranularError> {
+        config.material.validate()?;
+        let s = config.particle_scale_m;
+        if !(s.is_finite() && s > 0.0) {
+            return Err(GranularError::InvalidParameter {
+                field: "particle_scale_m".into(),
+                value: s,
+                reason: "must be positive and finite",
+            });
+        }
+        for (name, v) in [
+            ("origin_m", config.origin_m),
+            ("gravity_m_s2", config.gravity_m_s2),
+            ("bounds_min", config.bounds_min),
+            ("bounds_max", config.bounds_max),
+        ] {
+            if !v.is_finite() {
+                return Err(GranularError::InvalidParameter {
+                    field: name.into(),
+                    value: f32::NAN,
+                    reason: "must be finite",
+                });
+            }
+        }
+        if config.particle_capacity > (1 << 24) {
+            return Err(GranularError::CapacityExceeded {
+                what: "particles",
+                capacity: 1 << 24,
+                requested: config.particle_capacity,
+            });
+        }
+        let grid = GridParams::covering(config.bounds_min, config.bounds_max);
+        let cells = grid.cell_count();
+        if cells > (1 << 27) {
+            return Err(GranularError::InvalidParameter {
+                field: "bounds_max".into(),
+                value: cells as f32,
+                reason: "the grid volume exceeds 2^27 cells",
+            });
+        }
+        let mut params = config.material.contact_params(s);
+        // Lightest contact: two particles of mass 1 (objects may have lighter particles; see
+        // `add_object`, which lowers the step when needed).
+        let dt = config.material.stable_dt(s, 0.5);
+        let substeps = (FRAME_DT / dt).ceil().max(1.0) as u32;
+        params.dt = FRAME_DT / substeps as f32;
+        let state = State::with_capacity(config.body_capacity, config.particle_capacity)?;
+        let n = config.particle_capacity;
+        let b = config.body_capacity;
+        Ok(Self {
+            gravity: config.gravity_m_s2 / s,
+            params,
+            grid,
+            substeps,
+            frame: 0,
+            time: 0.0,
+            at_rest: false,
+            fault: None,
+            last_counts: ContactCounts::default(),
+            particle_cell: Vec::with_capacity(n),
+            cell_count: vec![0; cells],
+            cell_start: vec![0; cells + 1],
+            cursor: vec![0; cells],
+            sorted_index: Vec::with_capacity(n),
+            sorted_pos: Vec::with_capacity(n),
+            sorted_vel: Vec::with_capacity(n),
+            body_force: Vec::with_capacity(b),
+            body_torque: Vec::with_capacity(b),
+            state,
+            config,
+        })
+    }
+
+    fn resize_scratch(&mut self) {
+        let n = self.state.particles.len();
+        let b = self.state.bodies.len();
+        self.particle_cell.resize(n, 0);
+        self.sorted_index.resize(n, 0);
+        self.sorted_pos.resize(n, Vec4::ZERO);
+        self.sorted_vel.resize(n, Vec4::ZERO);
+        self.body_force.resize(b, Vec3::ZERO);
+        self.body_torque.resize(b, Vec3::ZERO);
+    }
+
+    /// Adds a granule at a sim position with a sim velocity; wakes the patch.
+    pub fn add_granule(
+        &mut self,
+        position: Vec3,
+        orientation: Quat,
+        velocity: Vec3,
+        frozen: bool,
+    ) -> Result<u32, GranularError> {
+        let id = self
+            .state
+            .add_granule(position, orientation, velocity, Vec3::ZERO, frozen)?;
+        self.resize_scratch();
+        self.wake();
+        Ok(id)
+    }
+
+    /// Adds an object (one rigid body of many particles) with mass and body-frame inertia in
+    /// sim units (particle mass 1), entering with a world velocity in m/s (divided by `s`);
+    /// wakes the patch. If its particles are lighter than 1 the substep shrinks accordingly.
+    pub fn add_object(
+        &mut self,
+        offsets: &[Vec3],
+        mass: f32,
+        inertia: glam::Mat3,
+        position: Vec3,
+        orientation: Quat,
+        velocity_m_s: Vec3,
+        angular_velocity: Vec3,
+    ) -> Result<u32, GranularError> {
+        let v = velocity_m_s / self.config.particle_scale_m;
+        let id = self.state.add_body(
+            BodyKind::Object,
+            offsets,
+            mass,
+            inertia,
+            position,
+            orientation,
+            v,
+            angular_velocity,
+            false,
+        )?;
+        let m_p = mass / offsets.len() as f32;
+        if m_p < 1.0 {
+            let s = self.config.particle_scale_m;
+            let dt = self.config.material.stable_dt(s, 0.5 * m_p);
+            let sub = (FRAME_DT / dt).ceil().max(1.0) as u32;
+            if sub > self.substeps {
+                self.substeps = sub;
+                self.params.dt = FRAME_DT / sub as f32;
+            }
+        }
+        self.resize_scratch();
+        self.wake();
+        Ok(id)
+    }
+
+    /// Sets a body's world velocity (m/s, divided by `s`); an object moving wakes the patch.
+    pub fn set_body_velocity_m_s(&mut self, body: u32, velocity_m_s: Vec3) -> Result<(), GranularError> {
+        let b = body as usize;
+        if b >= self.state.bodies.len() {
+            return Err(GranularError::NoSuchBody(body));
+        }
+        if !velocity_m_s.is_finite() {
+            return Err(GranularError::InvalidParameter {
+                field: "velocity".into(),
+                value: f32::NAN,
+                reason: "must be finite",
+            });
+        }
+        let bodies = &mut self.state.bodies;
+        if bodies.frozen[b] {
+            return Ok(());
+        }
+        let v = velocity_m_s / self.config.particle_scale_m;
+        bodies.velocity[b] = v;
+        bodies.momentum[b] = v * bodies.mass[b];
+        self.wake();
+        Ok(())
+    }
+
+    /// Wakes a patch at rest: stepping resumes from exactly the stored state (only the rest
+    /// timers restart).
+    pub fn wake(&mut self) {
+        self.at_rest = false;
+        self.state.bodies.rest_time.fill(0.0);
+    }
+
+    /// Whether the patch is at rest (frames do not step).
+    pub fn at_rest(&self) -> bool {
+        self.at_rest
+    }
+
+    /// The fault that stopped the sim, if any.
+    pub fn fault(&self) -> Option<&GranularError> {
+        self.fault.as_ref()
+    }
+
+    /// Bodies and particles.
+    pub fn state(&self) -> &State {
+        &self.state
+    }
+
+    /// Mutable bodies and particles (for set-ups and tests; particle positions follow the bodies
+    /// at the next substep, see [`Self::sync_particles`]).
+    pub fn state_mut(&mut self) -> &mut State {
+        &mut self.state
+    }
+
+    /// Recomputes particle positions and velocities from the bodies.
+    pub fn sync_particles(&mut self) {
+        let b = &self.state.bodies;
+        let p = &mut self.state.particles;
+        kernels::particle_update(
+            &p.body,
+            &p.offset,
+            &b.position,
+            &b.orientation,
+            &b.velocity,
+            &b.omega,
+            &mut p.position,
+            &mut p.velocity,
+        );
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &SimConfig {
+        &self.config
+    }
+    /// Contact constants in sim units, with the substep.
+    pub fn contact_params(&self) -> &ContactParams {
+        &self.params
+    }
+    /// Grid geometry.
+    pub fn grid(&self) -> &GridParams {
+        &self.grid
+    }
+    /// Gravity in sim units per second squared.
+    pub fn gravity(&self) -> Vec3 {
+        self.gravity
+    }
+    /// Substeps per 20 ms frame.
+    pub fn substeps_per_frame(&self) -> u32 {
+        self.substeps
+    }
+    /// Substep, seconds.
+    pub fn dt(&self) -> f32 {
+        self.params.dt
+    }
+    /// Frames stepped.
+    pub fn frame(&self) -> u64 {
+        self.frame
+    }
+    /// Simulated seconds.
+    pub fn sim_time_s(&self) -> f64 {
+        self.time
+    }
+    /// Bytes of all buffers (state and scratch) at capacity.
+    pub fn bytes(&self) -> usize {
+        let n = self.config.particle_capacity;
+        let b = self.config.body_capacity;
+        self.state.bodies.bytes()
+            + self.state.particles.bytes()
+            + n * (4 + 4 + 16 + 16)
+            + b * 24
+            + (self.cell_count.len() * 3 + 1) * 4
+    }
+
+    /// One substep: grid (clear, count, scan, scatter, reorder), contact forces, body reduce,
+    /// integrate, particle update. A non-finite body state stops the sim with a fault.
+    pub fn substep(&mut self) -> Result<ContactCounts, GranularError> {
+        if let Some(f) = &self.fault {
+            return Err(GranularError::Faulted(Box::new(f.clone())));
+        }
+        let st = &mut self.state;
+        let p = &mut st.particles;
+        let b = &mut st.bodies;
+        grid::grid_clear(&mut self.cell_count);
+        grid::grid_count(&self.grid, &p.position, &mut self.particle_cell, &mut self.cell_count);
+        grid::prefix_scan(&self.cell_count, &mut self.cell_start);
+        grid::grid_scatter(&self.particle_cell, &self.cell_start, &mut self.cursor, &mut self.sorted_index);
+        grid::grid_reorder(&self.sorted_index, &p.position, &p.velocity, &mut self.sorted_pos, &mut self.sorted_vel);
+        let inp = ContactInputs {
+            params: &self.params,
+            grid: &self.grid,
+            cell_start: &self.cell_start,
+            sorted_pos: &self.sorted_pos,
+            sorted_vel: &self.sorted_vel,
+            sorted_index: &self.sorted_index,
+            positions: &p.position,
+            velocities: &p.velocity,
+            particle_cell: &self.particle_cell,
+            body_omega: &b.omega,
+            bedrock: &self.config.bedrock,
+            walls: self.config.walls.as_ref(),
+        };
+        let counts = kernels::contact_forces(&inp, &mut p.force, &mut p.torque, &mut p.hist_partner, &mut p.hist_disp);
+        kernels::body_reduce(
+            &b.first_particle,
+            &b.particle_count,
+            &b.position,
+            &b.mass,
+            self.gravity,
+            &p.position,
+            &p.force,
+            &p.torque,
+            &mut self.body_force,
+            &mut self.body_torque,
+        );
+        // Frozen bodies: no gravity either (their inverse mass is 0, so integrate skips them).
+        let bad = kernels::integrate(
+            self.params.dt,
+            &self.body_force,
+            &self.body_torque,
+            &b.inv_mass,
+            &b.inv_inertia,
+            &mut b.position,
+            &mut b.orientation,
+            &mut b.momentum,
+            &mut b.angular_momentum,
+            &mut b.velocity,
+            &mut b.omega,
+        );
+        if let Some(body) = bad {
+            let e = GranularError::NonFinite {
+                frame: self.frame,
+                body,
+            };
+            self.fault = Some(e.clone());
+            return Err(e);
+        }
+        kernels::particle_update(
+            &p.body,
+            &p.offset,
+            &b.position,
+            &b.orientation,
+            &b.velocity,
+            &b.omega,
+            &mut p.position,
+            &mut p.velocity,
+        );
+        self.time += self.params.dt as f64;
+        Ok(counts)
+    }
+
+    /// Advances one 20 ms frame (no change while at rest) and runs rest detection.
+    pub fn step_frame(&mut self) -> Result<FrameStats, GranularError> {
+        if let Some(f) = &self.fault {
+            return Err(GranularError::Faulted(Box::new(f.clone())));
+        }
+        let mut stats = FrameStats {
+            substeps_per_frame: self.substeps,
+            particles: self.state.particles.len(),
+            bodies: self.state.bodies.len(),
+            ..Default::default()
+        };
+        self.frame += 1;
+        if !self.at_rest {
+            let mut overflow = 0;
+            for _ in 0..self.substeps {
+                let c = self.substep()?;
+                overflow += c.history_overflow;
+                self.last_counts = c;
+            }
+            stats.substeps = self.substeps;
+            stats.history_overflow = overflow;
+        } else {
+            // Keep the frame clock in step with the world while resting.
+            self.time += FRAME_DT as f64;
+        }
+        let b = &mut self.state.bodies;
+        let m = &self.config.material;
+        let (ke, all) = kernels::rest_detect(
+            FRAME_DT,
+            m.rest_speed_sim(self.config.particle_scale_m),
+            m.rest_time_s,
+            &b.mass,
+            &b.inv_mass,
+            &b.velocity,
+            &b.omega,
+            &b.angular_momentum,
+            &mut b.rest_time,
+        );
+        if !self.at_rest && all && !b.is_empty() {
+            self.at_rest = true;
+            stats.came_to_rest = true;
+        }
+        stats.frame = self.frame;
+        stats.sim_time_s = self.time;
+        stats.kinetic_energy = ke;
+        stats.contacts = self.last_counts.contacts;
+        stats.at_rest = self.at_rest;
+        Ok(stats)
+    }
+
+    /// Energy of the current state (kinetic, gravitational, elastic); the elastic term needs a
+    /// contact pass, so this is a diagnostic, not a per-substep quantity.
+    pub fn energy(&self) -> Energy {
+        let b = &self.state.bodies;
+        let p = &self.state.particles;
+        let mut e = Energy::default();
+        for i in 0..b.len() {
+            if b.inv_mass[i] == 0.0 {
+                continue;
+            }
+            e.kinetic += (0.5 * b.mass[i] * b.velocity[i].length_squared()) as f64
+                + (0.5 * b.omega[i].dot(b.angular_momentum[i])) as f64;
+            e.potential -= (b.mass[i] * self.gravity.dot(b.position[i])) as f64;
+        }
+        // Elastic: brute force over the grid neighbourhood, each pair once.
+        let c = &self.params;
+        let d = 2.0 * c.radius;
+        let hertz = |xi: f32| (0.4 * c.k_r * xi * xi * xi.sqrt()) as f64;
+        let n = p.len();
+        let mut order: Vec<usize> = (0..n).collect();
+        order.sort_by(|&a, &b2| p.position[a].x.total_cmp(&p.position[b2].x));
+        for (ai, &i) in order.iter().enumerate() {
+            let pi = p.position[i];
+            for &j in &order[ai + 1..] {
+                let pj = p.position[j];
+                if pj.x - pi.x >= d {
+                    break;
+                }
+                if pj.w == pi.w {
+                    continue;
+                }
+                let dist = (pj.truncate() - pi.truncate()).length();
+                if dist < d {
+                    e.elastic += hertz(d - dist);
+                }
+            }
+            let x = pi.truncate();
+            if let Some((h, hx, hz)) = self.config.bedrock.sample(x.x, x.z) {
+                let up = Vec3::new(-hx, 1.0, -hz).normalize();
+                let xi = c.radius - (x.y - h) * up.y;
+                if xi > 0.0 {
+                    e.elastic += hertz(xi);
+                }
+            }
+            if let Some(w) = &self.config.walls {
+                for dist in [x.x - w.min[0], w.max[0] - x.x, x.z - w.min[1], w.max[1] - x.z] {
+                    let xi = c.radius - dist;
+                    if xi > 0.0 {
+                        e.elastic += hertz(xi);
+                    }
+                }
+            }
+        }
+        if c.spring != 0 {
+            // Each particle stores its side of a pair's spring: half each for pairs.
+            for i in 0..n {
+                for k in 0..super::state::HISTORY_SLOTS {
+                    let partner = p.hist_partner[i * super::state::HISTORY_SLOTS + k];
+                    if partner == super::state::NO_PARTNER {
+                        continue;
+                    }
+                    let u = p.hist_disp[i * super::state::HISTORY_SLOTS + k];
+                    let half = if partner >= super::state::PARTNER_WALL0 - 3 { 1.0 } else { 0.5 };
+                    // xi^(1/2) of that contact is not stored; bound it by the reference overlap.
+                    let ks = c.k_s * self.config.material.reference_overlap.sqrt();
+                    e.elastic += half * 0.5 * (ks * u.length_squared()) as f64;
+                }
+            }
+        }
+        e
+    }
+
+    /// World position (metres) of a sim position.
+    pub fn to_world(&self, sim: Vec3) -> Vec3 {
+        self.config.origin_m + sim * self.config.particle_scale_m
+    }
+}

@@ -1,0 +1,356 @@
+//! Struct-of-arrays storage of bodies and particles, with capacity fixed at creation.
+//!
+//! Bodies own a contiguous range of particles (`first_particle .. first_particle + count`).
+//! All quantities are in sim units (particle diameter 1, particle mass 1, seconds).
+
+use glam::{Mat3, Quat, Vec3, Vec4};
+use serde::Serialize;
+
+use super::GranularError;
+
+/// Particles of one granule.
+pub const GRANULE_PARTICLES: usize = 4;
+/// Contact-history slots per particle (spring shear model). A contact beyond them still acts,
+/// with no stored tangential displacement, and is counted.
+pub const HISTORY_SLOTS: usize = 10;
+/// Marks an empty history slot.
+pub const NO_PARTNER: u32 = u32::MAX;
+/// History partner id of the bedrock surface.
+pub const PARTNER_BEDROCK: u32 = u32::MAX - 1;
+/// History partner id of wall `k` (0..4: -x, +x, -z, +z) is `PARTNER_WALL0 - k`.
+pub const PARTNER_WALL0: u32 = u32::MAX - 2;
+/// Largest number of bodies (body ids travel as exact `f32` in the kernels).
+pub const MAX_BODIES: usize = 1 << 24;
+
+/// Kind of a rigid body.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum BodyKind {
+    /// A rigid tetrahedron of four touching particles.
+    Granule,
+    /// An object: one rigid body of many particles, mass and inertia given from outside.
+    Object,
+}
+
+/// Body-frame offsets of the four particles of a granule: a regular tetrahedron of edge 1
+/// (touching spheres of diameter 1), centred on its centroid.
+pub fn granule_offsets() -> [Vec3; GRANULE_PARTICLES] {
+    let a = 0.5_f32;
+    // Alternate corners of a cube of half-size s: edge 2 sqrt(2) s = 1.
+    let s = a / std::f32::consts::SQRT_2;
+    [
+        Vec3::new(s, s, s),
+        Vec3::new(s, -s, -s),
+        Vec3::new(-s, s, -s),
+        Vec3::new(-s, -s, s),
+    ]
+}
+
+/// Mass of a granule (four particles of mass 1).
+pub const GRANULE_MASS: f32 = GRANULE_PARTICLES as f32;
+
+/// Inertia of a granule about its centroid, isotropic: the four point masses at distance
+/// `sqrt(3/8)` give `(2/3) 4 (3/8) = 1`, plus each sphere's own `(2/5) m r^2 = 0.1`.
+pub const GRANULE_INERTIA: f32 = 1.4;
+
+/// The rigid bodies, struct of arrays.
+#[derive(Debug, Clone, Default)]
+pub struct Bodies {
+    /// Centre of mass, sim units.
+    pub position: Vec<Vec3>,
+    /// Orientation (unit quaternion), body to world.
+    pub orientation: Vec<Quat>,
+    /// Linear momentum.
+    pub momentum: Vec<Vec3>,
+    /// Angular momentum about the centre of mass, world frame.
+    pub angular_momentum: Vec<Vec3>,
+    /// Linear velocity (derived from the momentum).
+    pub velocity: Vec<Vec3>,
+    /// Angular velocity, world frame (derived).
+    pub omega: Vec<Vec3>,
+    /// Mass.
+    pub mass: Vec<f32>,
+    /// Inverse mass (0 for frozen bodies).
+    pub inv_mass: Vec<f32>,
+    /// Inertia tensor in the body frame.
+    pub inertia: Vec<Mat3>,
+    /// Inverse inertia tensor in the body frame (zero for frozen bodies).
+    pub inv_inertia: Vec<Mat3>,
+    /// Frozen bodies collide but never move.
+    pub frozen: Vec<bool>,
+    /// Granule or object.
+    pub kind: Vec<BodyKind>,
+    /// First particle of the body.
+    pub first_particle: Vec<u32>,
+    /// Number of particles of the body.
+    pub particle_count: Vec<u32>,
+    /// Seconds the body has been resting (see [`super::kernels::rest_detect`]).
+    pub rest_time: Vec<f32>,
+    capacity: usize,
+}
+
+/// The particles, struct of arrays.
+#[derive(Debug, Clone, Default)]
+pub struct Particles {
+    /// Owning body.
+    pub body: Vec<u32>,
+    /// Offset from the body's centre of mass, body frame.
+    pub offset: Vec<Vec3>,
+    /// World (sim-space) position; `w` holds the body id as an exact `f32`.
+    pub position: Vec<Vec4>,
+    /// Velocity of the particle centre; `w` is 0.
+    pub velocity: Vec<Vec4>,
+    /// Contact force of the last substep; `w` is the number of contacts.
+    pub force: Vec<Vec4>,
+    /// Contact torque about the particle centre of the last substep; `w` is 0.
+    pub torque: Vec<Vec4>,
+    /// Contact history: partner of each slot (`NO_PARTNER` when empty), `HISTORY_SLOTS` each.
+    pub hist_partner: Vec<u32>,
+    /// Contact history: tangential displacement of each slot.
+    pub hist_disp: Vec<Vec3>,
+    capacity: usize,
+}
+
+impl Bodies {
+    /// Empty storage for up to `capacity` bodies.
+    pub fn with_capacity(capacity: usize) -> Self {
+        Self {
+            position: Vec::with_capacity(capacity),
+            orientation: Vec::with_capacity(capacity),
+            momentum: Vec::with_capacity(capacity),
+            angular_momentum: Vec::with_capacity(capacity),
+            velocity: Vec::with_capacity(capacity),
+            omega: Vec::with_capacity(capacity),
+            mass: Vec::with_capacity(capacity),
+            inv_mass: Vec::with_capacity(capacity),
+            inertia: Vec::with_capacity(capacity),
+            inv_inertia: Vec::with_capacity(capacity),
+            frozen: Vec::with_capacity(capacity),
+            kind: Vec::with_capacity(capacity),
+            first_particle: Vec::with_capacity(capacity),
+            particle_count: Vec::with_capacity(capacity),
+            rest_time: Vec::with_capacity(capacity),
+            capacity,
+        }
+    }
+    /// Number of bodies.
+    pub fn len(&self) -> usize {
+        self.position.len()
+    }
+    /// Whether there are no bodies.
+    pub fn is_empty(&self) -> bool {
+        self.position.is_empty()
+    }
+    /// Capacity fixed at creation.
+    pub fn capacity(&self) -> usize {
+        self.capacity
+    }
+    /// Bytes of all body buffers at capacity.
+    pub fn bytes(&self) -> usize {
+        self.capacity * (12 * 6 + 16 + 8 + 36 * 2 + 1 + 1 + 8 + 4)
+    }
+}
+
+impl Particles {
+    /// Empty storage for up to `capacity` particles.
+    pub fn with_capacity(capacity: usize) -> Self {
+        Self {
+            body: Vec::with_capacity(capacity),
+            offset: Vec::with_capacity(capacity),
+            position: Vec::with_capacity(capacity),
+            velocity: Vec::with_capacity(capacity),
+            force: Vec::with_capacity(capacity),
+            torque: Vec::with_capacity(capacity),
+            hist_partner: Vec::with_capacity(capacity * HISTORY_SLOTS),
+            hist_disp: Vec::with_capacity(capacity * HISTORY_SLOTS),
+            capacity,
+        }
+    }
+    /// Number of particles.
+    pub fn len(&self) -> usize {
+        self.body.len()
+    }
+    /// Whether there are no particles.
+    pub fn is_empty(&self) -> bool {
+        self.body.is_empty()
+    }
+    /// Capacity fixed at creation.
+    pub fn capacity(&self) -> usize {
+        self.capacity
+    }
+    /// Bytes of all particle buffers at capacity.
+    pub fn bytes(&self) -> usize {
+        self.capacity * (4 + 12 + 16 * 4 + HISTORY_SLOTS * (4 + 12))
+    }
+}
+
+/// Bodies and particles together.
+#[derive(Debug, Clone, Default)]
+pub struct State {
+    /// The rigid bodies.
+    pub bodies: Bodies,
+    /// Their particles.
+    pub particles: Particles,
+}
+
+impl State {
+    /// Empty state with fixed capacities.
+    pub fn with_capacity(bodies: usize, particles: usize) -> Result<Self, GranularError> {
+        if bodies > MAX_BODIES {
+            return Err(GranularError::CapacityExceeded {
+                what: "bodies",
+                capacity: MAX_BODIES,
+                requested: bodies,
+            });
+        }
+        Ok(Self {
+            bodies: Bodies::with_capacity(bodies),
+            particles: Particles::with_capacity(particles),
+        })
+    }
+
+    /// Adds a rigid body with the given particle offsets (body frame), mass and body-frame
+    /// inertia; refuses beyond capacity or with a non-finite or non-positive mass/inertia.
+    pub fn add_body(
+        &mut self,
+        kind: BodyKind,
+        offsets: &[Vec3],
+        mass: f32,
+        inertia: Mat3,
+        position: Vec3,
+        orientation: Quat,
+        velocity: Vec3,
+        omega: Vec3,
+        frozen: bool,
+    ) -> Result<u32, GranularError> {
+        let b = &mut self.bodies;
+        let p = &mut self.particles;
+        if b.len() + 1 > b.capacity {
+            return Err(GranularError::CapacityExceeded {
+                what: "bodies",
+                capacity: b.capacity,
+                requested: b.len() + 1,
+            });
+        }
+        if p.len() + offsets.len() > p.capacity {
+            return Err(GranularError::CapacityExceeded {
+                what: "particles",
+                capacity: p.capacity,
+                requested: p.len() + offsets.len(),
+            });
+        }
+        if offsets.is_empty() {
+            return Err(GranularError::InvalidParameter {
+                field: "body.offsets".into(),
+                value: 0.0,
+                reason: "a body needs at least one particle",
+            });
+        }
+        if !(mass.is_finite() && mass > 0.0) {
+            return Err(GranularError::InvalidParameter {
+                field: "body.mass".into(),
+                value: mass,
+                reason: "must be positive and finite",
+            });
+        }
+        let det = inertia.determinant();
+        if !(det.is_finite() && det > 0.0) || !inertia.is_finite() {
+            return Err(GranularError::InvalidParameter {
+                field: "body.inertia".into(),
+                value: det,
+                reason: "must be finite and positive definite",
+            });
+        }
+        let finite3 = |v: Vec3| v.is_finite();
+        for (name, v) in [
+            ("body.position", position),
+            ("body.velocity", velocity),
+            ("body.angular_velocity", omega),
+        ] {
+            if !finite3(v) {
+                return Err(GranularError::InvalidParameter {
+                    field: name.into(),
+                    value: f32::NAN,
+                    reason: "must be finite",
+                });
+            }
+        }
+        if let Some(o) = offsets.iter().find(|o| !o.is_finite()) {
+            return Err(GranularError::InvalidParameter {
+                field: "body.offsets".into(),
+                value: o.x + o.y + o.z,
+                reason: "must be finite",
+            });
+        }
+        if !orientation.is_finite() || orientation.length_squared() < 1e-12 {
+            return Err(GranularError::InvalidParameter {
+                field: "body.orientation".into(),
+                value: orientation.length(),
+                reason: "must be a finite non-zero quaternion",
+            });
+        }
+        let q = orientation.normalize();
+        let id = b.len() as u32;
+        let (velocity, omega) = if frozen {
+            (Vec3::ZERO, Vec3::ZERO)
+        } else {
+            (velocity, omega)
+        };
+        let rot = Mat3::from_quat(q);
+        let inertia_world = rot * inertia * rot.transpose();
+        b.position.push(position);
+        b.orientation.push(q);
+        b.momentum.push(velocity * mass);
+        b.angular_momentum.push(inertia_world * omega);
+        b.velocity.push(velocity);
+        b.omega.push(omega);
+        b.mass.push(mass);
+        b.inv_mass.push(if frozen { 0.0 } else { 1.0 / mass });
+        b.inertia.push(inertia);
+        b.inv_inertia
+            .push(if frozen { Mat3::ZERO } else { inertia.inverse() });
+        b.frozen.push(frozen);
+        b.kind.push(kind);
+        b.first_particle.push(p.len() as u32);
+        b.particle_count.push(offsets.len() as u32);
+        b.rest_time.push(0.0);
+        for &o in offsets {
+            let r = q * o;
+            let x = position + r;
+            let v = velocity + omega.cross(r);
+            p.body.push(id);
+            p.offset.push(o);
+            p.position.push(x.extend(id as f32));
+            p.velocity.push(v.extend(0.0));
+            p.force.push(Vec4::ZERO);
+            p.torque.push(Vec4::ZERO);
+            p.hist_partner
+                .extend(std::iter::repeat_n(NO_PARTNER, HISTORY_SLOTS));
+            p.hist_disp
+                .extend(std::iter::repeat_n(Vec3::ZERO, HISTORY_SLOTS));
+        }
+        Ok(id)
+    }
+
+    /// Adds a granule (four touching particles) at `position` with `orientation`.
+    pub fn add_granule(
+        &mut self,
+        position: Vec3,
+        orientation: Quat,
+        velocity: Vec3,
+        omega: Vec3,
+        frozen: bool,
+    ) -> Result<u32, GranularError> {
+        self.add_body(
+            BodyKind::Granule,
+            &granule_offsets(),
+            GRANULE_MASS,
+            Mat3::from_diagonal(Vec3::splat(GRANULE_INERTIA)),
+            position,
+            orientation,
+            velocity,
+            omega,
+            frozen,
+        )
+    }
+}
