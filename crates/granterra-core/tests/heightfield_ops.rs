@@ -255,6 +255,36 @@ fn the_border_filter_changes_only_the_border_ring() {
         );
         assert_eq!(hf.take_dirty(), vec![rect]);
     }
+    // A band straddling the seam of a splice: k samples either side of the rect's edge.
+    let splice = Rect {
+        x0: 10,
+        z0: 10,
+        w: 20,
+        h: 16,
+    };
+    let mut hf = original.clone();
+    hf.gaussian_3x3_border(splice.grown_within(2, 48, 40), 4)
+        .unwrap();
+    let mut band_changed = 0;
+    for z in 0..40 {
+        for x in 0..48 {
+            let (dx, dz) = (x as i64, z as i64);
+            let outside_dist = (10 - dx).max(dx - 29).max(10 - dz).max(dz - 25);
+            // 2 and 1: outside the splice; 0: its edge; -1: one sample inside.
+            let in_band = (-1..=2).contains(&outside_dist);
+            let same = hf.get(x, z).to_bits() == original.get(x, z).to_bits();
+            if in_band {
+                band_changed += usize::from(!same);
+            } else {
+                assert!(same, "({x}, {z}) away from the seam changed");
+            }
+        }
+    }
+    let band_len = 24 * 20 - 16 * 12;
+    assert!(
+        band_changed > band_len * 9 / 10,
+        "{band_changed} of {band_len}"
+    );
     // Ring 0 does nothing; a ring wider than half the rect filters all of it.
     let r = Rect {
         x0: 2,

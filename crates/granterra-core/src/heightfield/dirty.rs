@@ -37,6 +37,21 @@ impl Rect {
             h: self.z1().max(o.z1()) - z0,
         }
     }
+    /// The rectangle grown by `k` samples on every side, clipped to a `width` x `depth` grid.
+    /// `gaussian_3x3_border(rect.grown_within(k, w, d), 2 * k)` filters a band of `k` samples
+    /// either side of the seam of a region spliced in at `rect`.
+    pub fn grown_within(&self, k: usize, width: usize, depth: usize) -> Rect {
+        let x0 = self.x0.saturating_sub(k).min(width);
+        let z0 = self.z0.saturating_sub(k).min(depth);
+        let x1 = self.x1().saturating_add(k).min(width).max(x0);
+        let z1 = self.z1().saturating_add(k).min(depth).max(z0);
+        Rect {
+            x0,
+            z0,
+            w: x1 - x0,
+            h: z1 - z0,
+        }
+    }
     /// Whether the two share or touch a sample.
     pub fn touches(&self, o: &Rect) -> bool {
         self.x0 <= o.x1() && o.x0 <= self.x1() && self.z0 <= o.z1() && o.z0 <= self.z1()
@@ -80,5 +95,92 @@ impl DirtyTracker {
     /// Takes the pending rectangles.
     pub fn take(&mut self) -> Vec<Rect> {
         std::mem::take(&mut self.rects)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn grown_within_clips_to_the_grid() {
+        let r = Rect {
+            x0: 2,
+            z0: 5,
+            w: 4,
+            h: 3,
+        };
+        assert_eq!(
+            r.grown_within(1, 100, 100),
+            Rect {
+                x0: 1,
+                z0: 4,
+                w: 6,
+                h: 5
+            }
+        );
+        assert_eq!(
+            r.grown_within(3, 7, 9),
+            Rect {
+                x0: 0,
+                z0: 2,
+                w: 7,
+                h: 7
+            }
+        );
+        assert_eq!(r.grown_within(0, 100, 100), r);
+    }
+
+    #[test]
+    fn touching_rects_merge_and_distant_ones_do_not() {
+        let mut t = DirtyTracker::default();
+        t.mark(Rect {
+            x0: 0,
+            z0: 0,
+            w: 2,
+            h: 2,
+        });
+        t.mark(Rect {
+            x0: 10,
+            z0: 10,
+            w: 2,
+            h: 2,
+        });
+        t.mark(Rect {
+            x0: 0,
+            z0: 0,
+            w: 0,
+            h: 5,
+        });
+        assert_eq!(t.take().len(), 2);
+        // A rect bridging two pending ones merges all three.
+        t.mark(Rect {
+            x0: 0,
+            z0: 0,
+            w: 2,
+            h: 2,
+        });
+        t.mark(Rect {
+            x0: 10,
+            z0: 10,
+            w: 2,
+            h: 2,
+        });
+        t.mark(Rect {
+            x0: 2,
+            z0: 2,
+            w: 8,
+            h: 8,
+        });
+        assert_eq!(
+            t.take(),
+            vec![Rect {
+                x0: 0,
+                z0: 0,
+                w: 12,
+                h: 12
+            }]
+        );
+        assert!(t.is_empty());
     }
 }

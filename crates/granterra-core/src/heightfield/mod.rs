@@ -4,6 +4,17 @@
 //! `data[z * width + x]` and sits at world position
 //! `(origin[0] + x * cell_size, height, origin[1] + z * cell_size)`.
 //! Every write marks a dirty rectangle that the renderer consumes (see [`Heightfield::take_dirty`]).
+//!
+//! - [`io`]: [`load`] 8/16-bit greyscale PNG, float TIFF and `.npy`; [`save_npy`],
+//!   [`save_png16`], [`save_tiff_f32`] (written to a temporary file, then renamed).
+//! - sampling: [`Heightfield::sample_bilinear`], [`Heightfield::gradient_at`],
+//!   [`Heightfield::normal_at`] in world coordinates, clamped at the edges.
+//! - regions: [`Heightfield::read_region`], [`Heightfield::write_region`], the paper's 3x3
+//!   Gaussian over a region ([`Heightfield::gaussian_3x3`]) or its border ring only
+//!   ([`Heightfield::gaussian_3x3_border`]), volumes ([`Heightfield::volume_above`],
+//!   [`Heightfield::region_volume`]).
+//! - [`mod@generate`]: seeded fBm, dunes, ridges, slope and flat terrains from a
+//!   [`GeneratorSpec`].
 
 mod dirty;
 pub mod generate;
@@ -236,6 +247,14 @@ impl Heightfield {
             (self.width.saturating_sub(1)) as f32 * self.cell_size,
             (self.depth.saturating_sub(1)) as f32 * self.cell_size,
         ]
+    }
+    /// Lowest and highest height, metres.
+    pub fn height_range(&self) -> [f32; 2] {
+        self.data
+            .iter()
+            .fold([f32::INFINITY, f32::NEG_INFINITY], |[lo, hi], &h| {
+                [lo.min(h), hi.max(h)]
+            })
     }
     /// All heights, rows along z.
     pub fn data(&self) -> &[f32] {
