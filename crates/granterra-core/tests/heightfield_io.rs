@@ -631,6 +631,15 @@ fn missing_files_unknown_extensions_and_bad_options() {
             other => panic!("{name}: expected not found, got {other:?}"),
         }
     }
+    let folder = dir.file("folder.npy");
+    std::fs::create_dir(&folder).unwrap();
+    match load(&folder, &opts([0.0, 1.0])) {
+        Err(e @ HeightfieldError::Io { .. }) => {
+            assert_names_file(&e, &folder);
+            assert!(e.to_string().contains("directory"), "{e}");
+        }
+        other => panic!("a directory: expected an I/O error, got {other:?}"),
+    }
     for name in ["terrain.jpg", "terrain", "terrain.png.bak"] {
         let p = write(&dir.file(name), b"whatever");
         match load(&p, &opts([0.0, 1.0])) {

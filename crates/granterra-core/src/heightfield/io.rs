@@ -116,6 +116,13 @@ struct Grid {
 }
 
 fn open(path: &Path) -> Result<File, HeightfieldError> {
+    if path.is_dir() {
+        return Err(HeightfieldError::Io {
+            path: path.to_owned(),
+            op: "read",
+            source: std::io::Error::other("it is a directory, not a file"),
+        });
+    }
     File::open(path).map_err(|source| {
         if source.kind() == std::io::ErrorKind::NotFound {
             HeightfieldError::NotFound {
