@@ -25,8 +25,9 @@ use std::path::{Path, PathBuf};
 use glam::Vec3;
 use serde::Deserialize;
 
-use crate::heightfield::Heightfield;
-use pending::{BlockSpec, GeneratorSpec, MaterialSpec};
+use crate::granular::{BlockSpec, GranularError, MaterialSpec};
+use crate::heightfield::generate::GeneratorSpec;
+use crate::heightfield::{Heightfield, HeightfieldError, io};
 
 /// Errors of loading and validating a scene.
 #[derive(Debug, thiserror::Error)]
@@ -115,13 +116,18 @@ pub struct TerrainSpec {
     /// A greyscale PNG (8/16-bit), float32 TIFF or `.npy` heightmap, relative to the scene file
     /// (resolved to a full path by [`Scene::load`]). (default: none; the generator is used)
     pub heightmap: Option<PathBuf>,
-    /// A seeded generator (`[terrain.generate]`); used when no heightmap is given.
-    /// (default: the generator's defaults)
+    /// A seeded generator (`[terrain.generate]`: kind, size, cell_size_m, seed, amplitude_m,
+    /// wavelength_m, …; see [`GeneratorSpec`]); used when no heightmap is given, with its own
+    /// `cell_size_m`. (default: the generator's defaults, 512 x 512 fBm)
     pub generate: Option<GeneratorSpec>,
-    /// Distance between neighbouring samples, metres. (default: 1.0)
+    /// Distance between neighbouring samples of the heightmap, metres. (default: 1.0)
     pub cell_size_m: f32,
-    /// Heights the image's 0 and its maximum value map to, metres. (default: [0.0, 60.0])
+    /// Heights an integer image's 0 and its maximum value map to, metres.
+    /// (default: [0.0, 60.0])
     pub height_range_m: [f32; 2],
+    /// Whether float heightmaps (TIFF, `.npy`) are also mapped onto `height_range_m` (as
+    /// fractions); otherwise they hold metres. (default: false)
+    pub scale_float_heights: bool,
     /// World (x, z) of sample (0, 0), metres. (default: [0.0, 0.0])
     pub origin_m: [f32; 2],
 }
@@ -133,6 +139,7 @@ impl Default for TerrainSpec {
             generate: None,
             cell_size_m: 1.0,
             height_range_m: [0.0, 60.0],
+            scale_float_heights: false,
             origin_m: [0.0, 0.0],
         }
     }
@@ -395,6 +402,19 @@ impl Scene {
         }
     }
 
+    fn generator_error(&self, e: HeightfieldError) -> SceneError {
+        match e {
+            HeightfieldError::InvalidOption { field, reason } => {
+                self.invalid(format!("terrain.generate.{field}"), reason)
+            }
+            e => SceneError::Terrain {
+                file: self.source.clone(),
+                field: "terrain.generate".into(),
+                message: e.to_string(),
+            },
+        }
+    }
+
     fn invalid(&self, field: impl Into<String>, problem: impl Into<String>) -> SceneError {
         SceneError::Invalid {
             file: self.source.clone(),
@@ -422,13 +442,16 @@ impl Scene {
                 });
             }
         }
+        if let Some(g) = &t.generate {
+            g.validate().map_err(|e| self.generator_error(e))?;
+        }
         v.positive("terrain.cell_size_m", t.cell_size_m)?;
         v.finite_all("terrain.height_range_m", &t.height_range_m)?;
-        if t.height_range_m[1] < t.height_range_m[0] {
+        if t.height_range_m[1] <= t.height_range_m[0] {
             return Err(self.invalid(
                 "terrain.height_range_m",
                 format!(
-                    "the top {} is below the bottom {}",
+                    "the top {} is not above the bottom {}",
                     t.height_range_m[1], t.height_range_m[0]
                 ),
             ));
@@ -544,39 +567,100 @@ impl Scene {
         self.validate_specs()
     }
 
-    /// Validation of the tables whose types belong to other subsystems (material, blocks).
+    /// Validation of the tables whose types belong to the granular subsystem: the material
+    /// resolves, and every block's numbers are finite and positive where they must be (that a
+    /// block lies on its ground is checked when the simulation is built).
     fn validate_specs(&self) -> Result<(), SceneError> {
         self.material
-            .validate()
-            .map_err(|e| self.invalid("material", e.to_string()))?;
+            .resolve()
+            .map_err(|e| self.granular_error(e))?;
+        let v = Validator { scene: self };
         for (i, b) in self.blocks.iter().enumerate() {
-            b.validate()
-                .map_err(|e| self.invalid(format!("block[{i}]"), e.to_string()))?;
+            let f = |name: &str| format!("block[{i}].{name}");
+            match b {
+                BlockSpec::Box {
+                    min,
+                    max,
+                    particle_scale_m,
+                    base_y_m,
+                } => {
+                    v.finite_all(&f("min"), min)?;
+                    v.finite_all(&f("max"), max)?;
+                    for k in 0..3 {
+                        if max[k] <= min[k] {
+                            return Err(self.invalid(
+                                format!("block[{i}].max[{k}]"),
+                                format!("{} does not exceed min[{k}] = {}", max[k], min[k]),
+                            ));
+                        }
+                    }
+                    v.positive(&f("particle_scale_m"), *particle_scale_m)?;
+                    if let Some(y) = base_y_m {
+                        v.finite_all(&f("base_y_m"), &[*y])?;
+                    }
+                }
+                BlockSpec::Cylinder {
+                    center,
+                    radius_m,
+                    height_m,
+                    particle_scale_m,
+                    base_y_m,
+                } => {
+                    v.finite_all(&f("center"), center)?;
+                    v.positive(&f("radius_m"), *radius_m)?;
+                    v.positive(&f("height_m"), *height_m)?;
+                    v.positive(&f("particle_scale_m"), *particle_scale_m)?;
+                    if let Some(y) = base_y_m {
+                        v.finite_all(&f("base_y_m"), &[*y])?;
+                    }
+                }
+            }
+        }
+        if let Some(first) = self.blocks.first() {
+            let s0 = first.particle_scale_m();
+            if let Some(i) = self.blocks.iter().position(|b| b.particle_scale_m() != s0) {
+                return Err(self.invalid(
+                    format!("block[{i}].particle_scale_m"),
+                    format!(
+                        "{} differs from block[0]'s {s0} (the blocks of a scene share one sim)",
+                        self.blocks[i].particle_scale_m()
+                    ),
+                ));
+            }
         }
         Ok(())
+    }
+
+    /// Maps an error of the granular subsystem (which names its field) to a scene error.
+    pub fn granular_error(&self, e: GranularError) -> SceneError {
+        match e {
+            GranularError::InvalidParameter {
+                field,
+                value,
+                reason,
+            } => self.invalid(field, format!("{value}: {reason}")),
+            GranularError::BlockOutside { field, reason } => self.invalid(field, reason),
+            e => self.invalid("block", e.to_string()),
+        }
     }
 
     /// Loads or generates the terrain heightfield, with the scene's origin.
     pub fn build_heightfield(&self) -> Result<Heightfield, SceneError> {
         let t = &self.terrain;
         let mut hf = if let Some(path) = &t.heightmap {
-            let opts = pending::LoadOptions {
-                cell_size: t.cell_size_m,
-                height_range: t.height_range_m,
-                ..Default::default()
+            let opts = io::LoadOptions {
+                cell_size_m: t.cell_size_m,
+                height_range_m: t.height_range_m,
+                scale_float_heights: t.scale_float_heights,
             };
-            pending::load(path, &opts).map_err(|e| SceneError::Terrain {
+            io::load(path, &opts).map_err(|e| SceneError::Terrain {
                 file: self.source.clone(),
                 field: "terrain.heightmap".into(),
                 message: e.to_string(),
             })?
         } else {
             let spec = t.generate.clone().unwrap_or_default();
-            pending::generate(&spec).map_err(|e| SceneError::Terrain {
-                file: self.source.clone(),
-                field: "terrain.generate".into(),
-                message: e.to_string(),
-            })?
+            crate::heightfield::generate::generate(&spec).map_err(|e| self.generator_error(e))?
         };
         hf.set_origin(t.origin_m);
         Ok(hf)
@@ -630,34 +714,65 @@ fn one_line_toml_error(e: &toml::de::Error, text: &str) -> String {
     let line_idx = line_no - 1;
     let this_line = lines.get(line_idx).copied().unwrap_or("").trim();
 
-    // The table the error sits in: the last header above (not counting the error's own line
-    // when that line is a header, which then names a field of the enclosing table).
-    let mut table: Option<String> = None;
-    let mut counts: std::collections::HashMap<String, usize> = Default::default();
-    let header_end = if is_header(this_line) {
-        line_idx
-    } else {
-        line_idx + 1
-    };
-    for l in lines.iter().take(header_end) {
-        let l = l.trim();
+    // The field an "unknown field" error names.
+    let unknown = message
+        .strip_prefix("unknown field `")
+        .and_then(|r| r.split('`').next())
+        .map(str::to_owned);
+    // The table the error sits in: the last header at or above the error's line, except when
+    // the error's line is the header of the unknown field itself (`[terain]`), which then is a
+    // field of the enclosing table.
+    let header_name = |l: &str| -> Option<(String, bool)> {
         if !is_header(l) {
-            continue;
+            return None;
         }
         if let Some(name) = l.strip_prefix("[[").and_then(|r| r.split("]]").next()) {
-            let name = name.trim().to_owned();
-            let n = counts.entry(name.clone()).or_insert(0);
-            table = Some(format!("{name}[{n}]"));
-            *n += 1;
-        } else if let Some(name) = l.strip_prefix('[').and_then(|r| r.split(']').next()) {
-            table = Some(name.trim().to_owned());
+            Some((name.trim().to_owned(), true))
+        } else {
+            l.strip_prefix('[')
+                .and_then(|r| r.split(']').next())
+                .map(|n| (n.trim().to_owned(), false))
+        }
+    };
+    let own_header = header_name(this_line).is_some_and(|(name, _)| {
+        unknown
+            .as_deref()
+            .is_some_and(|u| name.rsplit('.').next() == Some(u))
+    });
+    let header_end = if own_header { line_idx } else { line_idx + 1 };
+    let mut table: Option<String> = None;
+    let mut table_line = 0;
+    let mut counts: std::collections::HashMap<String, usize> = Default::default();
+    for (i, l) in lines.iter().enumerate().take(header_end) {
+        if let Some((name, array)) = header_name(l.trim()) {
+            table_line = i;
+            if array {
+                let n = counts.entry(name.clone()).or_insert(0);
+                table = Some(format!("{name}[{n}]"));
+                *n += 1;
+            } else {
+                table = Some(name);
+            }
         }
     }
     let place = match &table {
         Some(t) => format!("[{t}]"),
         None => "the top level".to_owned(),
     };
-    if message.starts_with("unknown field") {
+    if let Some(u) = &unknown {
+        // Point at the key's own line when the span covers the whole table.
+        let key_line = lines
+            .iter()
+            .enumerate()
+            .skip(if table.is_some() { table_line + 1 } else { 0 })
+            .take_while(|(_, l)| !is_header(l.trim()))
+            .find(|(_, l)| l.split_once('=').is_some_and(|(k, _)| k.trim() == u))
+            .map(|(i, _)| i + 1);
+        let line_no = if own_header {
+            line_no
+        } else {
+            key_line.unwrap_or(line_no)
+        };
         let (head, expected) = match message.split_once(", expected") {
             Some((h, rest)) => (h.to_owned(), format!("; expected{rest}")),
             None => (message.clone(), String::new()),
@@ -696,48 +811,4 @@ fn is_header(line: &str) -> bool {
         && name
             .chars()
             .all(|c| c.is_ascii_alphanumeric() || "_-. \"'".contains(c))
-}
-
-/// Stand-ins for the heightfield I/O, generator and granular types until they land.
-mod pending {
-    use super::*;
-    #[derive(Debug, Clone, Default, Deserialize)]
-    #[serde(transparent)]
-    pub struct MaterialSpec(toml::Table);
-    impl MaterialSpec {
-        pub fn validate(&self) -> Result<(), String> {
-            Ok(())
-        }
-    }
-    #[derive(Debug, Clone, Default, Deserialize)]
-    #[serde(transparent)]
-    pub struct BlockSpec(toml::Table);
-    impl BlockSpec {
-        pub fn validate(&self) -> Result<(), String> {
-            Ok(())
-        }
-    }
-    #[derive(Debug, Clone, Default, Deserialize)]
-    #[serde(transparent)]
-    pub struct GeneratorSpec(toml::Table);
-    #[derive(Default)]
-    pub struct LoadOptions {
-        pub cell_size: f32,
-        pub height_range: [f32; 2],
-    }
-    pub fn load(_p: &Path, _o: &LoadOptions) -> Result<Heightfield, String> {
-        Err("heightmap loading is not available yet".into())
-    }
-    pub fn generate(
-        _s: &GeneratorSpec,
-    ) -> Result<Heightfield, crate::heightfield::HeightfieldError> {
-        let n = 129;
-        let data = (0..n * n)
-            .map(|i| {
-                let (x, z) = ((i % n) as f32, (i / n) as f32);
-                4.0 * (x * 0.1).sin() * (z * 0.07).cos() + 5.0
-            })
-            .collect();
-        Heightfield::from_vec(n, n, 1.0, data)
-    }
 }

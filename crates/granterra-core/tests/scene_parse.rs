@@ -320,3 +320,91 @@ fn missing_scene_file_is_a_read_error() {
             .starts_with("/nonexistent/granterra/scene.toml: cannot read")
     );
 }
+
+#[test]
+fn generator_table_is_checked_and_builds_the_terrain() {
+    let msg = load_err("gen-kind", "[terrain.generate]\nkind = \"dnes\"\n");
+    assert!(msg.contains("terrain.generate.kind"), "{msg}");
+    assert!(msg.contains("unknown variant `dnes`"), "{msg}");
+    let msg = load_err("gen-size", "[terrain.generate]\nsize = [0, 16]\n");
+    assert!(msg.contains(": terrain.generate.size: "), "{msg}");
+    let msg = load_err(
+        "gen-unknown",
+        "[terrain.generate]\nkind = \"dunes\"\nheight = 3.0\n",
+    );
+    assert!(
+        msg.contains("unknown field `height` in [terrain.generate] (line 3)"),
+        "{msg}"
+    );
+
+    let dir = temp_dir("gen-ok");
+    let p = write_scene(
+        &dir,
+        "[terrain]\norigin_m = [100.0, -50.0]\n[terrain.generate]\nkind = \"dunes\"\nsize = [33, 17]\ncell_size_m = 2.0\nseed = 7\n",
+    );
+    let hf = Scene::load(&p).unwrap().build_heightfield().unwrap();
+    assert_eq!((hf.width(), hf.depth()), (33, 17));
+    assert_eq!(hf.cell_size(), 2.0);
+    assert_eq!(hf.origin(), [100.0, -50.0]);
+    let (lo, hi) = hf
+        .data()
+        .iter()
+        .fold((f32::MAX, f32::MIN), |(a, b), &h| (a.min(h), b.max(h)));
+    assert!(hi > lo, "dunes are not flat");
+}
+
+#[test]
+fn corrupt_heightmap_is_a_terrain_error_naming_the_file() {
+    let dir = temp_dir("corrupt");
+    std::fs::write(dir.join("h.png"), b"\x89PNG\r\n\x1a\nthis is not a png").unwrap();
+    let p = write_scene(&dir, "[terrain]\nheightmap = \"h.png\"\n");
+    let scene = Scene::load(&p).unwrap();
+    let err = scene.build_heightfield().unwrap_err();
+    let msg = err.to_string();
+    assert!(matches!(err, SceneError::Terrain { .. }), "{err:?}");
+    assert!(!msg.contains('\n'), "{msg}");
+    assert!(msg.contains("terrain.heightmap"), "{msg}");
+    assert!(msg.contains("h.png"), "{msg}");
+}
+
+#[test]
+fn blocks_and_material_parse_and_are_checked() {
+    let dir = temp_dir("blocks");
+    let p = write_scene(
+        &dir,
+        "[material]\npreset = \"gravel\"\nfriction = 0.7\n\
+         [[block]]\nshape = \"cylinder\"\ncenter = [3.2, 3.2]\nradius_m = 0.6\nheight_m = 0.6\nparticle_scale_m = 0.05\n\
+         [[block]]\nshape = \"box\"\nmin = [0.0, 0.0, 0.0]\nmax = [1.0, 0.5, 1.0]\nparticle_scale_m = 0.05\n",
+    );
+    let s = Scene::load(&p).unwrap();
+    assert_eq!(s.blocks.len(), 2);
+    assert_eq!(s.material.friction, Some(0.7));
+    assert_eq!(s.blocks[0].particle_scale_m(), 0.05);
+
+    let msg = load_err("material-nan", "[material]\nfriction = nan\n");
+    assert!(msg.contains("material.friction"), "{msg}");
+    let msg = load_err("material-unknown", "[material]\nfrcition = 0.5\n");
+    assert!(
+        msg.contains("unknown field `frcition` in [material] (line 2)"),
+        "{msg}"
+    );
+    let msg = load_err("block-shape", "[[block]]\nshape = \"sphere\"\n");
+    assert!(msg.contains("block[0]"), "{msg}");
+    assert!(msg.contains("sphere"), "{msg}");
+    let msg = load_err(
+        "block-unknown",
+        "[[block]]\nshape = \"cylinder\"\ncenter = [0.0, 0.0]\nradius_m = 1.0\nheight_m = 1.0\nparticle_scale_m = 0.1\nradius = 2.0\n",
+    );
+    assert!(msg.contains("radius"), "{msg}");
+    assert!(msg.contains("[block[0]]"), "{msg}");
+    let msg = load_err(
+        "block-negative",
+        "[[block]]\nshape = \"cylinder\"\ncenter = [0.0, 0.0]\nradius_m = -1.0\nheight_m = 1.0\nparticle_scale_m = 0.1\n",
+    );
+    assert!(msg.contains(": block[0].radius_m: "), "{msg}");
+    let msg = load_err(
+        "block-box",
+        "[[block]]\nshape = \"box\"\nmin = [0.0, 0.0, 0.0]\nmax = [1.0, 0.0, 1.0]\nparticle_scale_m = 0.1\n",
+    );
+    assert!(msg.contains(": block[0].max[1]: "), "{msg}");
+}
