@@ -4,10 +4,13 @@
 //!   dirty-rectangle tracking).
 //! - [`granular`]: the granular model (tetrahedral granules, objects, Bell et al. contacts) and
 //!   the deterministic CPU reference stepper.
+//! - [`mesh`]: object meshes (OBJ/glTF loading, signed distance field, mass properties) and
+//!   the particle shells objects enter a patch as.
 //! - [`scene`]: the scene TOML schema.
 //! - [`metrics`]: per-frame metrics, events and run summaries.
 
 pub mod granular;
 pub mod heightfield;
+pub mod mesh;
 pub mod metrics;
 pub mod scene;
