@@ -1,7 +1,20 @@
 //! granterra-gpu: granterra on wgpu.
 //!
-//! - [`context`]: adapter and device selection (lavapipe where no GPU is).
-//! - [`clipmap`]: the GPU geometry clipmap terrain renderer.
+//! - [`context`]: adapter and device selection (lavapipe where no GPU is), the GPU-test helper.
+//! - [`camera`]: a perspective camera (reverse-Z depth).
+//! - [`offscreen`]: colour + depth targets for headless frames, with readback to an image.
+//! - [`clipmap`]: the GPU geometry clipmap terrain renderer and its benchmark.
+//!
+//! Errors are [`GpuError`]s.
 
+pub mod camera;
 pub mod clipmap;
 pub mod context;
+mod error;
+pub mod offscreen;
+mod readback;
+
+pub use camera::Camera;
+pub use context::{ContextOptions, GpuContext};
+pub use error::GpuError;
+pub use offscreen::OffscreenTarget;

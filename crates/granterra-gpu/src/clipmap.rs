@@ -1,1 +1,0 @@
-//! clipmap (under construction).
