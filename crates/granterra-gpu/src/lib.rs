@@ -4,12 +4,14 @@
 //! - [`camera`]: a perspective camera (reverse-Z depth).
 //! - [`offscreen`]: colour + depth targets for headless frames, with readback to an image.
 //! - [`clipmap`]: the GPU geometry clipmap terrain renderer and its benchmark.
+//! - [`dem`]: the wgpu compute backend of the granular model (stages, pool, backend, bench).
 //!
 //! Errors are [`GpuError`]s.
 
 pub mod camera;
 pub mod clipmap;
 pub mod context;
+pub mod dem;
 mod error;
 pub mod offscreen;
 mod readback;

@@ -1,0 +1,213 @@
+// Stage contact_forces (CPU twin: granterra_core::granular::kernels::contact_forces and
+// particle_contacts): every particle sums, gather-style, the force and torque of its contacts
+// with particles of other bodies in the 27 cells around it (in the order of the sorted grid),
+// then with the bedrock and the walls; with the spring shear model it rewrites its own contact
+// history. One invocation per sorted entry, so neighbouring invocations read neighbouring
+// memory; results go to the particle's own index. No atomics.
+
+@group(0) @binding(0) var<uniform> params: SimParams;
+@group(0) @binding(1) var<storage, read> cell_start: array<u32>;
+@group(0) @binding(2) var<storage, read> sorted: array<SortedParticle>;
+@group(0) @binding(3) var<storage, read> bodies: array<BodyDyn>;
+@group(0) @binding(4) var<storage, read_write> particle_ft: array<ForceTorque>;
+@group(0) @binding(5) var<storage, read_write> history: array<HistorySlot>;
+@group(0) @binding(6) var<storage, read> bedrock: array<f32>;
+
+var<private> old_partner: array<u32, HISTORY_SLOTS>;
+var<private> old_disp: array<vec3<f32>, HISTORY_SLOTS>;
+var<private> n_new: u32;
+var<private> hist_base: u32;
+var<private> contacts: u32;
+var<private> overflow: u32;
+var<private> f_acc: vec3<f32>;
+var<private> t_acc: vec3<f32>;
+
+fn history_find(partner: u32) -> vec3<f32> {
+    for (var k = 0u; k < HISTORY_SLOTS; k++) {
+        if old_partner[k] == partner {
+            return old_disp[k];
+        }
+        if old_partner[k] == NO_PARTNER {
+            break;
+        }
+    }
+    return vec3<f32>(0.0);
+}
+
+// kernels::contact_force followed by the `apply` closure of particle_contacts.
+fn apply_contact(n: vec3<f32>, xi: f32, v: vec3<f32>, partner: u32) {
+    let spring = params.spring != 0u;
+    var disp = vec3<f32>(0.0);
+    if spring {
+        disp = history_find(partner);
+    }
+    let sq = sqrt(xi);
+    let xi_dot = dot(v, n);
+    let fn_ = min(-(params.k_d * sq * xi_dot + params.k_r * xi * sq), 0.0);
+    let vt = v - xi_dot * n;
+    let cap = params.mu * -fn_;
+    var ft = vec3<f32>(0.0);
+    if spring {
+        var u = disp - dot(disp, n) * n;
+        u = u + vt * params.dt;
+        let ks = params.k_s * sq;
+        ft = -ks * u - params.k_t * vt;
+        let f2 = dot(ft, ft);
+        if f2 > cap * cap {
+            ft = ft * (cap / sqrt(f2));
+            u = -ft / ks;
+        }
+        disp = u;
+    } else {
+        let vt_len = length(vt);
+        if vt_len > 1e-12 {
+            ft = -(min(cap, params.k_t * vt_len) / vt_len) * vt;
+        }
+    }
+    let fc = fn_ * n + ft;
+    if spring {
+        if n_new < HISTORY_SLOTS {
+            history[hist_base + n_new] = HistorySlot(disp, partner);
+            n_new = n_new + 1u;
+        } else {
+            overflow = overflow + 1u;
+        }
+    }
+    contacts = contacts + 1u;
+    f_acc = f_acc + fc;
+    t_acc = t_acc + cross((params.radius - 0.5 * xi) * n, fc);
+}
+
+// Bedrock::sample: (has floor, height, dh/dx, dh/dz).
+fn bedrock_sample(x: f32, z: f32) -> vec4<f32> {
+    if params.bedrock_kind == 0u {
+        return vec4<f32>(0.0);
+    }
+    if params.bedrock_kind == 1u {
+        return vec4<f32>(1.0, params.bedrock_height, 0.0, 0.0);
+    }
+    let w = params.bedrock_width;
+    let d = params.bedrock_depth;
+    let cell = params.bedrock_cell;
+    let fx = clamp((x - params.bedrock_origin_x) / cell, 0.0, f32(w - 1u));
+    let fz = clamp((z - params.bedrock_origin_z) / cell, 0.0, f32(d - 1u));
+    let ix = min(u32(floor(fx)), w - 2u);
+    let iz = min(u32(floor(fz)), d - 2u);
+    let tx = fx - f32(ix);
+    let tz = fz - f32(iz);
+    let h00 = bedrock[iz * w + ix];
+    let h10 = bedrock[iz * w + ix + 1u];
+    let h01 = bedrock[(iz + 1u) * w + ix];
+    let h11 = bedrock[(iz + 1u) * w + ix + 1u];
+    let hx0 = h00 + (h10 - h00) * tx;
+    let hx1 = h01 + (h11 - h01) * tx;
+    let hh = hx0 + (hx1 - hx0) * tz;
+    let dx = ((h10 - h00) * (1.0 - tz) + (h11 - h01) * tz) / cell;
+    let dz = (hx1 - hx0) / cell;
+    return vec4<f32>(1.0, hh, dx, dz);
+}
+
+@compute @workgroup_size(256)
+fn contact_forces(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+                  @builtin(local_invocation_index) lid: u32) {
+    let k_self = linear_index(wid, nwg, lid);
+    if k_self >= params.n_particles {
+        return;
+    }
+    let me = sorted[k_self];
+    let i = me.index;
+    let pi = me.pos.xyz;
+    let bi = me.pos.w;
+    let vi = me.vel;
+    let wi = bodies[u32(bi)].omega.xyz;
+    let r = params.radius;
+    let d = 2.0 * r;
+    let spring = params.spring != 0u;
+
+    hist_base = i * HISTORY_SLOTS;
+    n_new = 0u;
+    contacts = 0u;
+    overflow = 0u;
+    f_acc = vec3<f32>(0.0);
+    t_acc = vec3<f32>(0.0);
+    if spring {
+        // Slots are filled from the front: the first empty one ends the history.
+        for (var s = 0u; s < HISTORY_SLOTS; s++) {
+            let h = history[hist_base + s];
+            old_partner[s] = h.partner;
+            old_disp[s] = h.disp;
+            if h.partner == NO_PARTNER {
+                break;
+            }
+        }
+    }
+
+    let c = cell_coords(params, pi);
+    let nx = params.grid_dims.x;
+    let ny = params.grid_dims.y;
+    let nz = params.grid_dims.z;
+    let x0 = select(c.x - 1u, 0u, c.x == 0u);
+    let x1 = min(c.x + 1u, nx - 1u);
+    let z0 = select(c.z - 1u, 0u, c.z == 0u);
+    let z1 = min(c.z + 1u, nz - 1u);
+    let y0 = select(c.y - 1u, 0u, c.y == 0u);
+    let y1 = min(c.y + 1u, ny - 1u);
+    for (var z = z0; z <= z1; z++) {
+        for (var y = y0; y <= y1; y++) {
+            let row = (z * ny + y) * nx;
+            let start = cell_start[row + x0];
+            let end = cell_start[row + x1 + 1u];
+            for (var k = start; k < end; k++) {
+                let pj4 = sorted[k].pos;
+                let dv = pj4.xyz - pi;
+                let dist2 = dot(dv, dv);
+                if dist2 >= d * d || pj4.w == bi {
+                    continue;
+                }
+                let dist = sqrt(dist2);
+                var n = vec3<f32>(0.0, 1.0, 0.0);
+                if dist > 1e-6 {
+                    n = dv / dist;
+                }
+                let xi = d - dist;
+                let vj = sorted[k].vel;
+                let wj = bodies[u32(pj4.w)].omega.xyz;
+                let v = vi - vj + cross(wi + wj, r * n);
+                apply_contact(n, xi, v, sorted[k].index);
+            }
+        }
+    }
+
+    let bed = bedrock_sample(pi.x, pi.z);
+    if bed.x != 0.0 {
+        let up = normalize(vec3<f32>(-bed.z, 1.0, -bed.w));
+        let dist = (pi.y - bed.y) * up.y;
+        let xi = r - dist;
+        if xi > 0.0 {
+            let n = -up;
+            let v = vi + cross(wi, r * n);
+            apply_contact(n, xi, v, PARTNER_BEDROCK);
+        }
+    }
+    if params.walls != 0u {
+        let dists = array<f32, 4>(pi.x - params.walls_min.x, params.walls_max.x - pi.x,
+                                  pi.z - params.walls_min.y, params.walls_max.y - pi.z);
+        let normals = array<vec3<f32>, 4>(vec3<f32>(-1.0, 0.0, 0.0), vec3<f32>(1.0, 0.0, 0.0),
+                                          vec3<f32>(0.0, 0.0, -1.0), vec3<f32>(0.0, 0.0, 1.0));
+        for (var w = 0u; w < 4u; w++) {
+            let xi = r - dists[w];
+            if xi > 0.0 {
+                let n = normals[w];
+                let v = vi + cross(wi, r * n);
+                apply_contact(n, xi, v, PARTNER_WALL0 - w);
+            }
+        }
+    }
+    if spring {
+        // Mark the end of the new history (later slots are never read).
+        if n_new < HISTORY_SLOTS {
+            history[hist_base + n_new] = HistorySlot(vec3<f32>(0.0), NO_PARTNER);
+        }
+    }
+    particle_ft[i] = ForceTorque(vec4<f32>(f_acc, f32(contacts)), vec4<f32>(t_acc, f32(overflow)));
+}

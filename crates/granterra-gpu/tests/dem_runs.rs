@@ -1,0 +1,359 @@
+//! Whole runs of the GPU stepper against the CPU stepper, the pool, the backend trait, and bad
+//! input (capacities over the adapter's limits, a lost device). Skips with a notice without an
+//! adapter, fails then under `GRANTERRA_REQUIRE_GPU=1`.
+
+use glam::Vec3;
+use granterra_core::granular::GranularError;
+use granterra_core::granular::backend::{BodyState, GranularBackend, UploadChunk};
+use granterra_core::granular::lab::{BlockSpec, Ground, LabSim};
+use granterra_core::granular::material::MaterialSpec;
+use granterra_gpu::context::gpu_test_context;
+use granterra_gpu::dem::bench::lab_chunk;
+use granterra_gpu::dem::{DemError, GpuBackend, GpuDemPool, GpuDemSim};
+
+fn lab_box(granules_side: f32, layers: f32, seed: u64) -> LabSim {
+    let s = 0.05;
+    let w = granules_side * 2.0 * s + 1.24 * s;
+    let h = layers * 2.0 * s + 1.24 * s;
+    let block = BlockSpec::Box {
+        min: [0.0, 0.0, 0.0],
+        max: [w, h, w],
+        particle_scale_m: s,
+        base_y_m: None,
+    };
+    let ground = Ground::flat(0.0, [0.0, 0.0], [w, w]).with_walls(true);
+    LabSim::new(&[block], &MaterialSpec::default(), ground, seed).expect("lab")
+}
+
+/// A tall cylinder of granules on a wide floor without walls: it collapses into a heap.
+fn lab_column(seed: u64) -> LabSim {
+    let s = 0.05;
+    let block = BlockSpec::Cylinder {
+        center: [1.0, 1.0],
+        radius_m: 0.36,
+        height_m: 0.9,
+        particle_scale_m: s,
+        base_y_m: None,
+    };
+    let ground = Ground::flat(0.0, [0.0, 0.0], [2.0, 2.0]);
+    LabSim::new(&[block], &MaterialSpec::default(), ground, seed).expect("lab")
+}
+
+fn gpu_sim_of(ctx: &granterra_gpu::GpuContext, lab: &LabSim) -> GpuDemSim {
+    let mut sim = GpuDemSim::new(ctx, lab.sim().config()).expect("gpu sim");
+    sim.upload(&lab_chunk(lab)).expect("upload");
+    sim
+}
+
+#[test]
+fn two_hundred_substeps_of_a_small_bed_follow_the_cpu() {
+    let Some(ctx) = gpu_test_context("two_hundred_substeps_of_a_small_bed_follow_the_cpu") else {
+        return;
+    };
+    let mut lab = lab_box(8.0, 5.0, 3);
+    let n = lab.sim().state().bodies.len();
+    assert!((200..=400).contains(&n), "{n} granules");
+    let mut gpu = gpu_sim_of(&ctx, &lab);
+    assert_eq!(gpu.substeps_per_frame(), lab.sim().substeps_per_frame());
+    assert_eq!(gpu.contact_params(), lab.sim().contact_params());
+    let mut contacts = 0;
+    for _ in 0..200 {
+        contacts = lab.sim_mut().substep().expect("cpu substep").contacts;
+    }
+    gpu.step_substeps(200).unwrap();
+    let mut bodies: Vec<BodyState> = Vec::new();
+    gpu.read_bodies(&mut bodies).unwrap();
+    let cpu = &lab.sim().state().bodies;
+    let mut worst = 0.0f32;
+    let mut moved = 0.0f32;
+    for (k, b) in bodies.iter().enumerate() {
+        let d = (Vec3::from(b.position) - cpu.position[k]).length();
+        worst = worst.max(d);
+        moved = moved.max((cpu.velocity[k]).length());
+    }
+    eprintln!("200 substeps: {n} granules, {contacts} contacts, max |dx| = {worst:e} diameters");
+    assert!(
+        contacts > 0,
+        "the bed touches the floor within 200 substeps"
+    );
+    assert!(moved > 0.0);
+    assert!(
+        worst < 1e-4,
+        "positions differ by {worst} diameters after 200 substeps"
+    );
+}
+
+#[test]
+fn collapsing_column_statistics_match_the_cpu() {
+    let Some(ctx) = gpu_test_context("collapsing_column_statistics_match_the_cpu") else {
+        return;
+    };
+    let mut lab = lab_column(7);
+    let n = lab.sim().state().bodies.len();
+    assert!((700..=2000).contains(&n), "{n} granules");
+    let mut gpu = gpu_sim_of(&ctx, &lab);
+    let frames = 30;
+    let (mut ke_cpu, mut ke_gpu) = (Vec::new(), Vec::new());
+    for _ in 0..frames {
+        ke_cpu.push(lab.step_frame().expect("cpu frame").kinetic_energy);
+        gpu.step_frame().expect("gpu frame");
+        ke_gpu.push(gpu.sync().expect("sync").kinetic_energy);
+    }
+    let height = |ys: &mut Vec<f32>| {
+        ys.sort_by(f32::total_cmp);
+        ys[ys.len() * 95 / 100]
+    };
+    let mut cpu_y: Vec<f32> = lab
+        .sim()
+        .state()
+        .particles
+        .position
+        .iter()
+        .map(|p| p.y)
+        .collect();
+    let mut pos = Vec::new();
+    gpu.read_positions(&mut pos).unwrap();
+    let mut gpu_y: Vec<f32> = pos.iter().map(|p| p[1]).collect();
+    let (hc, hg) = (height(&mut cpu_y), height(&mut gpu_y));
+    let start_h = lab_column(7)
+        .sim()
+        .state()
+        .particles
+        .position
+        .iter()
+        .map(|p| p.y)
+        .fold(0.0f32, f32::max);
+    let peak = |k: &[f64]| k.iter().copied().fold(0.0f64, f64::max);
+    let integral = |k: &[f64]| k.iter().sum::<f64>();
+    eprintln!(
+        "column of {n} granules, {frames} frames: 95th-percentile height cpu {hc} gpu {hg} (start top {start_h}); \
+         peak KE cpu {} gpu {}; KE integral cpu {} gpu {}; final KE cpu {} gpu {}",
+        peak(&ke_cpu),
+        peak(&ke_gpu),
+        integral(&ke_cpu),
+        integral(&ke_gpu),
+        ke_cpu[frames - 1],
+        ke_gpu[frames - 1]
+    );
+    assert!(
+        hc < 0.9 * start_h,
+        "the column collapsed ({hc} of {start_h})"
+    );
+    let rel = |a: f64, b: f64| (a - b).abs() / a.abs().max(b.abs());
+    assert!(
+        rel(hc as f64, hg as f64) < 0.02,
+        "final height: cpu {hc}, gpu {hg}"
+    );
+    assert!(
+        rel(peak(&ke_cpu), peak(&ke_gpu)) < 0.02,
+        "peak kinetic energy"
+    );
+    assert!(
+        rel(integral(&ke_cpu), integral(&ke_gpu)) < 0.02,
+        "kinetic energy integral"
+    );
+    // Decay: the frame at which the energy falls under a quarter of its peak.
+    let quarter = |k: &[f64]| {
+        let (ip, p) = k
+            .iter()
+            .enumerate()
+            .fold((0, 0.0), |a, (i, &v)| if v > a.1 { (i, v) } else { a });
+        k.iter()
+            .skip(ip)
+            .position(|&v| v < 0.25 * p)
+            .map(|i| i + ip)
+    };
+    assert_eq!(
+        quarter(&ke_cpu),
+        quarter(&ke_gpu),
+        "frame of the kinetic energy decay to 1/4 of its peak"
+    );
+}
+
+#[test]
+fn a_pool_steps_its_sims_in_one_submission_like_single_sims() {
+    let Some(ctx) = gpu_test_context("a_pool_steps_its_sims_in_one_submission_like_single_sims")
+    else {
+        return;
+    };
+    let labs: Vec<LabSim> = (0..3).map(|k| lab_box(3.0, 2.0, 10 + k)).collect();
+    let config = labs[0].sim().config().clone();
+    let mut pool = GpuDemPool::new(&ctx, 3, &config).unwrap();
+    assert_eq!(pool.len(), 3);
+    let mut singles = Vec::new();
+    for lab in &labs {
+        let k = pool.acquire().expect("a free sim");
+        pool.sim_mut(k).unwrap().upload(&lab_chunk(lab)).unwrap();
+        singles.push(gpu_sim_of(&ctx, lab));
+    }
+    assert_eq!(pool.acquire(), None, "a full pool says so");
+    for _ in 0..3 {
+        let results = pool.step_frame().unwrap();
+        assert_eq!(results.len(), 3);
+        for (_, r) in results {
+            r.unwrap();
+        }
+        for s in &mut singles {
+            s.step_frame().unwrap();
+        }
+    }
+    for (k, s) in singles.iter_mut().enumerate() {
+        let (mut a, mut b) = (Vec::new(), Vec::new());
+        pool.sim(k).unwrap().read_positions(&mut a).unwrap();
+        s.read_positions(&mut b).unwrap();
+        assert_eq!(a, b, "sim {k} of the pool and its single twin");
+        let stats = pool.sim_mut(k).unwrap().sync().unwrap();
+        assert!(stats.kinetic_energy > 0.0);
+    }
+    // Release empties a sim in place; it can take a new patch.
+    let bytes = pool.sim(1).unwrap().gpu_bytes();
+    pool.release(1).unwrap();
+    assert_eq!(pool.active_count(), 2);
+    assert_eq!(pool.sim(1).unwrap().particles(), 0);
+    assert_eq!(pool.acquire(), Some(1));
+    pool.sim_mut(1)
+        .unwrap()
+        .upload(&lab_chunk(&labs[2]))
+        .unwrap();
+    assert_eq!(pool.sim(1).unwrap().gpu_bytes(), bytes);
+    pool.step_frame().unwrap();
+    let (mut a, mut b) = (Vec::new(), Vec::new());
+    pool.sim(1).unwrap().read_positions(&mut a).unwrap();
+    let mut fresh = gpu_sim_of(&ctx, &labs[2]);
+    fresh.step_frame().unwrap();
+    fresh.read_positions(&mut b).unwrap();
+    assert_eq!(a, b, "a released and re-used sim steps like a fresh one");
+}
+
+#[test]
+fn the_backend_trait_runs_on_the_gpu_and_a_bed_comes_to_rest() {
+    let Some(ctx) = gpu_test_context("the_backend_trait_runs_on_the_gpu_and_a_bed_comes_to_rest")
+    else {
+        return;
+    };
+    let lab = lab_box(3.0, 1.0, 4);
+    let mut be = GpuBackend::new(&ctx).unwrap();
+    assert!(matches!(be.step_frame(), Err(GranularError::NotAllocated)));
+    be.allocate(lab.sim().config().clone()).unwrap();
+    let chunk = lab_chunk(&lab);
+    let half = chunk.bodies.len() / 2;
+    be.upload(&UploadChunk {
+        bodies: chunk.bodies[..half].to_vec(),
+    })
+    .unwrap();
+    be.upload(&UploadChunk {
+        bodies: chunk.bodies[half..].to_vec(),
+    })
+    .unwrap();
+    let err = be
+        .upload(&UploadChunk {
+            bodies: chunk.bodies[..1].to_vec(),
+        })
+        .unwrap_err();
+    assert!(
+        matches!(err, GranularError::CapacityExceeded { what: "bodies", .. }),
+        "{err}"
+    );
+    let st = be.stats();
+    assert_eq!(st.particles, 4 * chunk.bodies.len());
+    assert!(st.bytes > 0);
+    // A single layer settles within a few seconds; the GPU stops stepping it by itself.
+    let mut rested_at = None;
+    for f in 0..250 {
+        let s = be.step_frame().unwrap();
+        if s.at_rest {
+            rested_at = Some(f);
+            break;
+        }
+    }
+    let rested_at = rested_at.expect("the bed comes to rest");
+    let mut before = Vec::new();
+    be.read_positions(&mut before).unwrap();
+    for _ in 0..3 {
+        let s = be.step_frame().unwrap();
+        assert!(s.at_rest && s.substeps == 0);
+    }
+    let mut after = Vec::new();
+    be.read_positions(&mut after).unwrap();
+    assert_eq!(before, after, "a patch at rest does not move");
+    be.wake().unwrap();
+    let s = be.step_frame().unwrap();
+    assert!(
+        !s.at_rest && s.substeps > 0,
+        "woken patch steps (rested at frame {rested_at})"
+    );
+    let mut bodies = Vec::new();
+    be.read_bodies(&mut bodies).unwrap();
+    assert_eq!(bodies.len(), chunk.bodies.len());
+    assert!(
+        bodies
+            .iter()
+            .all(|b| b.position[1] > 0.0 && b.position[1] < 3.0)
+    );
+}
+
+#[test]
+fn capacities_over_the_adapter_limits_are_refused_with_the_limit_named() {
+    let Some(ctx) =
+        gpu_test_context("capacities_over_the_adapter_limits_are_refused_with_the_limit_named")
+    else {
+        return;
+    };
+    let lab = lab_box(2.0, 1.0, 1);
+    let limit = ctx.device.limits().max_storage_buffer_binding_size as usize;
+    let mut config = lab.sim().config().clone();
+    // 32 bytes per particle in the cell-ordered copy: one more particle than fits.
+    config.particle_capacity = (limit / 32 + 1).min(1 << 24);
+    config.body_capacity = config.particle_capacity / 4;
+    match GpuDemSim::new(&ctx, &config) {
+        Err(DemError::Limit { limit, .. }) => assert!(
+            limit == "max_storage_buffer_binding_size" || limit == "max_buffer_size",
+            "{limit}"
+        ),
+        Err(e) if limit / 32 + 1 > (1 << 24) => {
+            assert!(
+                matches!(
+                    e,
+                    DemError::Granular(GranularError::CapacityExceeded { .. })
+                ),
+                "{e}"
+            )
+        }
+        other => panic!("expected a limit error, got {other:?}"),
+    }
+    let e = GpuDemSim::new(&ctx, &config).unwrap_err().to_string();
+    assert!(e.contains("max_") || e.contains("capacity"), "{e}");
+    // Zero capacity and a NaN bound are refused, naming the field.
+    let mut c0 = lab.sim().config().clone();
+    c0.particle_capacity = 0;
+    let e = GpuDemSim::new(&ctx, &c0).unwrap_err().to_string();
+    assert!(e.contains("particles_capacity"), "{e}");
+    let mut c1 = lab.sim().config().clone();
+    c1.bounds_max.y = f32::NAN;
+    let e = GpuDemSim::new(&ctx, &c1).unwrap_err().to_string();
+    assert!(e.contains("bounds_max"), "{e}");
+}
+
+#[test]
+fn a_lost_device_is_an_error_not_a_panic() {
+    let Some(ctx) = gpu_test_context("a_lost_device_is_an_error_not_a_panic") else {
+        return;
+    };
+    let lab = lab_box(2.0, 1.0, 2);
+    let mut sim = gpu_sim_of(&ctx, &lab);
+    sim.step_frame().unwrap();
+    ctx.device.destroy();
+    let mut failed = false;
+    for _ in 0..3 {
+        if let Err(e) = sim.step_frame() {
+            eprintln!("after destroy: {e}");
+            failed = true;
+            break;
+        }
+    }
+    let _ = ctx.device.poll(wgpu::PollType::Poll);
+    if !failed {
+        failed = sim.sync().is_err();
+    }
+    assert!(failed, "stepping on a destroyed device reports an error");
+}
