@@ -29,8 +29,8 @@ fn box_mass_properties_match_formulas() {
     let mass = a * b * c * f64::from(rho);
     assert!(rel(m.volume_m3, a * b * c) < 1e-3);
     assert!(rel(m.mass_kg, mass) < 1e-3);
-    for k in 0..3 {
-        assert!((m.center_of_mass_m[k] - f64::from(offset[k])).abs() < 1e-5);
+    for (got, want) in m.center_of_mass_m.iter().zip(offset) {
+        assert!((got - f64::from(want)).abs() < 1e-5);
     }
     let expect = [
         mass * (b * b + c * c) / 12.0,
@@ -137,6 +137,36 @@ fn open_mesh_falls_back_to_inside_samples() {
 fn mesh_volume_closed(r: f64, h: f64, n: usize) -> f64 {
     let area = 0.5 * n as f64 * r * r * (std::f64::consts::TAU / n as f64).sin();
     area * h
+}
+
+#[test]
+fn non_manifold_closed_mesh_integrates_exactly() {
+    // Two unit cubes sharing one edge: that edge has four triangles, yet every edge is used
+    // as often in one direction as in the other, so the mesh bounds a solid.
+    let a = cuboid([1.0, 1.0, 1.0]);
+    let b = a.transformed(1.0, [1.0, 1.0, 0.0]);
+    let mut both = a.clone();
+    both.positions.extend(&b.positions);
+    both.triangles
+        .extend(b.triangles.iter().map(|t| t.map(|i| i + 8)));
+    let welded = both.welded();
+    assert_eq!(
+        welded.positions.len(),
+        14,
+        "the shared edge's two vertices merge"
+    );
+    assert!(welded.is_closed());
+    let m = mass_properties(&both, 1.0).unwrap();
+    assert_eq!(m.source, MassSource::ClosedMesh);
+    assert!(rel(m.mass_kg, 2.0) < 1e-9);
+    for (got, want) in m.center_of_mass_m.iter().zip([0.5, 0.5, 0.0]) {
+        assert!((got - want).abs() < 1e-9);
+    }
+    // Each cube: own inertia 1/6 about its centre, plus the parallel-axis term.
+    let ixx = 2.0 * (1.0 / 6.0 + 0.25);
+    assert!(rel(m.inertia_kg_m2[0][0], ixx) < 1e-9);
+    assert!(rel(m.inertia_kg_m2[2][2], 2.0 * (1.0 / 6.0 + 0.5)) < 1e-9);
+    assert!(rel(m.inertia_kg_m2[0][1], -2.0 * 0.25) < 1e-9);
 }
 
 #[test]

@@ -212,6 +212,37 @@ fn paper_rule_alone_leaves_thin_parts_open_and_gap_closing_fixes_them() {
 }
 
 #[test]
+fn slightly_open_mesh_still_gives_a_closed_shell() {
+    let closed = bunny();
+    let mut open = closed.clone();
+    // Punch three holes of a few triangles each.
+    for start in [2900usize, 1700, 300] {
+        open.triangles.drain(start..start + 3);
+    }
+    assert!(!open.is_closed());
+    let s = 0.0248;
+    let a = build_shell(&closed, &ShellOptions::new(s, 700.0)).unwrap();
+    let b = build_shell(&open, &ShellOptions::new(s, 700.0)).unwrap();
+    assert_eq!(a.mass_source, MassSource::ClosedMesh);
+    assert!(
+        matches!(b.mass_source, MassSource::InsideSamples { .. }),
+        "{:?}",
+        b.mass_source
+    );
+    println!(
+        "open bunny: {} particles vs {} closed; volume {:.4} vs {:.4} m^3; {:?}",
+        b.len(),
+        a.len(),
+        b.volume_m3,
+        a.volume_m3,
+        b.sign_stats
+    );
+    assert!((b.volume_m3 / a.volume_m3 - 1.0).abs() < 0.03);
+    assert!((b.len() as f64 / a.len() as f64 - 1.0).abs() < 0.02);
+    check_closed("open bunny", &open, &b);
+}
+
+#[test]
 fn figure_1_particle_counts() {
     let meshes = [
         ("barrel", barrel(&BarrelParams::default())),

@@ -256,7 +256,7 @@ impl TriMesh {
         }
         let (lo, hi) = self.bounds();
         let extent = (0..3).map(|a| hi[a] - lo[a]).fold(0.0f32, f32::max);
-        if !(extent <= MAX_EXTENT_M) {
+        if extent.is_nan() || extent > MAX_EXTENT_M {
             return Err(MeshError::ExtentTooLarge {
                 source_name: name(),
                 extent_m: extent,

@@ -77,7 +77,7 @@ impl SampleGrid {
             let centre = 0.5 * (f64::from(hi[a]) + f64::from(lo[a]));
             origin[a] = centre - 0.5 * cells * s;
         }
-        if !(total <= MAX_GRID_SAMPLES as f64) {
+        if total.is_nan() || total > MAX_GRID_SAMPLES as f64 {
             return Err(MeshError::GridTooLarge {
                 dims,
                 samples: total.min(usize::MAX as f64) as usize,
@@ -539,6 +539,9 @@ fn sweep(
                         continue;
                     }
                     let p = DVec3::new(x as f64, y as f64, z as f64);
+                    // The already-swept neighbours' closest triangles, each tried once.
+                    let mut tried = [u32::MAX; 7];
+                    let mut n_tried = 0;
                     for n in 1..8usize {
                         let (qx, qy, qz) = (
                             x - s[0] * (n & 1) as isize,
@@ -549,9 +552,11 @@ fn sweep(
                             continue;
                         }
                         let t = closest[(qx + nx * (qy + ny * qz)) as usize];
-                        if t == u32::MAX || t == closest[idx] {
+                        if t == u32::MAX || t == closest[idx] || tried[..n_tried].contains(&t) {
                             continue;
                         }
+                        tried[n_tried] = t;
+                        n_tried += 1;
                         let [a, b, c] = tris[t as usize].map(|i| verts[i as usize]);
                         let d = p.distance(closest_point_triangle(p, a, b, c));
                         if d < dist[idx] {
