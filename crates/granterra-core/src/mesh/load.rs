@@ -19,11 +19,12 @@ pub fn load_obj(path: impl AsRef<Path>) -> Result<TriMesh, MeshError> {
 
 /// Parses OBJ text; `source_name` names it in errors.
 pub fn parse_obj(text: &[u8], source_name: &str) -> Result<TriMesh, MeshError> {
-    let mut options = tobj::LoadOptions::default();
-    options.triangulate = true;
-    options.single_index = false;
-    options.ignore_points = true;
-    options.ignore_lines = true;
+    let options = tobj::LoadOptions {
+        triangulate: true,
+        single_index: false,
+        ignore_points: true,
+        ignore_lines: true,
+    };
     let mut reader = BufReader::new(text);
     let (models, _materials) = tobj::load_obj_buf(&mut reader, &options, |_| {
         Err(tobj::LoadError::OpenFileFailed)

@@ -15,24 +15,27 @@
 //! surface is sampled every 0.1 `s`, and wherever no shell particle lies within 0.9 `s` of a
 //! surface point, the deepest grid sample within 0.9 `s` of it (the grid's nearest sample is
 //! always within 0.87 `s`) is added, so every point of the mesh surface has a particle centre
-//! within one spacing: no foreign particle can touch the surface without touching the shell.
+//! within one spacing: a foreign particle cannot bring its centre to the surface without
+//! overlapping the shell.
 //! [`ParticleShell::boundary_particles`] and [`ParticleShell::gap_fill_particles`] count the two.
 //!
 //! **Particle density (the paper's Figure 1).** The paper converts a barrel and the Stanford
 //! bunny at "densities" 0.25 and 0.5 and calls them "two different particle scales ...
 //! corresponding to two differently scaled particle systems": the density is the particle
-//! scale in the model's own units. The npm bunny's native units make it about 10 units across,
-//! and the paper's barrel of 6,261 particles in its first test scene matches a barrel of about
-//! 10 units at scale 0.25. So [`particle_scale_for_density`] takes the model as 10 units
-//! along the longest side of its bounding box: particle diameter `s = density * L / 10`.
-//! Density 0.25 is the finer shell, 0.5 the coarser.
+//! scale in the model's own units, and it does not give the models' sizes. The bunny's own
+//! units (the npm package's) make it 9.9 units along its longest side, so we take a model as
+//! 10 units along the longest side `L` of its bounding box: [`particle_scale_for_density`]
+//! gives the particle diameter `s = density * L / 10`. Density 0.25 is the finer shell (about
+//! 40 particles along the longest side), 0.5 the coarser. Our barrel at 0.25 has about 4,300
+//! particles (3,400 by the paper's rule alone), the same order as the paper's barrel of 6,261
+//! particles in its first test scene.
 
 use super::mass::{MassSource, mass_properties};
 use super::sdf::{SignStats, SignedDistanceField};
 use super::{MeshError, TriMesh};
 use glam::DVec3;
 use rayon::prelude::*;
-use std::collections::HashMap;
+use std::collections::{HashMap, HashSet};
 use std::sync::Arc;
 
 /// How to build a particle shell. Plain options with documented defaults.
@@ -222,7 +225,7 @@ pub fn build_shell(mesh: &TriMesh, options: &ShellOptions) -> Result<ParticleShe
     })
 }
 
-/// Samples triangle `t` (grid units) every 0.1 cells; returns the grid samples to add so that
+/// Samples triangle `t` (grid units) at most 0.1 cells apart; returns the grid samples to add so that
 /// each surface point has a shell sample within 0.9 cells, choosing the deepest candidate.
 fn close_gaps(
     verts: &[DVec3],
@@ -233,10 +236,25 @@ fn close_gaps(
 ) -> Vec<usize> {
     const STEP: f64 = 0.1;
     const REACH2: f64 = 0.9 * 0.9;
-    let [a, b, c] = t.map(|i| verts[i as usize]);
-    let longest = (b - a).length().max((c - b).length()).max((a - c).length());
-    let n = ((longest / STEP).ceil() as usize).clamp(1, 20_000);
+    let [p0, p1, p2] = t.map(|i| verts[i as usize]);
+    // Rows parallel to the longest edge `ab`, at most STEP apart, each sampled at most STEP
+    // apart: every point of the triangle is within STEP of a sample, and the number of
+    // samples follows the area, not the square of the longest edge.
+    let edges = [(p0, p1, p2), (p1, p2, p0), (p2, p0, p1)];
+    let (a, b, c) = edges
+        .into_iter()
+        .max_by(|x, y| x.0.distance(x.1).total_cmp(&y.0.distance(y.1)))
+        .unwrap_or((p0, p1, p2));
+    let ab = b - a;
+    let len = ab.length();
+    let height = if len > 0.0 {
+        ab.cross(c - a).length() / len
+    } else {
+        0.0
+    };
+    let rows = ((height / STEP).ceil() as usize).max(1);
     let mut added: Vec<usize> = Vec::new();
+    let mut added_set: HashSet<usize> = HashSet::new();
     let index = |x: i64, y: i64, z: i64| -> Option<usize> {
         if x < 0 || y < 0 || z < 0 {
             return None;
@@ -245,10 +263,12 @@ fn close_gaps(
         (x < dims[0] && y < dims[1] && z < dims[2]).then(|| x + dims[0] * (y + dims[1] * z))
     };
     let mut last_hit: Option<usize> = None;
-    for i in 0..=n {
-        for j in 0..=(n - i) {
-            let (u, v) = (i as f64 / n as f64, j as f64 / n as f64);
-            let q = a + (b - a) * u + (c - a) * v;
+    for r in 0..=rows {
+        let tr = r as f64 / rows as f64;
+        let (start, end) = (a + (c - a) * tr, b + (c - b) * tr);
+        let cols = ((start.distance(end) / STEP).ceil() as usize).max(1);
+        for k in 0..=cols {
+            let q = start + (end - start) * (k as f64 / cols as f64);
             // The shell sample that served the previous point usually serves this one too.
             if let Some(h) = last_hit {
                 let hc = [
@@ -274,7 +294,7 @@ fn close_gaps(
                         if p.distance_squared(q) > REACH2 {
                             continue;
                         }
-                        if shell[idx] || added.contains(&idx) {
+                        if shell[idx] || added_set.contains(&idx) {
                             found = Some(idx);
                             break 'search;
                         }
@@ -288,6 +308,7 @@ fn close_gaps(
                 && let Some((_, idx)) = deepest
             {
                 added.push(idx);
+                added_set.insert(idx);
                 found = Some(idx);
             }
             last_hit = found;
@@ -296,8 +317,9 @@ fn close_gaps(
     added
 }
 
-/// Particle shells keyed by (mesh content hash, particle diameter, padding, gap closing): the same mesh at the same scale is built once; another density is a cheap rescale
-/// of the cached shell.
+/// Particle shells keyed by (mesh content hash, particle diameter, padding, gap closing): the
+/// same mesh at the same scale is built once; another density is a cheap rescale of the cached
+/// shell.
 #[derive(Debug, Default)]
 pub struct ShellCache {
     geometry: HashMap<GeometryKey, Arc<ParticleShell>>,
