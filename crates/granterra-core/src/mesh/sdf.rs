@@ -17,7 +17,9 @@
 //! majority of the axes that did not abstain (inside where the winding number is non-zero, so
 //! overlapping closed parts and inside-out meshes still come out right); a tie, or three
 //! abstentions, is settled by the exact generalised winding number (Jacobson et al. 2013,
-//! the sum of the triangles' solid angles over 4π) thresholded at |w| >= 0.5. A small hole
+//! the sum of the triangles' solid angles over 4π) thresholded at |w| >= 0.5 (or, should
+//! that cost more than [`WINDING_NUMBER_BUDGET`] solid angles, as for a mesh with large
+//! openings, by the majority of the sample's settled neighbours). A small hole
 //! therefore misleads only lines that pass through it, and those are outvoted, so the sign is
 //! wrong at most in a thin region right at the hole.
 //!
@@ -25,8 +27,9 @@
 //! sample within a band of [`EXACT_BAND_CELLS`] cells of some triangle, gathered per 8³ block
 //! from the triangles whose padded bounding boxes touch the block (in parallel). Beyond the
 //! band, [`SignedDistanceField::build`] propagates the closest triangle with eight fast sweeps
-//! (as in Batty's SDFGen), which is exact or very nearly so; [`SignedDistanceField::build_narrow_band`]
-//! leaves those samples at the band's distance instead, which is all the particle shell needs.
+//! (as in Batty's SDFGen), which is exact or very nearly so but sequential (about 2 s per
+//! million samples on a 2-core machine); [`SignedDistanceField::build_narrow_band`] leaves
+//! those samples at the band's distance instead, which is all the particle shell needs.
 
 use super::{MeshError, TriMesh};
 use glam::DVec3;
@@ -139,11 +142,26 @@ pub struct SignStats {
     pub abstained_lines: [usize; 3],
     /// Samples whose vote was tied or empty and were settled by the generalised winding number.
     pub winding_number_samples: usize,
+    /// Samples whose vote was tied or empty and took the majority of their settled face
+    /// neighbours instead, because the winding numbers would have cost more than
+    /// [`WINDING_NUMBER_BUDGET`] (a mesh with large openings).
+    pub propagated_samples: usize,
 }
+
+/// Most triangle solid angles evaluated for tied samples before falling back to neighbours.
+pub const WINDING_NUMBER_BUDGET: f64 = 3e8;
 
 /// Classifies every sample of `grid` as inside (`true`) or outside the mesh; see the module
 /// documentation for the method.
 pub fn classify_inside(mesh: &TriMesh, grid: &SampleGrid) -> (Vec<bool>, SignStats) {
+    classify_inside_within(mesh, grid, WINDING_NUMBER_BUDGET)
+}
+
+fn classify_inside_within(
+    mesh: &TriMesh,
+    grid: &SampleGrid,
+    budget: f64,
+) -> (Vec<bool>, SignStats) {
     let verts: Vec<DVec3> = mesh.positions.iter().map(|&p| grid.to_grid(p)).collect();
     let tris = &mesh.triangles;
     let ((v0, v1), v2) = rayon::join(
@@ -159,6 +177,7 @@ pub fn classify_inside(mesh: &TriMesh, grid: &SampleGrid) -> (Vec<bool>, SignSta
         lines: [v0.1, v1.1, v2.1],
         abstained_lines: [v0.2, v1.2, v2.2],
         winding_number_samples: 0,
+        propagated_samples: 0,
     };
     let (v0, v1, v2) = (v0.0, v1.0, v2.0);
     let mut inside = vec![false; grid.len()];
@@ -170,6 +189,11 @@ pub fn classify_inside(mesh: &TriMesh, grid: &SampleGrid) -> (Vec<bool>, SignSta
             -1 => {}
             _ => ties.push(idx),
         }
+    }
+    if ties.len() as f64 * tris.len() as f64 > budget {
+        stats.propagated_samples = ties.len();
+        propagate_ties(grid, &ties, &mut inside);
+        return (inside, stats);
     }
     stats.winding_number_samples = ties.len();
     let settled: Vec<bool> = ties
@@ -184,6 +208,66 @@ pub fn classify_inside(mesh: &TriMesh, grid: &SampleGrid) -> (Vec<bool>, SignSta
         inside[idx] = v;
     }
     (inside, stats)
+}
+
+/// Settles tied samples breadth-first from the settled ones: each takes the majority of its
+/// settled face neighbours (outside on a tie or when none is settled).
+fn propagate_ties(grid: &SampleGrid, ties: &[usize], inside: &mut [bool]) {
+    let [nx, ny, nz] = grid.dims;
+    let mut settled = vec![true; grid.len()];
+    for &idx in ties {
+        settled[idx] = false;
+    }
+    let neighbours = |idx: usize| {
+        let [i, j, k] = grid.coords(idx);
+        let mut out = [usize::MAX; 6];
+        if i > 0 {
+            out[0] = idx - 1;
+        }
+        if i + 1 < nx {
+            out[1] = idx + 1;
+        }
+        if j > 0 {
+            out[2] = idx - nx;
+        }
+        if j + 1 < ny {
+            out[3] = idx + nx;
+        }
+        if k > 0 {
+            out[4] = idx - nx * ny;
+        }
+        if k + 1 < nz {
+            out[5] = idx + nx * ny;
+        }
+        out
+    };
+    let mut queue: std::collections::VecDeque<usize> = ties
+        .iter()
+        .copied()
+        .filter(|&idx| {
+            neighbours(idx)
+                .iter()
+                .any(|&n| n != usize::MAX && settled[n])
+        })
+        .collect();
+    let mut queued = vec![false; grid.len()];
+    queue.iter().for_each(|&i| queued[i] = true);
+    while let Some(idx) = queue.pop_front() {
+        let (mut yes, mut no) = (0, 0);
+        for n in neighbours(idx) {
+            if n != usize::MAX && settled[n] {
+                if inside[n] { yes += 1 } else { no += 1 }
+            }
+        }
+        inside[idx] = yes > no;
+        settled[idx] = true;
+        for n in neighbours(idx) {
+            if n != usize::MAX && !settled[n] && !queued[n] {
+                queued[n] = true;
+                queue.push_back(n);
+            }
+        }
+    }
 }
 
 /// The generalised winding number of the mesh at `p` (all in the same coordinates): the sum of
@@ -632,4 +716,34 @@ fn closest_on_segment(p: DVec3, a: DVec3, b: DVec3) -> DVec3 {
         return a;
     }
     a + ab * ((p - a).dot(ab) / l2).clamp(0.0, 1.0)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::mesh::uv_sphere;
+
+    #[test]
+    fn ties_settle_by_neighbours_when_winding_numbers_are_too_costly() {
+        let r = 0.5;
+        let mut mesh = uv_sphere(r as f32, 32, 16);
+        mesh.triangles.drain(200..216); // a hole of a whole strip segment
+        let grid = SampleGrid::around(&mesh, 0.04, 2).unwrap();
+        let (exact, s1) = classify_inside_within(&mesh, &grid, f64::INFINITY);
+        let (cheap, s2) = classify_inside_within(&mesh, &grid, 0.0);
+        assert!(
+            s1.winding_number_samples > 0 && s1.propagated_samples == 0,
+            "{s1:?}"
+        );
+        assert_eq!(s2.propagated_samples, s1.winding_number_samples);
+        for idx in 0..grid.len() {
+            let c = grid.coords(idx);
+            let p = DVec3::from(grid.position(c[0], c[1], c[2]));
+            let d = p.length() - r;
+            if d.abs() > 0.08 {
+                assert_eq!(exact[idx], d < 0.0, "winding number sign at {p:?}");
+                assert_eq!(cheap[idx], d < 0.0, "propagated sign at {p:?}");
+            }
+        }
+    }
 }
