@@ -227,6 +227,21 @@ fn gltf_with_embedded_and_external_buffers() {
 }
 
 #[test]
+fn gltf_without_triangles_is_an_error() {
+    let dir = temp_dir("points");
+    let cube = cuboid([1.0, 1.0, 1.0]);
+    let (_, bin) = gltf_parts(&cube, [0.0; 3], [1.0; 3], None);
+    let uri = format!("data:application/octet-stream;base64,{}", base64(&bin));
+    let (json, _) = gltf_parts(&cube, [0.0; 3], [1.0; 3], Some(&uri));
+    // The same data drawn as points: nothing to make a solid of.
+    let path = dir.join("points.gltf");
+    std::fs::write(&path, json.replace(r#""mode":4"#, r#""mode":0"#)).unwrap();
+    let e = TriMesh::load(&path).unwrap_err();
+    assert!(matches!(e, MeshError::Empty { .. }), "{e}");
+    assert_one_line_naming(&e, "points.gltf");
+}
+
+#[test]
 fn bad_files_are_errors_naming_the_file() {
     let dir = temp_dir("bad");
     let write = |name: &str, data: &[u8]| {

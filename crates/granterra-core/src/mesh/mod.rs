@@ -25,7 +25,7 @@ mod shapes;
 mod shell;
 
 pub use load::{load_gltf, load_obj, parse_obj};
-pub use mass::{MassProperties, MassSource, mass_properties};
+pub use mass::{FALLBACK_SAMPLES_PER_EXTENT, MassProperties, MassSource, mass_properties};
 pub use sdf::{SampleGrid, SignStats, SignedDistanceField, classify_inside};
 pub use shapes::{BarrelParams, barrel, cuboid, cylinder, uv_sphere};
 pub use shell::{ParticleShell, ShellCache, ShellOptions, build_shell, particle_scale_for_density};
