@@ -12,17 +12,21 @@
 //! 2. [`SignedDistanceField::build`] samples the mesh on a regular grid at the particle spacing
 //!    (see [`sdf`] for the method and why it tolerates small holes and non-manifold input).
 //! 3. [`mass_properties`] integrates the mesh's closed volume (divergence theorem, Eberly's
-//!    polyhedral mass properties); an open mesh falls back to integrating inside samples.
-//! 4. [`build_shell`] makes the [`ParticleShell`]; [`ShellCache`] builds each (mesh, scale) once.
+//!    polyhedral mass properties); an open mesh falls back to integrating inside samples
+//!    ([`mass`]).
+//! 4. [`build_shell`] makes the [`ParticleShell`]: the paper's boundary particles plus the
+//!    particles that close gaps wider than a spacing; [`particle_scale_for_density`] reads the
+//!    paper's Figure 1 densities ([`shell`] explains both); [`ShellCache`] builds each
+//!    (mesh, scale) once.
 //!
 //! [`barrel`] generates the barrel asset; [`uv_sphere`], [`cuboid`] and [`cylinder`] generate
 //! the test shapes. World units are metres.
 
 mod load;
-mod mass;
+pub mod mass;
 pub mod sdf;
 mod shapes;
-mod shell;
+pub mod shell;
 
 pub use load::{load_gltf, load_obj, parse_obj};
 pub use mass::{FALLBACK_SAMPLES_PER_EXTENT, MassProperties, MassSource, mass_properties};
