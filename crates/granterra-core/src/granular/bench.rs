@@ -2,7 +2,6 @@
 
 use std::time::Instant;
 
-use glam::Vec3;
 use serde::Serialize;
 
 use super::lab::{BlockSpec, Ground, LabSim};
@@ -59,6 +58,19 @@ pub struct DemBenchReport {
     pub peak_rss_bytes: Option<u64>,
     /// Contacts in the last substep (pairs counted from both sides).
     pub contacts: u64,
+    /// CPU seconds used during the timed substeps (all threads; compare with `wall_s` x
+    /// `threads` to see whether the machine was shared).
+    pub cpu_s: Option<f64>,
+}
+
+/// CPU seconds (user + system, all threads) this process has used, from /proc/self/stat.
+pub fn process_cpu_s() -> Option<f64> {
+    let s = std::fs::read_to_string("/proc/self/stat").ok()?;
+    let rest = &s[s.rfind(')')? + 2..];
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    let ut: f64 = f.get(11)?.parse().ok()?;
+    let st: f64 = f.get(12)?.parse().ok()?;
+    Some((ut + st) / 100.0)
 }
 
 /// Peak resident set size of this process (VmHWM of /proc/self/status), bytes.
@@ -111,16 +123,17 @@ fn run(opts: &DemBenchOptions, threads: usize) -> Result<DemBenchReport, Granula
     let sim = lab.sim_mut();
     let particles = sim.state().particles.len();
     let granules = sim.state().bodies.len();
+    let cpu0 = process_cpu_s();
     let t0 = Instant::now();
     let mut contacts = 0;
     for _ in 0..opts.steps {
         contacts = sim.substep()?.contacts;
     }
     let wall_s = t0.elapsed().as_secs_f64();
+    let cpu_s = process_cpu_s().zip(cpu0).map(|(a, b)| a - b);
     let sub = sim.substeps_per_frame();
     let sim_s = opts.steps as f64 * (FRAME_DT as f64 / sub as f64);
     let bytes = sim.bytes();
-    let _ = Vec3::ZERO;
     Ok(DemBenchReport {
         granules,
         particles,
@@ -135,5 +148,6 @@ fn run(opts: &DemBenchOptions, threads: usize) -> Result<DemBenchReport, Granula
         bytes_per_particle: bytes as f64 / particles as f64,
         peak_rss_bytes: peak_rss_bytes(),
         contacts,
+        cpu_s,
     })
 }

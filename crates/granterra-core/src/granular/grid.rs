@@ -116,24 +116,41 @@ pub fn grid_scatter(
     }
 }
 
-/// Stage 5: copy positions and velocities into cell order for the contact search.
+/// Stage 5: copy positions (as four arrays x, y, z, body id, padded with
+/// [`super::kernels::SORTED_PAD`] far-away entries) and velocities into cell order for the
+/// contact search.
 pub fn grid_reorder(
     sorted_index: &[u32],
     positions: &[Vec4],
     velocities: &[Vec4],
-    sorted_pos: &mut [Vec4],
+    sorted_x: &mut [f32],
+    sorted_y: &mut [f32],
+    sorted_z: &mut [f32],
+    sorted_b: &mut [f32],
     sorted_vel: &mut [Vec4],
 ) {
     use rayon::prelude::*;
     const CHUNK: usize = 4096;
-    sorted_pos
+    let n = sorted_index.len();
+    for a in [&mut *sorted_x, &mut *sorted_y, &mut *sorted_z] {
+        a[n..].fill(1.0e18);
+    }
+    sorted_b[n..].fill(-1.0);
+    sorted_x[..n]
         .par_chunks_mut(CHUNK)
+        .zip(sorted_y[..n].par_chunks_mut(CHUNK))
+        .zip(sorted_z[..n].par_chunks_mut(CHUNK))
+        .zip(sorted_b[..n].par_chunks_mut(CHUNK))
         .zip(sorted_vel.par_chunks_mut(CHUNK))
         .zip(sorted_index.par_chunks(CHUNK))
-        .for_each(|((sp, sv), si)| {
-            for ((p, v), &i) in sp.iter_mut().zip(sv.iter_mut()).zip(si) {
-                *p = positions[i as usize];
-                *v = velocities[i as usize];
+        .for_each(|(((((xs, ys), zs), bs), vs), si)| {
+            for (k, &i) in si.iter().enumerate() {
+                let p = positions[i as usize];
+                xs[k] = p.x;
+                ys[k] = p.y;
+                zs[k] = p.z;
+                bs[k] = p.w;
+                vs[k] = velocities[i as usize];
             }
         });
 }

@@ -16,6 +16,8 @@ use super::state::{HISTORY_SLOTS, NO_PARTNER, PARTNER_BEDROCK, PARTNER_WALL0};
 
 /// Particles per parallel work item.
 pub const PARTICLE_CHUNK: usize = 1024;
+/// Most touching neighbours gathered per particle before the slow path takes over.
+pub const MAX_HITS: usize = 24;
 /// Bodies per parallel work item.
 pub const BODY_CHUNK: usize = 512;
 
@@ -38,6 +40,22 @@ impl std::ops::Add for ContactCounts {
     }
 }
 
+/// Padding entries at the end of the sorted position arrays (for 4-wide loads).
+pub const SORTED_PAD: usize = 4;
+
+/// Sorted positions as four plain arrays (x, y, z, body id as `f32`).
+#[derive(Debug, Clone, Copy)]
+pub struct SortedSoa<'a> {
+    /// x of each sorted particle.
+    pub x: &'a [f32],
+    /// y of each sorted particle.
+    pub y: &'a [f32],
+    /// z of each sorted particle.
+    pub z: &'a [f32],
+    /// Body id of each sorted particle (exact `f32`).
+    pub b: &'a [f32],
+}
+
 /// Inputs of [`contact_forces`] shared by all particles.
 #[derive(Debug, Clone, Copy)]
 pub struct ContactInputs<'a> {
@@ -47,8 +65,9 @@ pub struct ContactInputs<'a> {
     pub grid: &'a GridParams,
     /// Start of each cell in the sorted list (cells + 1 entries).
     pub cell_start: &'a [u32],
-    /// Positions in cell order (`w` = body id).
-    pub sorted_pos: &'a [Vec4],
+    /// Positions in cell order, x, y, z and body id (as exact `f32`) in four arrays, each
+    /// padded with [`SORTED_PAD`] far-away entries at the end.
+    pub sorted: SortedSoa<'a>,
     /// Velocities in cell order.
     pub sorted_vel: &'a [Vec4],
     /// Particle index of each sorted entry.
@@ -104,10 +123,13 @@ fn contact_force(p: &ContactParams, n: Vec3A, xi: f32, v: Vec3A, disp: &mut Vec3
 
 /// Finds `partner` in a particle's old history.
 #[inline(always)]
-fn history_find(partners: &[u32; HISTORY_SLOTS], disp: &[Vec3A; HISTORY_SLOTS], partner: u32) -> Vec3A {
-    for k in 0..HISTORY_SLOTS {
-        if partners[k] == partner {
-            return disp[k];
+fn history_find(partners: &[u32], disp: &[Vec3], partner: u32) -> Vec3A {
+    for (k, &q) in partners.iter().enumerate() {
+        if q == partner {
+            return Vec3A::from(disp[k]);
+        }
+        if q == NO_PARTNER {
+            break;
         }
     }
     Vec3A::ZERO
@@ -166,17 +188,9 @@ pub fn particle_contacts(
     let vi = Vec3A::from(inp.velocities[i].truncate());
     let wi = Vec3A::from(inp.body_omega[bi as usize]);
 
-    let mut old_p = [NO_PARTNER; HISTORY_SLOTS];
-    let mut old_d = [Vec3A::ZERO; HISTORY_SLOTS];
     let mut new_p = [NO_PARTNER; HISTORY_SLOTS];
-    let mut new_d = [Vec3A::ZERO; HISTORY_SLOTS];
+    let mut new_d = [Vec3::ZERO; HISTORY_SLOTS];
     let mut n_new = 0usize;
-    if spring {
-        old_p.copy_from_slice(hp);
-        for k in 0..HISTORY_SLOTS {
-            old_d[k] = Vec3A::from(hd[k]);
-        }
-    }
     let mut counts = ContactCounts::default();
     let mut f = Vec3A::ZERO;
     let mut t = Vec3A::ZERO;
@@ -185,13 +199,13 @@ pub fn particle_contacts(
     let mut apply = |n: Vec3A, xi: f32, v: Vec3A, partner: u32, counts: &mut ContactCounts| {
         let mut disp = Vec3A::ZERO;
         if spring {
-            disp = history_find(&old_p, &old_d, partner);
+            disp = history_find(hp, hd, partner);
         }
         let fc = contact_force(p, n, xi, v, &mut disp, spring);
         if spring {
             if n_new < HISTORY_SLOTS {
                 new_p[n_new] = partner;
-                new_d[n_new] = disp;
+                new_d[n_new] = Vec3::from(disp);
                 n_new += 1;
             } else {
                 counts.history_overflow += 1;
@@ -212,25 +226,78 @@ pub fn particle_contacts(
     let cz = c / (nx * ny);
     let x0 = cx.saturating_sub(1);
     let x1 = (cx + 1).min(nx - 1);
+    // The 9 contiguous ranges (3 cells along x each) of the 27-cell neighbourhood.
+    let mut ranges = [(0usize, 0usize); 9];
+    let mut nr = 0;
     for z in cz.saturating_sub(1)..=(cz + 1).min(nz - 1) {
         for y in cy.saturating_sub(1)..=(cy + 1).min(ny - 1) {
             let row = (z * ny + y) * nx;
-            let start = inp.cell_start[(row + x0) as usize] as usize;
-            let end = inp.cell_start[(row + x1 + 1) as usize] as usize;
-            for k in start..end {
-                let pj4 = inp.sorted_pos[k];
-                let dv = Vec3A::from(pj4.truncate()) - pi;
-                let dist2 = dv.length_squared();
-                if dist2 >= d * d || pj4.w == bi {
-                    continue;
+            ranges[nr] = (
+                inp.cell_start[(row + x0) as usize] as usize,
+                inp.cell_start[(row + x1 + 1) as usize] as usize,
+            );
+            nr += 1;
+        }
+    }
+    let so = inp.sorted;
+    {
+        // Four candidates at a time: lanes closer than a diameter and of another body become
+        // hits (in sorted order), then the contact law runs on the few hits.
+        let mut hits = [0u32; MAX_HITS];
+        let mut nh = 0usize;
+        let d2 = Vec4::splat(d * d);
+        let (px, py, pz, pb) = (Vec4::splat(pi.x), Vec4::splat(pi.y), Vec4::splat(pi.z), Vec4::splat(bi));
+        for &(start, end) in &ranges[..nr] {
+            let mut k = start;
+            while k < end {
+                let dx = Vec4::from_slice(&so.x[k..k + 4]) - px;
+                let dy = Vec4::from_slice(&so.y[k..k + 4]) - py;
+                let dz = Vec4::from_slice(&so.z[k..k + 4]) - pz;
+                let dd = dx * dx + dy * dy + dz * dz;
+                let other = Vec4::from_slice(&so.b[k..k + 4]).cmpne(pb).bitmask();
+                let left = end - k;
+                let valid = if left >= 4 { 0xF } else { (1u32 << left) - 1 };
+                let mut m = dd.cmplt(d2).bitmask() & other & valid;
+                while m != 0 {
+                    let lane = m.trailing_zeros() as usize;
+                    if nh < MAX_HITS {
+                        hits[nh] = (k + lane) as u32;
+                    }
+                    nh += 1;
+                    m &= m - 1;
                 }
-                let dist = dist2.sqrt();
-                let n = if dist > 1e-6 { dv / dist } else { Vec3A::Y };
-                let xi = d - dist;
-                let vj = Vec3A::from(inp.sorted_vel[k].truncate());
-                let wj = Vec3A::from(inp.body_omega[pj4.w as usize]);
-                let v = vi - vj + (wi + wj).cross(r * n);
-                apply(n, xi, v, inp.sorted_index[k], &mut counts);
+                k += 4;
+            }
+        }
+        let mut handle = |k: usize, counts: &mut ContactCounts| {
+            let pj = Vec3A::new(so.x[k], so.y[k], so.z[k]);
+            let dv = pj - pi;
+            let dist = dv.length();
+            let n = if dist > 1e-6 { dv / dist } else { Vec3A::Y };
+            let xi = d - dist;
+            let vj = Vec3A::from(inp.sorted_vel[k].truncate());
+            let wj = Vec3A::from(inp.body_omega[so.b[k] as usize]);
+            let v = vi - vj + (wi + wj).cross(r * n);
+            apply(n, xi, v, inp.sorted_index[k], counts);
+        };
+        for &k in &hits[..nh.min(MAX_HITS)] {
+            handle(k as usize, &mut counts);
+        }
+        if nh > MAX_HITS {
+            // More touching neighbours than MAX_HITS (only possible with deep overlaps): scan
+            // again in the same order and handle the ones beyond the first MAX_HITS, so that
+            // nothing is dropped.
+            let mut seen = 0usize;
+            for &(start, end) in &ranges[..nr] {
+                for k in start..end {
+                    let dv = Vec3A::new(so.x[k], so.y[k], so.z[k]) - pi;
+                    if dv.length_squared() < d * d && so.b[k] != bi {
+                        seen += 1;
+                        if seen > MAX_HITS {
+                            handle(k, &mut counts);
+                        }
+                    }
+                }
             }
         }
     }
@@ -263,9 +330,7 @@ pub fn particle_contacts(
     }
     if spring {
         hp.copy_from_slice(&new_p);
-        for k in 0..HISTORY_SLOTS {
-            hd[k] = Vec3::from(new_d[k]);
-        }
+        hd[..n_new].copy_from_slice(&new_d[..n_new]);
     }
     (
         Vec3::from(f).extend(counts.contacts as f32),

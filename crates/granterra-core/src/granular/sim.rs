@@ -101,7 +101,10 @@ pub struct GranularSim {
     cell_start: Vec<u32>,
     cursor: Vec<u32>,
     sorted_index: Vec<u32>,
-    sorted_pos: Vec<Vec4>,
+    sorted_x: Vec<f32>,
+    sorted_y: Vec<f32>,
+    sorted_z: Vec<f32>,
+    sorted_b: Vec<f32>,
     sorted_vel: Vec<Vec4>,
     body_force: Vec<Vec3>,
     body_torque: Vec<Vec3>,
@@ -173,7 +176,10 @@ impl GranularSim {
             cell_start: vec![0; cells + 1],
             cursor: vec![0; cells],
             sorted_index: Vec::with_capacity(n),
-            sorted_pos: Vec::with_capacity(n),
+            sorted_x: Vec::with_capacity(n + kernels::SORTED_PAD),
+            sorted_y: Vec::with_capacity(n + kernels::SORTED_PAD),
+            sorted_z: Vec::with_capacity(n + kernels::SORTED_PAD),
+            sorted_b: Vec::with_capacity(n + kernels::SORTED_PAD),
             sorted_vel: Vec::with_capacity(n),
             body_force: Vec::with_capacity(b),
             body_torque: Vec::with_capacity(b),
@@ -187,7 +193,9 @@ impl GranularSim {
         let b = self.state.bodies.len();
         self.particle_cell.resize(n, 0);
         self.sorted_index.resize(n, 0);
-        self.sorted_pos.resize(n, Vec4::ZERO);
+        for a in [&mut self.sorted_x, &mut self.sorted_y, &mut self.sorted_z, &mut self.sorted_b] {
+            a.resize(n + kernels::SORTED_PAD, 0.0);
+        }
         self.sorted_vel.resize(n, Vec4::ZERO);
         self.body_force.resize(b, Vec3::ZERO);
         self.body_torque.resize(b, Vec3::ZERO);
@@ -356,6 +364,7 @@ impl GranularSim {
         self.state.bodies.bytes()
             + self.state.particles.bytes()
             + n * (4 + 4 + 16 + 16)
+            + 4 * kernels::SORTED_PAD * 4
             + b * 24
             + (self.cell_count.len() * 3 + 1) * 4
     }
@@ -373,12 +382,26 @@ impl GranularSim {
         grid::grid_count(&self.grid, &p.position, &mut self.particle_cell, &mut self.cell_count);
         grid::prefix_scan(&self.cell_count, &mut self.cell_start);
         grid::grid_scatter(&self.particle_cell, &self.cell_start, &mut self.cursor, &mut self.sorted_index);
-        grid::grid_reorder(&self.sorted_index, &p.position, &p.velocity, &mut self.sorted_pos, &mut self.sorted_vel);
+        grid::grid_reorder(
+            &self.sorted_index,
+            &p.position,
+            &p.velocity,
+            &mut self.sorted_x,
+            &mut self.sorted_y,
+            &mut self.sorted_z,
+            &mut self.sorted_b,
+            &mut self.sorted_vel,
+        );
         let inp = ContactInputs {
             params: &self.params,
             grid: &self.grid,
             cell_start: &self.cell_start,
-            sorted_pos: &self.sorted_pos,
+            sorted: kernels::SortedSoa {
+                x: &self.sorted_x,
+                y: &self.sorted_y,
+                z: &self.sorted_z,
+                b: &self.sorted_b,
+            },
             sorted_vel: &self.sorted_vel,
             sorted_index: &self.sorted_index,
             positions: &p.position,
