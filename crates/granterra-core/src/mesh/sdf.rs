@@ -605,6 +605,20 @@ fn sweep(
 ) {
     let [nx, ny, nz] = grid.dims.map(|n| n as isize);
     let exact: Vec<bool> = dist.iter().map(|&d| d <= EXACT_BAND_CELLS).collect();
+    // Bounding spheres: a candidate whose sphere is no closer than the current distance is
+    // skipped without the exact test.
+    let spheres: Vec<(DVec3, f64)> = tris
+        .iter()
+        .map(|t| {
+            let [a, b, c] = t.map(|i| verts[i as usize]);
+            let centre = (a + b + c) / 3.0;
+            let radius = centre
+                .distance(a)
+                .max(centre.distance(b))
+                .max(centre.distance(c));
+            (centre, radius)
+        })
+        .collect();
     for dir in 0..8 {
         let s = [0, 1, 2].map(|a| if (dir >> a) & 1 == 0 { 1isize } else { -1 });
         let range = |n: isize, st: isize| -> Vec<isize> {
@@ -641,6 +655,10 @@ fn sweep(
                         }
                         tried[n_tried] = t;
                         n_tried += 1;
+                        let (centre, radius) = spheres[t as usize];
+                        if p.distance(centre) - radius >= dist[idx] {
+                            continue;
+                        }
                         let [a, b, c] = tris[t as usize].map(|i| verts[i as usize]);
                         let d = p.distance(closest_point_triangle(p, a, b, c));
                         if d < dist[idx] {
