@@ -3,7 +3,11 @@
 //! printed with `--nocapture`), mass from the mesh, the cache, and the pictures under docs/.
 //!
 //! `GRANTERRA_WRITE_DOCS=1 cargo test -p granterra-core --test mesh_shell` rewrites
-//! docs/shell-barrel.png and docs/shell-bunny.png.
+//! docs/shell-barrel.png and docs/shell-bunny.png: three orthographic panels each, the mesh
+//! (flat shaded), its shell at density 0.25 and at density 0.5 (particles as shaded spheres
+//! with per-pixel sphere depth). The specks of background seen through a shell are the
+//! channels of a cubic lattice of touching spheres (0.41 diameters wide), lined up through
+//! the front and back walls; they are narrower than a particle.
 
 use granterra_core::mesh::{
     BarrelParams, MassSource, ParticleShell, SampleGrid, ShellCache, ShellOptions, TriMesh, barrel,
