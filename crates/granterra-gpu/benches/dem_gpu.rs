@@ -5,6 +5,11 @@
 //!
 //! Without an adapter the benchmarks print a notice and do nothing.
 
+#![expect(
+    missing_docs,
+    reason = "criterion_group! generates an undocumented function"
+)]
+
 use criterion::{Criterion, criterion_group, criterion_main};
 use granterra_gpu::context::gpu_test_context;
 use granterra_gpu::dem::bench::{bench_bed, lab_chunk};

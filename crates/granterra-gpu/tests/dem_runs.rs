@@ -131,10 +131,7 @@ fn quarter_of(k: &[f64]) -> Option<usize> {
         .iter()
         .enumerate()
         .fold((0, 0.0), |a, (i, &v)| if v > a.1 { (i, v) } else { a });
-    k.iter()
-        .skip(ip)
-        .position(|&v| v < 0.5 * p)
-        .map(|i| i + ip)
+    k.iter().skip(ip).position(|&v| v < 0.5 * p).map(|i| i + ip)
 }
 
 #[test]
@@ -413,4 +410,30 @@ fn a_lost_device_is_an_error_not_a_panic() {
         failed = sim.sync().is_err();
     }
     assert!(failed, "stepping on a destroyed device reports an error");
+}
+
+#[test]
+fn the_gpu_bench_reports_the_cpu_bench_fields_and_the_adapter() {
+    let Some(ctx) = gpu_test_context("the_gpu_bench_reports_the_cpu_bench_fields_and_the_adapter")
+    else {
+        return;
+    };
+    let opts = granterra_core::granular::bench::DemBenchOptions {
+        granules: 40,
+        steps: 30,
+        threads: 0,
+    };
+    let r = granterra_gpu::dem::bench::run(&ctx, &opts).unwrap();
+    assert_eq!(r.adapter, ctx.adapter_name());
+    assert_eq!(r.report.particles, 4 * r.report.granules);
+    assert!(r.report.granules >= 20, "{} granules", r.report.granules);
+    assert_eq!(r.report.steps, 30);
+    assert!(r.report.wall_s > 0.0 && r.report.particle_steps_per_s > 0.0);
+    assert!(r.report.contacts > 0, "the settled bed has contacts");
+    assert!(r.report.bytes_per_particle > 100.0);
+    let bad = granterra_core::granular::bench::DemBenchOptions { steps: 0, ..opts };
+    let e = granterra_gpu::dem::bench::run(&ctx, &bad)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("steps"), "{e}");
 }
