@@ -437,3 +437,43 @@ fn the_gpu_bench_reports_the_cpu_bench_fields_and_the_adapter() {
         .to_string();
     assert!(e.contains("steps"), "{e}");
 }
+
+/// A body whose state turns non-finite stops the patch on the GPU; the CPU side reports the
+/// body once the frame's statistics arrive, and every later call says the sim is faulted.
+#[test]
+fn a_non_finite_body_faults_the_patch() {
+    let Some(ctx) = gpu_test_context("a_non_finite_body_faults_the_patch") else {
+        return;
+    };
+    let lab = lab_box(2.0, 2.0, 5);
+    let mut sim = gpu_sim_of(&ctx, &lab);
+    sim.step_frame().unwrap();
+    let mut d: Vec<granterra_gpu::dem::layout::BodyDyn> = sim
+        .read_buffer(granterra_gpu::dem::DemBuffer::BodyDyn)
+        .unwrap();
+    d[2].momentum[1] = f32::NAN;
+    sim.write_buffer(granterra_gpu::dem::DemBuffer::BodyDyn, &d)
+        .unwrap();
+    let mut found = None;
+    for _ in 0..6 {
+        match sim.step_frame() {
+            Ok(_) => {}
+            Err(e) => {
+                found = Some(e);
+                break;
+            }
+        }
+    }
+    if found.is_none() {
+        found = sim.sync().err();
+    }
+    match found {
+        Some(DemError::Granular(GranularError::NonFinite { body, .. })) => assert_eq!(body, 2),
+        other => panic!("expected a NonFinite fault, got {other:?}"),
+    }
+    assert!(matches!(
+        sim.step_frame(),
+        Err(DemError::Granular(GranularError::Faulted(_)))
+    ));
+    assert!(sim.fault().is_some());
+}
