@@ -354,29 +354,64 @@ fn capacities_over_the_adapter_limits_are_refused_with_the_limit_named() {
         return;
     };
     let lab = lab_box(2.0, 2.0, 1);
-    let limit = ctx.device.limits().max_storage_buffer_binding_size as usize;
+    let pipes = std::sync::Arc::new(granterra_gpu::dem::DemPipelines::new(&ctx).unwrap());
+    // WebGPU's default limits (128 MiB bindings, 256 MiB buffers, 65535 workgroups per axis):
+    // the spring history (160 bytes per particle) of a million particles does not fit.
+    let budget = wgpu::Limits::default();
     let mut config = lab.sim().config().clone();
-    // 32 bytes per particle in the cell-ordered copy: one more particle than fits.
-    config.particle_capacity = (limit / 32 + 1).min(1 << 24);
-    config.body_capacity = config.particle_capacity / 4;
-    match GpuDemSim::new(&ctx, &config) {
-        Err(DemError::Limit { limit, .. }) => assert!(
-            limit == "max_storage_buffer_binding_size" || limit == "max_buffer_size",
-            "{limit}"
-        ),
-        Err(e) if limit / 32 + 1 > (1 << 24) => {
-            assert!(
-                matches!(
-                    e,
-                    DemError::Granular(GranularError::CapacityExceeded { .. })
-                ),
-                "{e}"
-            )
+    config.particle_capacity = 1_000_000;
+    config.body_capacity = 250_000;
+    match GpuDemSim::with_limits(&ctx, pipes.clone(), &config, &budget) {
+        Err(DemError::Limit {
+            limit,
+            what,
+            requested,
+            max,
+        }) => {
+            assert_eq!(limit, "max_storage_buffer_binding_size");
+            assert!(what.contains("history"), "{what}");
+            assert_eq!(requested, 160_000_000);
+            assert_eq!(max, 128 << 20);
         }
         other => panic!("expected a limit error, got {other:?}"),
     }
-    let e = GpuDemSim::new(&ctx, &config).unwrap_err().to_string();
-    assert!(e.contains("max_") || e.contains("capacity"), "{e}");
+    // A tiny workgroup budget: the per-particle dispatch needs a second dimension, and beyond
+    // its square the capacity is refused naming max_compute_workgroups_per_dimension.
+    let tight = wgpu::Limits {
+        max_compute_workgroups_per_dimension: 8,
+        ..wgpu::Limits::default()
+    };
+    let mut c2 = lab.sim().config().clone();
+    c2.particle_capacity = 256 * 8 * 8 + 1;
+    c2.body_capacity = 64;
+    let e = GpuDemSim::with_limits(&ctx, pipes.clone(), &c2, &tight).unwrap_err();
+    assert!(
+        e.to_string()
+            .contains("max_compute_workgroups_per_dimension"),
+        "{e}"
+    );
+    // Within the square, 2D dispatch runs the same as 1D.
+    let lab2 = lab_box(9.0, 9.0, 6);
+    let chunk = lab_chunk(&lab2);
+    let cells = lab2.sim().grid().cell_count();
+    let wide = wgpu::Limits {
+        max_compute_workgroups_per_dimension: 24,
+        ..wgpu::Limits::default()
+    };
+    assert!(
+        (cells as u32 + 1).div_ceil(256) > 24,
+        "the cell stages need 2D dispatch ({cells} cells)"
+    );
+    let mut a = GpuDemSim::with_limits(&ctx, pipes.clone(), lab2.sim().config(), &wide).unwrap();
+    let mut b = GpuDemSim::with_pipelines(&ctx, pipes.clone(), lab2.sim().config()).unwrap();
+    a.upload(&chunk).unwrap();
+    b.upload(&chunk).unwrap();
+    a.step_substeps(20).unwrap();
+    b.step_substeps(20).unwrap();
+    let (mut pa, mut pb) = (Vec::new(), Vec::new());
+    a.read_positions(&mut pa).unwrap();
+    b.read_positions(&mut pb).unwrap();
+    assert_eq!(pa, pb, "2D and 1D dispatch give the same result");
     // Zero capacity and a NaN bound are refused, naming the field.
     let mut c0 = lab.sim().config().clone();
     c0.particle_capacity = 0;

@@ -247,6 +247,18 @@ impl GpuDemSim {
         pipes: Arc<DemPipelines>,
         config: &SimConfig,
     ) -> Result<Self, DemError> {
+        Self::with_limits(ctx, pipes, config, &ctx.device.limits())
+    }
+
+    /// As [`GpuDemSim::with_pipelines`], checking the capacity against `budget` where it is
+    /// tighter than the device's limits (a memory budget per sim, or a test of the refusals
+    /// on an adapter with large limits).
+    pub fn with_limits(
+        ctx: &GpuContext,
+        pipes: Arc<DemPipelines>,
+        config: &SimConfig,
+        budget: &wgpu::Limits,
+    ) -> Result<Self, DemError> {
         let config = config.clone();
         config.material.validate()?;
         let s = config.particle_scale_m;
@@ -314,7 +326,14 @@ impl GpuDemSim {
         contact.dt = FRAME_DT / substeps as f32;
         let gravity = config.gravity_m_s2 / s;
 
-        let limits = ctx.device.limits();
+        let mut limits = ctx.device.limits();
+        limits.max_storage_buffer_binding_size = limits
+            .max_storage_buffer_binding_size
+            .min(budget.max_storage_buffer_binding_size);
+        limits.max_buffer_size = limits.max_buffer_size.min(budget.max_buffer_size);
+        limits.max_compute_workgroups_per_dimension = limits
+            .max_compute_workgroups_per_dimension
+            .min(budget.max_compute_workgroups_per_dimension);
         let max_wg = limits.max_compute_workgroups_per_dimension;
         let np = config.particle_capacity;
         let nb = config.body_capacity;
