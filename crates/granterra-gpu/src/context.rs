@@ -86,7 +86,13 @@ impl GpuContext {
         let desc = wgpu::DeviceDescriptor {
             label: Some(options.label),
             required_features: wgpu::Features::empty(),
-            required_limits: wgpu::Limits::default().using_resolution(adapter.limits()),
+            // The adapter's own buffer sizes: the DEM backend's per-particle buffers of a
+            // 2M-particle patch exceed WebGPU's default 128 MiB binding.
+            required_limits: wgpu::Limits {
+                max_storage_buffer_binding_size: adapter.limits().max_storage_buffer_binding_size,
+                max_buffer_size: adapter.limits().max_buffer_size,
+                ..wgpu::Limits::default().using_resolution(adapter.limits())
+            },
             ..Default::default()
         };
         let (device, queue) =
