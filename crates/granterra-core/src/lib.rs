@@ -4,11 +4,14 @@
 //!   dirty-rectangle tracking).
 //! - [`granular`]: the granular model (tetrahedral granules, objects, Bell et al. contacts) and
 //!   the deterministic CPU reference stepper.
+//! - [`convert`]: the terrain manager's conversions, heightfield -> granules (staged chunks)
+//!   and granules -> heightfield (top-down depth render, Gaussian, splice, border blend).
 //! - [`mesh`]: object meshes (OBJ/glTF loading, signed distance field, mass properties) and
 //!   the particle shells objects enter a patch as.
 //! - [`scene`]: the scene TOML schema.
 //! - [`metrics`]: per-frame metrics, events and run summaries.
 
+pub mod convert;
 pub mod granular;
 pub mod heightfield;
 pub mod mesh;

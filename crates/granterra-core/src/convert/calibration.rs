@@ -1,0 +1,65 @@
+//! The packing constants that make a settled stack's surface sit at the heightfield's height.
+//!
+//! Measured with the CPU stepper (sand preset) by `tests/convert_calibrate.rs` (an ignored
+//! test that prints the numbers): flat patches of two depths are stacked, settled until at
+//! rest, rendered top-down and sampled like [`super::to_heightfield`] does. The rendered
+//! surface above the bedrock, `H`, is linear in the granules per unit area `n / a^2`:
+//! `H = volume_per_granule * n / a^2 + surface_offset`; the two runs give both constants.
+
+/// Constants of the stacking, sim units (particle diameters).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Calibration {
+    /// Horizontal spacing of the granule columns, diameters (default:
+    /// [`COLUMN_SPACING`]).
+    pub column_spacing: f32,
+    /// Vertical spacing at which the granules of a column are placed before settling,
+    /// diameters (default: [`PLACING_SPACING`]).
+    pub placing_spacing: f32,
+    /// Bed volume per granule once settled, as the depth render sees it, diameters^3
+    /// (default: [`VOLUME_PER_GRANULE`]).
+    pub volume_per_granule: f32,
+    /// Height of the rendered surface above the bulk level of a settled bed, diameters
+    /// (default: [`SURFACE_OFFSET`]).
+    pub surface_offset: f32,
+    /// Uniform horizontal jitter of the column positions, +- diameters (default:
+    /// [`COLUMN_JITTER`]).
+    pub jitter: f32,
+}
+
+/// Horizontal spacing of the columns, diameters. Above the `sqrt 2` at which two granules of
+/// the reference orientation touch side by side, with room for the jitter.
+pub const COLUMN_SPACING: f32 = 1.5;
+/// Vertical placing spacing, diameters: two granules of the reference orientation touch one
+/// above the other at `sqrt 2`; the small gap lets each layer drop into place.
+pub const PLACING_SPACING: f32 = 1.45;
+/// Settled bed volume per granule, diameters^3 (measured, see the module documentation).
+pub const VOLUME_PER_GRANULE: f32 = 3.20;
+/// Rendered surface above the bulk level, diameters (measured).
+pub const SURFACE_OFFSET: f32 = 0.40;
+/// Column jitter, +- diameters.
+pub const COLUMN_JITTER: f32 = 0.03;
+
+impl Default for Calibration {
+    fn default() -> Self {
+        Self {
+            column_spacing: COLUMN_SPACING,
+            placing_spacing: PLACING_SPACING,
+            volume_per_granule: VOLUME_PER_GRANULE,
+            surface_offset: SURFACE_OFFSET,
+            jitter: COLUMN_JITTER,
+        }
+    }
+}
+
+impl Calibration {
+    /// Granules in a column of `height` diameters (bedrock to surface), fractional.
+    pub fn granules_per_column(&self, height: f32) -> f32 {
+        ((height - self.surface_offset) * self.column_spacing * self.column_spacing
+            / self.volume_per_granule)
+            .max(0.0)
+    }
+    /// Settled height of one granule in a column, diameters (`volume / spacing^2`).
+    pub fn settled_layer(&self) -> f32 {
+        self.volume_per_granule / (self.column_spacing * self.column_spacing)
+    }
+}

@@ -1,0 +1,521 @@
+//! Heightfield -> granules: columns of granules stacked from the bedrock to the sampled height,
+//! a ring of frozen boundary granules, byte-sized chunks for a staged upload.
+
+use std::collections::HashMap;
+
+use glam::{Quat, Vec3};
+
+use super::calibration::Calibration;
+use super::patch::{PatchFrame, PatchSpec};
+use super::{ConvertError, positive};
+use crate::granular::lab::SplitMix64;
+use crate::granular::material::{Material, STANDARD_GRAVITY};
+use crate::granular::state::{GRANULE_PARTICLES, granule_offsets};
+use crate::granular::{Bedrock, BodyInit, SimConfig, UploadChunk};
+use crate::heightfield::{Heightfield, Rect};
+
+/// Bytes of one [`GranuleRecord`], the upload payload of a granule.
+pub const GRANULE_RECORD_BYTES: usize = std::mem::size_of::<GranuleRecord>();
+
+/// Lowest point of a granule in the reference orientation below its centroid, diameters
+/// (a sphere centre at `-1 / (2 sqrt 2)` plus the radius).
+const REFERENCE_HALF_EXTENT: f32 = 0.353_553_4 + 0.5;
+/// Farthest point of a granule from its centroid in any orientation, diameters
+/// (`sqrt(3/8)` plus the radius).
+const ANY_HALF_EXTENT: f32 = 0.612_372_4 + 0.5;
+/// Gap left between a placed granule and the bedrock, diameters.
+const FLOOR_GAP: f32 = 0.02;
+/// Closest two spheres of different granules may be placed, diameters.
+const PLACE_CLEARANCE: f32 = 1.0 + 1e-3;
+
+/// One granule as uploaded: centroid (sim units), frozen flag and orientation (x, y, z, w).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct GranuleRecord {
+    /// Centroid, sim units.
+    pub position: [f32; 3],
+    /// 1 for a frozen boundary granule, 0 for a live one.
+    pub frozen: u32,
+    /// Orientation quaternion (x, y, z, w), body to world.
+    pub orientation: [f32; 4],
+}
+
+impl GranuleRecord {
+    /// The granule as a body of the backend trait (at rest).
+    pub fn to_body(&self) -> BodyInit {
+        BodyInit::Granule {
+            position: Vec3::from(self.position),
+            orientation: Quat::from_array(self.orientation),
+            velocity: Vec3::ZERO,
+            frozen: self.frozen != 0,
+        }
+    }
+}
+
+/// A chunk of granules uploaded in one go; the manager sends chunks under a byte budget per
+/// frame.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct GranuleChunk {
+    /// The granules, in upload order.
+    pub granules: Vec<GranuleRecord>,
+}
+
+impl GranuleChunk {
+    /// Bytes of the chunk's payload (`granules.len() * GRANULE_RECORD_BYTES`).
+    pub fn bytes(&self) -> usize {
+        self.granules.len() * GRANULE_RECORD_BYTES
+    }
+    /// The chunk's records as raw bytes (what a GPU upload writes).
+    pub fn as_bytes(&self) -> &[u8] {
+        bytemuck::cast_slice(&self.granules)
+    }
+    /// The chunk as an [`UploadChunk`] of the backend trait.
+    pub fn to_upload(&self) -> UploadChunk {
+        UploadChunk {
+            bodies: self.granules.iter().map(GranuleRecord::to_body).collect(),
+        }
+    }
+}
+
+impl From<&GranuleChunk> for UploadChunk {
+    fn from(c: &GranuleChunk) -> Self {
+        c.to_upload()
+    }
+}
+
+/// Options of [`to_granules`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct ToGranulesOptions {
+    /// Seed of the jitter and the top granules' orientations (default 0).
+    pub seed: u64,
+    /// Columns of frozen boundary granules around the patch (default 2).
+    pub ring_columns: usize,
+    /// Lowest granules of each column that are frozen (default 1): a rough floor of sand that
+    /// stays put, so a bed on a slope grips instead of sliding on the smooth bedrock.
+    pub frozen_base_layers: usize,
+    /// Largest chunk, bytes; at least one granule goes into every chunk (default 64 KiB).
+    pub chunk_bytes: usize,
+    /// Room above the highest granule in the sim's grid volume, metres, for objects that
+    /// enter from above (default 1 m).
+    pub headroom_m: f32,
+    /// Most granules (live and frozen) a patch may hold (default 2^20).
+    pub max_granules: usize,
+    /// The packing constants (default: the measured [`Calibration::default`]).
+    pub calibration: Calibration,
+}
+
+impl Default for ToGranulesOptions {
+    fn default() -> Self {
+        Self {
+            seed: 0,
+            ring_columns: 2,
+            frozen_base_layers: 1,
+            chunk_bytes: 64 * 1024,
+            headroom_m: 1.0,
+            max_granules: 1 << 20,
+            calibration: Calibration::default(),
+        }
+    }
+}
+
+/// A patch converted to granules: the sim frame, the bedrock, the chunks to upload.
+#[derive(Debug, Clone)]
+pub struct GranulePatch {
+    /// The patch converted.
+    pub spec: PatchSpec,
+    /// Its sim frame (`world = origin_m + s * sim`).
+    pub frame: PatchFrame,
+    /// The heightfield samples inside the patch (what the conversion back overwrites).
+    pub rect: Rect,
+    /// Columns of live granules along x and z.
+    pub columns: [usize; 2],
+    /// Live granules.
+    pub live: usize,
+    /// Frozen granules: the boundary ring and the frozen base layers.
+    pub frozen: usize,
+    /// The bedrock surface under the patch and its ring, sim units.
+    pub bedrock: Bedrock,
+    /// Lower corner of the sim's grid volume, sim units.
+    pub bounds_min: Vec3,
+    /// Upper corner of the sim's grid volume, sim units.
+    pub bounds_max: Vec3,
+    /// The granules in upload order (frozen ring first, then the live ones bottom-up), split
+    /// under [`ToGranulesOptions::chunk_bytes`].
+    pub chunks: Vec<GranuleChunk>,
+}
+
+impl GranulePatch {
+    /// All granules (live and frozen).
+    pub fn granules(&self) -> usize {
+        self.live + self.frozen
+    }
+    /// Particles of all granules.
+    pub fn particles(&self) -> usize {
+        self.granules() * GRANULE_PARTICLES
+    }
+    /// Bytes of all chunks.
+    pub fn total_bytes(&self) -> usize {
+        self.granules() * GRANULE_RECORD_BYTES
+    }
+    /// A sim configuration that holds exactly this patch (standard gravity, no walls).
+    pub fn sim_config(&self, material: Material) -> SimConfig {
+        SimConfig {
+            body_capacity: self.granules(),
+            particle_capacity: self.particles(),
+            particle_scale_m: self.frame.scale_m,
+            origin_m: self.frame.origin_m,
+            gravity_m_s2: Vec3::new(0.0, -STANDARD_GRAVITY, 0.0),
+            bounds_min: self.bounds_min,
+            bounds_max: self.bounds_max,
+            bedrock: self.bedrock.clone(),
+            walls: None,
+            material,
+        }
+    }
+    /// Every granule of every chunk, in upload order.
+    pub fn records(&self) -> impl Iterator<Item = &GranuleRecord> {
+        self.chunks.iter().flat_map(|c| c.granules.iter())
+    }
+}
+
+/// Granules already placed, by column, for the overlap checks of randomly oriented granules.
+struct Placed {
+    by_column: HashMap<(i64, i64), Vec<(Vec3, Quat, bool)>>,
+}
+
+impl Placed {
+    fn overlaps(&self, col: (i64, i64), p: Vec3, q: Quat) -> bool {
+        let offs = granule_offsets();
+        let reach = 2.0 * ANY_HALF_EXTENT;
+        for dz in -1..=1 {
+            for dx in -1..=1 {
+                let Some(list) = self.by_column.get(&(col.0 + dx, col.1 + dz)) else {
+                    continue;
+                };
+                for &(p2, q2, _) in list {
+                    if (p2 - p).length_squared() >= reach * reach {
+                        continue;
+                    }
+                    for o in offs {
+                        let a = p + q * o;
+                        for o2 in offs {
+                            if a.distance_squared(p2 + q2 * o2) < PLACE_CLEARANCE * PLACE_CLEARANCE
+                            {
+                                return true;
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        false
+    }
+}
+
+/// Converts a square region of the heightfield into granules.
+///
+/// The patch is divided into columns `calibration.column_spacing` diameters apart (centred in
+/// the patch, jittered by the seed). Each column is sampled bilinearly at its centre; its
+/// bedrock lies `depth_m` lower. It receives `granules_per_column(depth / s)` granules, the
+/// fractional parts carried from column to column in serpentine order so the volume of any
+/// row of columns is exact to within one granule. The granules of a column are placed from
+/// the bedrock up at `placing_spacing`, in the reference orientation (which cannot overlap at
+/// these spacings); the top granule of each column takes a seeded random orientation, redrawn
+/// where it would overlap a neighbour. `ring_columns` columns of frozen granules in random
+/// orientations continue the lattice around the patch (their bedrock sampled from the
+/// heightfield, clamped at its edges), each with its share of granules spread evenly through
+/// the bulk thickness (`depth / s - surface_offset`), so the ring's surface meets the settled
+/// bed's. The lowest `frozen_base_layers` granules of each column are frozen too.
+///
+/// Errors: a NaN, infinite, zero or negative number in `spec` or `opts`, a patch outside the
+/// heightfield, more granules than `opts.max_granules`.
+pub fn to_granules(
+    hf: &Heightfield,
+    spec: &PatchSpec,
+    opts: &ToGranulesOptions,
+) -> Result<GranulePatch, ConvertError> {
+    spec.validate(hf)?;
+    let cal = opts.calibration;
+    positive("calibration.column_spacing", cal.column_spacing)?;
+    positive("calibration.placing_spacing", cal.placing_spacing)?;
+    positive("calibration.volume_per_granule", cal.volume_per_granule)?;
+    positive("options.headroom_m", opts.headroom_m)?;
+    if !(cal.surface_offset.is_finite() && cal.jitter.is_finite() && cal.jitter >= 0.0) {
+        return Err(ConvertError::InvalidParameter {
+            field: "calibration.surface_offset",
+            value: f64::from(cal.surface_offset),
+            reason: "surface_offset and jitter must be finite, jitter not negative",
+        });
+    }
+    if opts.chunk_bytes < GRANULE_RECORD_BYTES {
+        return Err(ConvertError::InvalidParameter {
+            field: "options.chunk_bytes",
+            value: opts.chunk_bytes as f64,
+            reason: "must hold at least one granule record (32 bytes)",
+        });
+    }
+    let rect = spec.rect(hf)?;
+    let s = spec.particle_scale_m;
+    let a = cal.column_spacing;
+    let size_sim = spec.size_m / s;
+    let n_cols = (size_sim / a).floor() as usize;
+    if n_cols == 0 {
+        return Err(ConvertError::InvalidParameter {
+            field: "patch.size_m",
+            value: f64::from(spec.size_m),
+            reason: "smaller than one column of granules at this particle scale",
+        });
+    }
+    let depth_sim = spec.depth_m / s;
+    let per_column = cal.granules_per_column(depth_sim);
+    let ring = opts.ring_columns as i64;
+    let side = n_cols as f64 + 2.0 * ring as f64;
+    let estimate = side * side * f64::from(per_column.ceil() + 1.0);
+    if estimate > opts.max_granules as f64 {
+        return Err(ConvertError::TooManyGranules {
+            requested: estimate.min(usize::MAX as f64) as usize,
+            limit: opts.max_granules,
+        });
+    }
+
+    // The sim frame: origin at the patch's lower corner, at the lowest bedrock around it.
+    let lo = spec.min_m();
+    let first = 0.5 * (size_sim - (n_cols - 1) as f32 * a);
+    let ring_sim = ring as f32 * a + ANY_HALF_EXTENT + 1.0;
+    let grid_rect = {
+        let c = hf.cell_size();
+        let o = hf.origin();
+        let (w, d) = (hf.width(), hf.depth());
+        let x0 = (((lo[0] - ring_sim * s - o[0]) / c).floor().max(0.0) as usize).min(w - 2);
+        let z0 = (((lo[1] - ring_sim * s - o[1]) / c).floor().max(0.0) as usize).min(d - 2);
+        let x1 = (((lo[0] + spec.size_m + ring_sim * s - o[0]) / c)
+            .ceil()
+            .max(0.0) as usize
+            + 1)
+        .clamp(x0 + 2, w);
+        let z1 = (((lo[1] + spec.size_m + ring_sim * s - o[1]) / c)
+            .ceil()
+            .max(0.0) as usize
+            + 1)
+        .clamp(z0 + 2, d);
+        Rect {
+            x0,
+            z0,
+            w: x1 - x0,
+            h: z1 - z0,
+        }
+    };
+    let region = hf.read_region(grid_rect)?;
+    let lowest = region.iter().copied().fold(f32::INFINITY, f32::min) - spec.depth_m;
+    let highest = region.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+    let frame = PatchFrame {
+        origin_m: Vec3::new(lo[0], lowest, lo[1]),
+        scale_m: s,
+    };
+    let bedrock = bedrock_grid(hf, grid_rect, &region, &frame, spec.depth_m);
+
+    let mut rng = SplitMix64::new(opts.seed ^ 0x6772_616e_756c_6573);
+    let mut placed = Placed {
+        by_column: HashMap::new(),
+    };
+    let mut live: Vec<GranuleRecord> = Vec::new();
+    let mut frozen: Vec<GranuleRecord> = Vec::new();
+    // Tops and ring granules, placed after every reference-oriented granule.
+    let mut random_later: Vec<((i64, i64), Vec3, bool)> = Vec::new();
+    let mut carry = 0.0f32;
+    for iz in -ring..n_cols as i64 + ring {
+        let serp: Vec<i64> = if (iz + ring) % 2 == 0 {
+            (-ring..n_cols as i64 + ring).collect()
+        } else {
+            (-ring..n_cols as i64 + ring).rev().collect()
+        };
+        for ix in serp {
+            let in_patch = ix >= 0 && iz >= 0 && ix < n_cols as i64 && iz < n_cols as i64;
+            let jx = (rng.next_f32() * 2.0 - 1.0) * cal.jitter;
+            let jz = (rng.next_f32() * 2.0 - 1.0) * cal.jitter;
+            let cx = first + ix as f32 * a + jx;
+            let cz = first + iz as f32 * a + jz;
+            let Some((b, gx, gz)) = bedrock.sample(cx, cz) else {
+                continue;
+            };
+            // The lowest centroid at which the bottom granule (reference orientation) clears
+            // the bedrock under each of its spheres.
+            let base = granule_floor(&bedrock, cx, cz, Quat::IDENTITY) + FLOOR_GAP;
+            if in_patch {
+                let v = per_column + carry;
+                let n = v.round().max(0.0);
+                carry = v - n;
+                let n = n as usize;
+                if n == 0 {
+                    continue;
+                }
+                // Reference-oriented granules bottom-up (on a slope they may touch those of a
+                // neighbouring column standing at another height; the contacts push them
+                // apart in the first substeps).
+                let mut y = base;
+                let mut last = None;
+                for k in 0..n - 1 {
+                    let p = Vec3::new(cx, y, cz);
+                    let f = k < opts.frozen_base_layers;
+                    placed
+                        .by_column
+                        .entry((ix, iz))
+                        .or_default()
+                        .push((p, Quat::IDENTITY, f));
+                    y = p.y + cal.placing_spacing;
+                    last = Some(p.y);
+                }
+                // The top granule clears the one below in any orientation.
+                let y = match last {
+                    None => b + ANY_HALF_EXTENT * (1.0 + gx.abs() + gz.abs()) + FLOOR_GAP,
+                    Some(below) => {
+                        below
+                            + (REFERENCE_HALF_EXTENT + ANY_HALF_EXTENT + FLOOR_GAP)
+                                .max(cal.placing_spacing)
+                    }
+                };
+                random_later.push(((ix, iz), Vec3::new(cx, y, cz), n <= opts.frozen_base_layers));
+            } else {
+                // Frozen ring: the column's share of granules, spread evenly through the bulk
+                // thickness so that its surface meets the settled bed's.
+                let v = per_column + carry;
+                let n = v.round().max(0.0);
+                carry = v - n;
+                let bulk = (depth_sim - cal.surface_offset).max(0.0);
+                for k in 0..n as usize {
+                    let y = b + (k as f32 + 0.5) * bulk / n;
+                    random_later.push(((ix, iz), Vec3::new(cx, y, cz), true));
+                }
+            }
+        }
+    }
+    for list in placed.by_column.values() {
+        for &(p, q, f) in list {
+            if f {
+                frozen.push(record(p, q, true));
+            } else {
+                live.push(record(p, q, false));
+            }
+        }
+    }
+    for (col, mut p, is_frozen) in random_later {
+        let mut q = rng.rotation();
+        let mut tries = 0;
+        while placed.overlaps(col, p, q) {
+            tries += 1;
+            q = rng.rotation();
+            if tries % 16 == 0 {
+                // Crowded: lift it a little (a live granule falls into place when settling).
+                p.y += 0.1;
+            }
+            if tries > 256 {
+                break;
+            }
+        }
+        placed
+            .by_column
+            .entry(col)
+            .or_default()
+            .push((p, q, is_frozen));
+        if is_frozen {
+            frozen.push(record(p, q, true));
+        } else {
+            live.push(record(p, q, false));
+        }
+    }
+    // Deterministic upload order: frozen ring first, then live granules bottom-up.
+    let key = |r: &GranuleRecord| (r.position[1], r.position[2], r.position[0]);
+    live.sort_by(|x, y| {
+        key(x)
+            .partial_cmp(&key(y))
+            .unwrap_or(std::cmp::Ordering::Equal)
+    });
+    frozen.sort_by(|x, y| {
+        key(x)
+            .partial_cmp(&key(y))
+            .unwrap_or(std::cmp::Ordering::Equal)
+    });
+    let total = live.len() + frozen.len();
+    if total > opts.max_granules {
+        return Err(ConvertError::TooManyGranules {
+            requested: total,
+            limit: opts.max_granules,
+        });
+    }
+    let top = live
+        .iter()
+        .chain(&frozen)
+        .map(|r| r.position[1])
+        .fold((highest - lowest) / s, f32::max);
+    let per_chunk = (opts.chunk_bytes / GRANULE_RECORD_BYTES).max(1);
+    let (n_live, n_frozen) = (live.len(), frozen.len());
+    let all: Vec<GranuleRecord> = frozen.into_iter().chain(live).collect();
+    let chunks = all
+        .chunks(per_chunk)
+        .map(|c| GranuleChunk {
+            granules: c.to_vec(),
+        })
+        .collect();
+    let margin = ring_sim + 1.0;
+    Ok(GranulePatch {
+        spec: *spec,
+        frame,
+        rect,
+        columns: [n_cols, n_cols],
+        live: n_live,
+        frozen: n_frozen,
+        bedrock,
+        bounds_min: Vec3::new(-margin, -1.0, -margin),
+        bounds_max: Vec3::new(
+            size_sim + margin,
+            top + ANY_HALF_EXTENT + opts.headroom_m / s,
+            size_sim + margin,
+        ),
+        chunks,
+    })
+}
+
+/// The lowest centroid height at which a granule of orientation `q` at sim (x, z) keeps each
+/// sphere clear of the bedrock (sphere centre at least a radius from the local tangent plane).
+fn granule_floor(bedrock: &Bedrock, x: f32, z: f32, q: Quat) -> f32 {
+    let mut y = f32::NEG_INFINITY;
+    for o in granule_offsets() {
+        let o = q * o;
+        if let Some((h, hx, hz)) = bedrock.sample(x + o.x, z + o.z) {
+            // Vertical distance from a plane of slope (hx, hz) to a sphere touching it.
+            let lift = 0.5 * (1.0 + hx * hx + hz * hz).sqrt();
+            y = y.max(h + lift - o.y);
+        }
+    }
+    y
+}
+
+fn record(p: Vec3, q: Quat, frozen: bool) -> GranuleRecord {
+    GranuleRecord {
+        position: p.to_array(),
+        frozen: frozen as u32,
+        orientation: q.to_array(),
+    }
+}
+
+/// The bedrock (heightfield minus the patch depth) over `rect`, in the patch's sim units.
+fn bedrock_grid(
+    hf: &Heightfield,
+    rect: Rect,
+    region: &[f32],
+    frame: &PatchFrame,
+    depth_m: f32,
+) -> Bedrock {
+    let o = hf.sample_to_world(rect.x0, rect.z0);
+    let s = frame.scale_m;
+    Bedrock::Grid {
+        origin: [(o[0] - frame.origin_m.x) / s, (o[1] - frame.origin_m.z) / s],
+        cell: hf.cell_size() / s,
+        width: rect.w,
+        depth: rect.h,
+        heights: region
+            .iter()
+            .map(|h| (h - depth_m - frame.origin_m.y) / s)
+            .collect(),
+    }
+}

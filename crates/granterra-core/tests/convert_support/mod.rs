@@ -1,0 +1,184 @@
+//! Shared set-ups of the conversion tests: heightfields, settling a converted patch with the
+//! CPU stepper, error measures.
+
+#![allow(dead_code)]
+
+use glam::Vec3;
+use granterra_core::convert::{GranulePatch, PatchSpec, ToGranulesOptions, to_granules};
+use granterra_core::granular::{GranularSim, Material};
+use granterra_core::heightfield::{Heightfield, Rect};
+
+/// A heightfield of `n` x `n` samples at `cell` metres from a height function of world (x, z).
+pub fn heightfield(n: usize, cell: f32, f: impl Fn(f32, f32) -> f32) -> Heightfield {
+    let mut data = Vec::with_capacity(n * n);
+    for z in 0..n {
+        for x in 0..n {
+            data.push(f(x as f32 * cell, z as f32 * cell));
+        }
+    }
+    Heightfield::from_vec(n, n, cell, data).unwrap()
+}
+
+/// A converted patch settled with the CPU stepper: the sim and the frames it took.
+pub struct Settled {
+    /// The converted patch.
+    pub patch: GranulePatch,
+    /// The sim after settling.
+    pub sim: GranularSim,
+    /// Frames stepped.
+    pub frames: u32,
+    /// Whether it came to rest within the frame limit.
+    pub at_rest: bool,
+}
+
+impl Settled {
+    /// Particle world positions.
+    pub fn world_positions(&self) -> Vec<Vec3> {
+        self.sim
+            .state()
+            .particles
+            .position
+            .iter()
+            .map(|p| self.patch.frame.to_world(p.truncate()))
+            .collect()
+    }
+    /// World positions of the particles of the bodies `keep` accepts (by body centroid, world).
+    pub fn world_positions_where(&self, keep: impl Fn(Vec3) -> bool) -> Vec<Vec3> {
+        let st = self.sim.state();
+        let mut out = Vec::new();
+        for b in 0..st.bodies.len() {
+            if !keep(self.patch.frame.to_world(st.bodies.position[b])) {
+                continue;
+            }
+            let first = st.bodies.first_particle[b] as usize;
+            let n = st.bodies.particle_count[b] as usize;
+            for p in &st.particles.position[first..first + n] {
+                out.push(self.patch.frame.to_world(p.truncate()));
+            }
+        }
+        out
+    }
+}
+
+/// Converts, uploads chunk by chunk and steps 20 ms frames until at rest (or `max_frames`).
+pub fn convert_and_settle(
+    hf: &Heightfield,
+    spec: &PatchSpec,
+    opts: &ToGranulesOptions,
+    max_frames: u32,
+) -> Settled {
+    let patch = to_granules(hf, spec, opts).unwrap();
+    let mut sim = GranularSim::new(patch.sim_config(Material::default())).unwrap();
+    for chunk in &patch.chunks {
+        for r in &chunk.granules {
+            sim.add_granule(
+                Vec3::from(r.position),
+                glam::Quat::from_array(r.orientation),
+                Vec3::ZERO,
+                r.frozen != 0,
+            )
+            .unwrap();
+        }
+    }
+    let mut frames = 0;
+    let mut at_rest = false;
+    while frames < max_frames {
+        let st = sim.step_frame().unwrap();
+        frames += 1;
+        if st.at_rest {
+            at_rest = true;
+            break;
+        }
+    }
+    Settled {
+        patch,
+        sim,
+        frames,
+        at_rest,
+    }
+}
+
+/// RMS and mean of `b - a` over `rect`, metres.
+pub fn rms_and_mean(a: &Heightfield, b: &Heightfield, rect: Rect) -> (f64, f64) {
+    let (mut s2, mut s1, mut n) = (0.0f64, 0.0f64, 0usize);
+    for z in rect.z0..rect.z1() {
+        for x in rect.x0..rect.x1() {
+            let d = f64::from(b.get(x, z) - a.get(x, z));
+            s2 += d * d;
+            s1 += d;
+            n += 1;
+        }
+    }
+    ((s2 / n as f64).sqrt(), s1 / n as f64)
+}
+
+/// Particle scale of the round-trip tests, metres.
+pub const S: f32 = 0.25;
+/// Frames a test patch settles for: the rendered surface of a flat bed stops sinking after
+/// about 100 frames (see tests/convert_calibrate.rs), well before the rest detector fires.
+pub const SETTLE_FRAMES: u32 = 100;
+
+/// The test patch: 40 diameters square, 4 diameters deep, centred in a 20 m heightfield of
+/// 1 m cells (the design's default cell size and a quarter-metre particle).
+pub fn test_spec() -> PatchSpec {
+    PatchSpec {
+        center_m: [10.0, 10.0],
+        size_m: 40.0 * S,
+        particle_scale_m: S,
+        depth_m: 4.0 * S,
+    }
+}
+
+/// What a round trip measured, in particle diameters and percent.
+#[derive(Debug, Clone, Copy)]
+pub struct RoundTrip {
+    /// RMS height error over the patch's samples, diameters.
+    pub rms_d: f64,
+    /// Mean height error over the patch's samples, diameters.
+    pub mean_d: f64,
+    /// Sand volume change over the patch and its border band, percent of the patch's sand.
+    pub volume_pct: f64,
+    /// Frames settled.
+    pub frames: u32,
+    /// Live granules.
+    pub granules: usize,
+}
+
+/// Sand volume change (cubic metres) from `a` to `b` over `rect`.
+pub fn volume_change(a: &Heightfield, b: &Heightfield, rect: Rect) -> f64 {
+    let c = f64::from(a.cell_size());
+    let mut v = 0.0;
+    for z in rect.z0..rect.z1() {
+        for x in rect.x0..rect.x1() {
+            v += f64::from(b.get(x, z) - a.get(x, z));
+        }
+    }
+    v * c * c
+}
+
+/// Heightfield -> granules -> settle -> heightfield on `hf0` with the test patch.
+pub fn round_trip(hf0: &Heightfield) -> (RoundTrip, Heightfield, Settled) {
+    use granterra_core::convert::{ToHeightfieldOptions, to_heightfield};
+    let spec = test_spec();
+    let st = convert_and_settle(hf0, &spec, &ToGranulesOptions::default(), SETTLE_FRAMES);
+    let mut hf = hf0.clone();
+    let r = to_heightfield(
+        &mut hf,
+        &spec,
+        &st.world_positions(),
+        0.5 * S,
+        &ToHeightfieldOptions::default(),
+    )
+    .unwrap();
+    let (rms, mean) = rms_and_mean(hf0, &hf, r.rect);
+    let sand = f64::from(spec.depth_m) * f64::from(spec.size_m).powi(2);
+    let rt = RoundTrip {
+        rms_d: rms / f64::from(S),
+        mean_d: mean / f64::from(S),
+        volume_pct: 100.0 * volume_change(hf0, &hf, r.blended) / sand,
+        frames: st.frames,
+        granules: st.patch.live,
+    };
+    println!("{rt:?}");
+    (rt, hf, st)
+}
