@@ -50,10 +50,12 @@ fn storage_structs_match_wgsl_strides() {
 
 #[test]
 fn control_block_words_fit() {
-    assert_eq!(CTRL_TEMPLATE, SLOTS * 3);
-    assert!(CTRL_TEMPLATE + SLOTS * 3 <= CTRL_STATE);
-    assert!(CTRL_FRAME < CTRL_WORDS);
-    assert!(SLOT_SCAN0 + MAX_SCAN_LEVELS <= SLOTS);
+    const {
+        assert!(CTRL_TEMPLATE == SLOTS * 3);
+        assert!(CTRL_TEMPLATE + SLOTS * 3 <= CTRL_STATE);
+        assert!(CTRL_FRAME < CTRL_WORDS);
+        assert!(SLOT_SCAN0 + MAX_SCAN_LEVELS <= SLOTS);
+    }
 }
 
 #[test]

@@ -512,3 +512,34 @@ fn a_non_finite_body_faults_the_patch() {
     ));
     assert!(sim.fault().is_some());
 }
+
+/// GPU memory of the CPU benchmark's default bed (5,832 granules asked): the accounting by
+/// part, and state + grid per particle as docs/dem-gpu.md states it.
+#[test]
+fn gpu_bytes_of_the_default_bench_bed() {
+    let Some(ctx) = gpu_test_context("gpu_bytes_of_the_default_bench_bed") else {
+        return;
+    };
+    let lab = granterra_gpu::dem::bench::bench_bed(5_832).unwrap();
+    let mut sim = GpuDemSim::new(&ctx, lab.sim().config()).unwrap();
+    sim.upload(&lab_chunk(&lab)).unwrap();
+    let b = sim.gpu_bytes();
+    let np = sim.particle_capacity() as u64;
+    let cells = sim.grid().cell_count() as u64;
+    eprintln!(
+        "bench bed: {} particles, {cells} cells; bytes {b:?}; state+grid {:.1} B/particle, \
+         total {:.1} B/particle",
+        np,
+        sim.bytes_per_particle_state_grid(),
+        b.total() as f64 / np as f64
+    );
+    assert_eq!(b.particle_state, np * 80);
+    assert_eq!(b.particle_grid, np * 44);
+    assert_eq!(b.history, np * 160, "sand uses the spring model");
+    assert!(b.cells >= (cells + 1) * 4);
+    let per = sim.bytes_per_particle_state_grid();
+    assert!(
+        per > 124.0 && per < 124.0 + 4.0 * cells as f64 / np as f64 + 1.0,
+        "{per}"
+    );
+}

@@ -28,7 +28,7 @@ pub mod sim;
 
 pub use backend::GpuBackend;
 pub use pipelines::DemPipelines;
-pub use pool::GpuDemPool;
+pub use pool::{GpuDemPool, SimFrame};
 pub use sim::{DemBuffer, GpuBytes, GpuDemSim, Stage};
 
 use granterra_core::granular::GranularError;

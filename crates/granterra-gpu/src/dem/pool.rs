@@ -7,6 +7,9 @@ use granterra_core::granular::sim::{FrameStats, SimConfig};
 use super::{DemError, DemPipelines, GpuDemSim};
 use crate::GpuContext;
 
+/// One simulation's result of a pool frame: its index and its statistics or error.
+pub type SimFrame = (usize, Result<FrameStats, DemError>);
+
 /// N simulations, each with its own buffers at the capacity of one configuration, sharing the
 /// compiled stages. A simulation is acquired for a patch and released back; memory does not
 /// change with use.
@@ -83,7 +86,7 @@ impl GpuDemPool {
     /// Steps every active simulation one frame: one encoder, one compute pass per simulation,
     /// one submission, no waiting. Returns each active simulation's statistics (or error) with
     /// its index.
-    pub fn step_frame(&mut self) -> Result<Vec<(usize, Result<FrameStats, DemError>)>, DemError> {
+    pub fn step_frame(&mut self) -> Result<Vec<SimFrame>, DemError> {
         self.ctx.check()?;
         let mut encoder = self
             .ctx

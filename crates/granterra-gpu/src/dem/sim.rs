@@ -381,15 +381,15 @@ impl GpuDemSim {
         // Region k (k >= 1) holds level k's entries; the region after the last holds one total.
         let mut regions = Vec::new();
         let mut off = 0u64;
-        for k in 0..scan_levels.len() {
-            let len = (scan_levels[k].div_ceil(SCAN_BLOCK) as u64).max(1) * 4;
+        for &n in &scan_levels {
+            let len = (n.div_ceil(SCAN_BLOCK) as u64).max(1) * 4;
             regions.push((off, len));
             off += len.div_ceil(align) * align;
         }
         let scratch_size = off.max(4);
 
         // Every storage buffer must fit the binding and buffer limits.
-        let max_bind = limits.max_storage_buffer_binding_size as u64;
+        let max_bind = limits.max_storage_buffer_binding_size;
         let max_buf = limits.max_buffer_size;
         let spring = contact.spring != 0;
         let hist_bytes = if spring {
