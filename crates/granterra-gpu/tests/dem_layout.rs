@@ -24,6 +24,8 @@ fn sim_params_matches_the_wgsl_uniform() {
     assert_eq!(offset_of!(SimParams, walls_max), 136);
     assert_eq!(offset_of!(SimParams, rest_time_s), 144);
     assert_eq!(offset_of!(SimParams, n_partials), 148);
+    assert_eq!(offset_of!(SimParams, mu_roll), 152);
+    assert_eq!(offset_of!(SimParams, k_roll), 156);
 }
 
 #[test]

@@ -399,6 +399,22 @@ fn check_all_stages(ctx: &GpuContext, shear: ShearModel, seed: u64) {
                 &flat3(used.iter().map(|&k| hd[k])),
             );
             assert!(hp.iter().any(|&p| p != NO_PARTNER));
+            if pass == 0 {
+                // Give every stored displacement a random part along and across the normal,
+                // in both histories, so the second pass rotates and rescales them.
+                let mut gh = gh;
+                for &k in &used {
+                    let d = Vec3::from(gh[k].disp)
+                        + Vec3::new(
+                            rng.next_f32() - 0.5,
+                            rng.next_f32() - 0.5,
+                            rng.next_f32() - 0.5,
+                        ) * 0.02;
+                    gh[k].disp = d.to_array();
+                    hd[k] = d;
+                }
+                sim.write_buffer(DemBuffer::History, &gh).unwrap();
+            }
         }
     }
 

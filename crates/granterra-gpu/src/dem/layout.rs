@@ -106,8 +106,10 @@ pub struct SimParams {
     pub rest_time_s: f32,
     /// Workgroups of rest_detect (partials rest_finish sums).
     pub n_partials: u32,
-    /// Padding.
-    pub _pad: [u32; 2],
+    /// Rolling resistance coefficient (0: none).
+    pub mu_roll: f32,
+    /// Rolling viscosity.
+    pub k_roll: f32,
 }
 
 /// Static data of a particle. Keep in sync with `ParticleStatic` in `common.wgsl`.

@@ -558,7 +558,8 @@ impl GpuDemSim {
             walls_max: config.walls.map(|w| w.max).unwrap_or([0.0; 2]),
             rest_time_s: config.material.rest_time_s,
             n_partials: 0,
-            _pad: [0; 2],
+            mu_roll: contact.mu_roll,
+            k_roll: contact.k_roll,
         };
         match &config.bedrock {
             Bedrock::None => {}
@@ -1113,6 +1114,30 @@ impl GpuDemSim {
         self.clear_rest = true;
         self.ctx.check()?;
         Ok(())
+    }
+
+    /// Replaces the walls (as `GranularSim::set_walls`, e.g. a container lifted in a
+    /// laboratory set-up); wakes the patch.
+    pub fn set_walls(
+        &mut self,
+        walls: Option<granterra_core::granular::Walls>,
+    ) -> Result<(), DemError> {
+        if let Some(w) = &walls {
+            if !(w.min.iter().chain(&w.max).all(|v| v.is_finite())) {
+                return Err(GranularError::InvalidParameter {
+                    field: "walls".into(),
+                    value: f32::NAN,
+                    reason: "must be finite",
+                }
+                .into());
+            }
+        }
+        self.config.walls = walls;
+        self.params.walls = walls.is_some() as u32;
+        self.params.walls_min = walls.map(|w| w.min).unwrap_or([0.0; 2]);
+        self.params.walls_max = walls.map(|w| w.max).unwrap_or([0.0; 2]);
+        self.write_params()?;
+        self.wake()
     }
 
     /// Wakes a patch at rest: stepping resumes from the stored state, rest timers restart.

@@ -35,7 +35,7 @@ fn history_find(partner: u32) -> vec3<f32> {
 }
 
 // kernels::contact_force followed by the `apply` closure of particle_contacts.
-fn apply_contact(n: vec3<f32>, xi: f32, v: vec3<f32>, partner: u32) {
+fn apply_contact(n: vec3<f32>, xi: f32, v: vec3<f32>, w_rel: vec3<f32>, partner: u32) {
     let spring = params.spring != 0u;
     var disp = vec3<f32>(0.0);
     if spring {
@@ -48,7 +48,14 @@ fn apply_contact(n: vec3<f32>, xi: f32, v: vec3<f32>, partner: u32) {
     let cap = params.mu * -fn_;
     var ft = vec3<f32>(0.0);
     if spring {
+        // Rotated into the current tangent plane, rescaled to keep its length (as LAMMPS does,
+        // so a rotating contact does not creep).
+        let u_len2 = dot(disp, disp);
         var u = disp - dot(disp, n) * n;
+        let p_len2 = dot(u, u);
+        if p_len2 > 0.0 {
+            u = u * sqrt(u_len2 / p_len2);
+        }
         u = u + vt * params.dt;
         let ks = params.k_s * sq;
         ft = -ks * u - params.k_t * vt;
@@ -76,6 +83,14 @@ fn apply_contact(n: vec3<f32>, xi: f32, v: vec3<f32>, partner: u32) {
     contacts = contacts + 1u;
     f_acc = f_acc + fc;
     t_acc = t_acc + cross((params.radius - 0.5 * xi) * n, fc);
+    if params.mu_roll > 0.0 {
+        // Rolling resistance against the relative rotation, capped like Bell's shear.
+        let wl = length(w_rel);
+        if wl > 1e-12 {
+            let fn_mag = abs(dot(fc, n));
+            t_acc = t_acc - (min(params.mu_roll * params.radius * fn_mag, params.k_roll * wl) / wl) * w_rel;
+        }
+    }
 }
 
 // Bedrock::sample: (has floor, height, dh/dx, dh/dz).
@@ -173,7 +188,7 @@ fn contact_forces(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups
                 let vj = sorted[k].vel;
                 let wj = bodies[u32(pj4.w)].omega.xyz;
                 let v = vi - vj + cross(wi + wj, r * n);
-                apply_contact(n, xi, v, sorted[k].index);
+                apply_contact(n, xi, v, wi - wj, sorted[k].index);
             }
         }
     }
@@ -186,7 +201,7 @@ fn contact_forces(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups
         if xi > 0.0 {
             let n = -up;
             let v = vi + cross(wi, r * n);
-            apply_contact(n, xi, v, PARTNER_BEDROCK);
+            apply_contact(n, xi, v, wi, PARTNER_BEDROCK);
         }
     }
     if params.walls != 0u {
@@ -199,7 +214,7 @@ fn contact_forces(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups
             if xi > 0.0 {
                 let n = normals[w];
                 let v = vi + cross(wi, r * n);
-                apply_contact(n, xi, v, PARTNER_WALL0 - w);
+                apply_contact(n, xi, v, wi, PARTNER_WALL0 - w);
             }
         }
     }

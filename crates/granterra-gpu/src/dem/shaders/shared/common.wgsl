@@ -59,8 +59,8 @@ struct SimParams {
     walls_max: vec2<f32>,
     rest_time_s: f32,
     n_partials: u32,
-    _pad0: u32,
-    _pad1: u32,
+    mu_roll: f32,
+    k_roll: f32,
 }
 
 // Keep in sync with layout.rs `ParticleStatic`.
