@@ -90,9 +90,11 @@ pub enum Stage {
 /// GPU memory of a simulation, bytes, by part.
 #[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
 pub struct GpuBytes {
-    /// Per-particle state: static data, positions, velocities, forces (capacity x 64).
+    /// Per-particle state: static data, positions, velocities (capacity x 48) and the force
+    /// buffer (capacity x 32 + one alignment), which also holds each particle's cell and rank
+    /// and the sorted index between grid_count and grid_reorder.
     pub particle_state: u64,
-    /// Per-particle grid scratch: cell and rank, sorted index, cell-ordered copy (capacity x 44).
+    /// Per-particle grid scratch: the cell-ordered copy (capacity x 32).
     pub particle_grid: u64,
     /// Contact history (spring shear model only): capacity x `HISTORY_SLOTS` x 16.
     pub history: u64,
@@ -131,8 +133,6 @@ struct Buffers {
     particle_static: wgpu::Buffer,
     positions: wgpu::Buffer,
     velocities: wgpu::Buffer,
-    cell_rank: wgpu::Buffer,
-    sorted_index: wgpu::Buffer,
     sorted: wgpu::Buffer,
     particle_ft: wgpu::Buffer,
     history: wgpu::Buffer,
@@ -204,6 +204,15 @@ pub struct GpuDemSim {
     fault: Option<GranularError>,
     clear_rest: bool,
     bytes: GpuBytes,
+    aliases: GridAliases,
+}
+
+/// Where `cell_rank` and `sorted_index` live inside the force buffer.
+#[derive(Debug, Clone, Copy)]
+struct GridAliases {
+    cell_rank_size: u64,
+    sorted_index_offset: u64,
+    sorted_index_size: u64,
 }
 
 fn dispatch_dims(workgroups: u32, max: u32) -> Result<[u32; 2], DemError> {
@@ -397,14 +406,14 @@ impl GpuDemSim {
         } else {
             16
         };
-        let sizes: [(&str, u64); 17] = [
+        let sizes: [(&str, u64); 15] = [
             ("particle_static", np as u64 * 16),
             ("positions", np as u64 * 16),
             ("velocities", np as u64 * 16),
-            ("cell_rank", np as u64 * 8),
-            ("sorted_index", np as u64 * 4),
             ("sorted", np as u64 * 32),
-            ("particle_force", np as u64 * 32),
+            // Also holds `cell_rank` (at 0) and `sorted_index` (at `sorted_index_offset`), which
+            // live from grid_count to grid_reorder, before contact_forces writes the forces.
+            ("particle_force", np as u64 * 32 + align),
             ("history", hist_bytes),
             ("cells", (cells as u64 + 1) * 4),
             ("scan_scratch", scratch_size),
@@ -474,8 +483,6 @@ impl GpuDemSim {
             particle_static: mk("dem particle_static", sz("particle_static"), storage),
             positions: mk("dem positions", sz("positions"), storage),
             velocities: mk("dem velocities", sz("velocities"), storage),
-            cell_rank: mk("dem cell_rank", sz("cell_rank"), storage),
-            sorted_index: mk("dem sorted_index", sz("sorted_index"), storage),
             sorted: mk("dem sorted", sz("sorted"), storage),
             particle_ft: mk("dem particle_force", sz("particle_force"), storage),
             history: mk("dem history", sz("history"), storage),
@@ -579,11 +586,24 @@ impl GpuDemSim {
             }
         }
 
-        let bg = Self::bind_groups(ctx, &pipes, &buf, &scan_levels, &regions, uniform_align);
+        let aliases = GridAliases {
+            cell_rank_size: np as u64 * 8,
+            sorted_index_offset: (np as u64 * 8).div_ceil(align) * align,
+            sorted_index_size: np as u64 * 4,
+        };
+        let bg = Self::bind_groups(
+            ctx,
+            &pipes,
+            &buf,
+            &scan_levels,
+            &regions,
+            uniform_align,
+            aliases,
+        );
         let np64 = np as u64;
         let bytes = GpuBytes {
-            particle_state: np64 * (16 + 16 + 16 + 32),
-            particle_grid: np64 * (8 + 4 + 32),
+            particle_state: np64 * (16 + 16 + 16) + sz("particle_force"),
+            particle_grid: np64 * 32,
             history: if spring { hist_bytes } else { 0 },
             cells: (cells as u64 + 1) * 4 + scratch_size,
             bodies: nb as u64 * (64 + 96 * 2 + 32 + 4) + sz("partials") + sz("objects"),
@@ -625,6 +645,7 @@ impl GpuDemSim {
             fault: None,
             clear_rest: false,
             bytes,
+            aliases,
         };
         sim.write_params()?;
         ctx.queue
@@ -640,6 +661,7 @@ impl GpuDemSim {
         levels: &[u32],
         regions: &[(u64, u64)],
         uniform_align: u64,
+        aliases: GridAliases,
     ) -> BindGroups {
         let device = &ctx.device;
         fn whole(buf: &wgpu::Buffer) -> wgpu::BindingResource<'_> {
@@ -721,7 +743,7 @@ impl GpuDemSim {
                 &[
                     (0, u()),
                     (1, whole(&b.positions)),
-                    (2, whole(&b.cell_rank)),
+                    (2, part(&b.particle_ft, 0, aliases.cell_rank_size)),
                     (3, whole(&b.cells)),
                 ],
             ),
@@ -732,22 +754,47 @@ impl GpuDemSim {
                 "dem grid_scatter",
                 &[
                     (0, u()),
-                    (1, whole(&b.cell_rank)),
+                    (1, part(&b.particle_ft, 0, aliases.cell_rank_size)),
                     (2, whole(&b.cells)),
-                    (3, whole(&b.sorted_index)),
+                    (
+                        3,
+                        part(
+                            &b.particle_ft,
+                            aliases.sorted_index_offset,
+                            aliases.sorted_index_size,
+                        ),
+                    ),
                 ],
             ),
             cell_sort: make(
                 &p.grid_cell_sort,
                 "dem grid_cell_sort",
-                &[(0, u()), (2, whole(&b.cells)), (3, whole(&b.sorted_index))],
+                &[
+                    (0, u()),
+                    (2, whole(&b.cells)),
+                    (
+                        3,
+                        part(
+                            &b.particle_ft,
+                            aliases.sorted_index_offset,
+                            aliases.sorted_index_size,
+                        ),
+                    ),
+                ],
             ),
             reorder: make(
                 &p.grid_reorder,
                 "dem grid_reorder",
                 &[
                     (0, u()),
-                    (1, whole(&b.sorted_index)),
+                    (
+                        1,
+                        part(
+                            &b.particle_ft,
+                            aliases.sorted_index_offset,
+                            aliases.sorted_index_size,
+                        ),
+                    ),
                     (2, whole(&b.positions)),
                     (3, whole(&b.velocities)),
                     (4, whole(&b.sorted)),
@@ -1473,7 +1520,17 @@ impl GpuDemSim {
         Ok(())
     }
 
-    fn buffer(&self, which: DemBuffer) -> (&wgpu::Buffer, u64) {
+    /// The buffer, byte offset and used size of a [`DemBuffer`].
+    fn buffer(&self, which: DemBuffer) -> (&wgpu::Buffer, u64, u64) {
+        let (buf, size) = self.buffer_used(which);
+        let offset = match which {
+            DemBuffer::SortedIndex => self.aliases.sorted_index_offset,
+            _ => 0,
+        };
+        (buf, offset, size)
+    }
+
+    fn buffer_used(&self, which: DemBuffer) -> (&wgpu::Buffer, u64) {
         let b = &self.buf;
         let np = self.params.n_particles as u64;
         let nb = self.params.n_bodies as u64;
@@ -1481,8 +1538,8 @@ impl GpuDemSim {
             DemBuffer::ParticleStatic => (&b.particle_static, np * 16),
             DemBuffer::Positions => (&b.positions, np * 16),
             DemBuffer::Velocities => (&b.velocities, np * 16),
-            DemBuffer::CellRank => (&b.cell_rank, np * 8),
-            DemBuffer::SortedIndex => (&b.sorted_index, np * 4),
+            DemBuffer::CellRank => (&b.particle_ft, np * 8),
+            DemBuffer::SortedIndex => (&b.particle_ft, np * 4),
             DemBuffer::Sorted => (&b.sorted, np * 32),
             DemBuffer::ParticleForce => (&b.particle_ft, np * 32),
             DemBuffer::History => (
@@ -1505,7 +1562,7 @@ impl GpuDemSim {
 
     /// Reads the used part of a buffer back (blocking; a staging buffer is made for the call).
     pub fn read_buffer<T: Pod>(&self, which: DemBuffer) -> Result<Vec<T>, DemError> {
-        let (src, size) = self.buffer(which);
+        let (src, offset, size) = self.buffer(which);
         let size = size.div_ceil(4) * 4;
         if size == 0 {
             return Ok(Vec::new());
@@ -1522,7 +1579,7 @@ impl GpuDemSim {
             .create_command_encoder(&wgpu::CommandEncoderDescriptor {
                 label: Some("dem readback"),
             });
-        encoder.copy_buffer_to_buffer(src, 0, &staging, 0, size);
+        encoder.copy_buffer_to_buffer(src, offset, &staging, 0, size);
         let index = self.ctx.queue.submit([encoder.finish()]);
         let (tx, rx) = std::sync::mpsc::channel();
         staging.map_async(wgpu::MapMode::Read, .., move |r| {
@@ -1552,7 +1609,7 @@ impl GpuDemSim {
     /// Writes raw contents into the start of a buffer (tests feed stages random inputs this
     /// way); refuses more bytes than the buffer's used part.
     pub fn write_buffer<T: Pod>(&self, which: DemBuffer, data: &[T]) -> Result<(), DemError> {
-        let (dst, size) = self.buffer(which);
+        let (dst, offset, size) = self.buffer(which);
         let bytes: &[u8] = bytemuck::cast_slice(data);
         if bytes.len() as u64 > size || bytes.len() % 4 != 0 {
             return Err(DemError::Limit {
@@ -1562,7 +1619,7 @@ impl GpuDemSim {
                 max: size,
             });
         }
-        self.ctx.queue.write_buffer(dst, 0, bytes);
+        self.ctx.queue.write_buffer(dst, offset, bytes);
         Ok(())
     }
 

@@ -5,7 +5,8 @@
 // order of contact sums deterministic).
 
 @group(0) @binding(0) var<uniform> params: SimParams;
-@group(0) @binding(1) var<storage, read> cell_rank: array<vec2<u32>>;
+// read_write: it shares the force buffer with `sorted_index` (one usage per buffer and dispatch).
+@group(0) @binding(1) var<storage, read_write> cell_rank: array<vec2<u32>>;
 @group(0) @binding(2) var<storage, read> cell_start: array<u32>;
 @group(0) @binding(3) var<storage, read_write> sorted_index: array<u32>;
 
