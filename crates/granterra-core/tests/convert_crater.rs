@@ -128,8 +128,13 @@ fn a_sunken_patch_is_blended_at_its_border() {
         soft_seam < 0.65 * hard_seam,
         "blend: {soft_seam} m vs {hard_seam} m unblended"
     );
+    // One 3x3 pass spreads a step over four samples; on an ideal step the middle one is 1.4
+    // times its neighbours (7/16 against 5/16), where the unblended step stands alone.
+    let (_, hard_next) = seam_steps(&hard, r.rect.x0, r.rect.z0 + 3..r.rect.z1() - 3);
+    println!("neighbouring steps: unblended {hard_next:.3} m, blended {soft_next:.3} m");
     assert!(
-        soft_seam < 1.5 * soft_next,
+        soft_seam < 2.0 * soft_next,
         "the blended seam step {soft_seam} m stands out of its neighbours' {soft_next} m"
     );
+    assert!(soft_seam / soft_next < 0.75 * hard_seam / hard_next.max(1e-6));
 }

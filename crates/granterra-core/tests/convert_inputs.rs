@@ -200,11 +200,9 @@ fn chunks_add_up_and_upload_in_order() {
     }
 }
 
-/// Known failure: a random top orientation that finds no free spot in 256 draws is kept with
-/// an overlap (on flat terrain about a quarter of the live granules start touching a
-/// neighbour, up to 0.67 diameters deep), which makes the bed pop when the sim starts.
+/// No live granule starts inside another (the sim starts without a pop); frozen granules may
+/// touch one another, their contacts move nothing.
 #[test]
-#[ignore = "known failure: random top granules start overlapping their neighbours"]
 fn no_granule_starts_inside_another() {
     let hf = heightfield(21, 1.0, |_, _| 3.0);
     let patch = to_granules(&hf, &test_spec(), &Default::default()).unwrap();
@@ -215,8 +213,12 @@ fn no_granule_starts_inside_another() {
     }
     let st = be.sim().unwrap().state();
     let (pos, body) = (&st.particles.position, &st.particles.body);
+    let frozen = &st.bodies.frozen;
     let mut touching = std::collections::BTreeSet::new();
     for i in 0..pos.len() {
+        if frozen[body[i] as usize] {
+            continue; // frozen granules touching one another move nothing
+        }
         for j in 0..pos.len() {
             if body[i] != body[j] && pos[i].truncate().distance(pos[j].truncate()) < 0.999 {
                 touching.insert(body[i]);

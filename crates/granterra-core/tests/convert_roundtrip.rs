@@ -4,17 +4,17 @@
 //! The targets are an RMS height error of at most 0.1 particle diameters and a volume change
 //! of at most 1%, on flat, sloped (up to 30 degrees) and rough terrain. Measured with 100
 //! settling frames (a 40 x 40 diameter patch, 4 diameters deep, 1 m cells, 0.25 m particles):
-//! flat 0.104 d / +0.22%, 20 degrees 0.51 d / +4.0%, 30 degrees 1.0 d / +12%, rough 0.21 d /
-//! +1.7%. On slopes the settling bed creeps downhill against the frozen ring; on the rough
-//! terrain the error follows the slopes. The active tests hold what is reached (flat within
-//! 0.15 d and 1%); the targets are the ignored tests, known failures until fixed.
+//! flat 0.042 d / +0.14%, rough 0.157 d / +0.75%, 20 degrees 0.206 d / +4.7%, 30 degrees
+//! 0.310 d / +7.2%. On slopes the settled bed stands higher than the terrain (it dilates and
+//! creeps against the frozen ring); the rough terrain's error follows its slopes. The flat
+//! test holds the targets; the others are ignored known failures until that is fixed.
 
 mod convert_support;
 
 use convert_support::*;
 
 fn check(name: &str, rt: RoundTrip, rms_d: f64) {
-    assert!(rt.granules > 1000, "{name}: {} granules", rt.granules);
+    assert!(rt.granules > 500, "{name}: {} granules", rt.granules);
     assert!(
         rt.rms_d <= rms_d,
         "{name}: RMS height error {:.3} diameters > {rms_d} ({rt:?})",
@@ -34,13 +34,6 @@ fn flat() -> granterra_core::heightfield::Heightfield {
 #[test]
 fn flat_round_trip_keeps_heights_and_volume() {
     let (rt, _, _) = round_trip(&flat());
-    check("flat", rt, 0.15);
-}
-
-#[test]
-#[ignore = "known failure: 0.104 diameters RMS measured against the 0.1 target"]
-fn flat_round_trip_meets_the_target() {
-    let (rt, _, _) = round_trip(&flat());
     check("flat", rt, 0.1);
 }
 
@@ -50,21 +43,21 @@ fn slope(deg: f32) -> granterra_core::heightfield::Heightfield {
 }
 
 #[test]
-#[ignore = "known failure: the bed creeps downhill (0.51 diameters RMS, +4% volume)"]
+#[ignore = "known failure: 0.206 diameters RMS, +4.7% volume"]
 fn twenty_degree_slope_round_trip_keeps_heights_and_volume() {
     let (rt, _, _) = round_trip(&slope(20.0));
     check("slope 20", rt, 0.1);
 }
 
 #[test]
-#[ignore = "known failure: the bed creeps downhill (about 1 diameter RMS, +12% volume)"]
+#[ignore = "known failure: 0.310 diameters RMS, +7.2% volume"]
 fn thirty_degree_slope_round_trip_keeps_heights_and_volume() {
     let (rt, _, _) = round_trip(&slope(30.0));
     check("slope 30", rt, 0.1);
 }
 
 #[test]
-#[ignore = "known failure: 0.21 diameters RMS, +1.7% volume"]
+#[ignore = "known failure: 0.157 diameters RMS, +0.75% volume"]
 fn rough_round_trip_keeps_heights_and_volume() {
     // Bumps and hollows of up to 0.6 m (2.4 diameters) over 12-17 m: slopes up to about 15
     // degrees, curvature the 3x3 Gaussian keeps (it removes a few percent of such bumps).

@@ -5,6 +5,14 @@
 //! rest, rendered top-down and sampled like [`super::to_heightfield`] does. The rendered
 //! surface above the bedrock, `H`, is linear in the granules per unit area `n / a^2`:
 //! `H = volume_per_granule * n / a^2 + surface_offset`; the two runs give both constants.
+//!
+//! Measured (4 and 8 diameters deep, 40 x 40 diameter patch, 1 m cells, 0.25 m particles,
+//! the sand preset with friction 1.0 and rolling resistance 0.3): after 100 frames
+//! 3.298 d^3 and 0.356 d, after 200 frames 3.292 d^3 and 0.361 d (the surface stops sinking
+//! after about 100 frames). With the earlier sand (friction 0.5, no rolling resistance) the
+//! same runs gave 3.18 d^3 and 0.36 d. The constants depend on the material and the stepper:
+//! re-measure them when either changes. A material other than sand packs differently; pass
+//! its own [`Calibration`] in [`super::ToGranulesOptions::calibration`].
 
 /// Constants of the stacking, sim units (particle diameters).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -32,10 +40,11 @@ pub const COLUMN_SPACING: f32 = 1.5;
 /// Vertical placing spacing, diameters: two granules of the reference orientation touch one
 /// above the other at `sqrt 2`; the small gap lets each layer drop into place.
 pub const PLACING_SPACING: f32 = 1.45;
-/// Settled bed volume per granule, diameters^3 (measured, see the module documentation).
-pub const VOLUME_PER_GRANULE: f32 = 3.20;
+/// Settled bed volume per granule, diameters^3 (measured, see the module documentation): a
+/// sphere packing fraction of `4 (pi / 6) / 3.30 = 0.63`.
+pub const VOLUME_PER_GRANULE: f32 = 3.30;
 /// Rendered surface above the bulk level, diameters (measured).
-pub const SURFACE_OFFSET: f32 = 0.40;
+pub const SURFACE_OFFSET: f32 = 0.36;
 /// Column jitter, +- diameters.
 pub const COLUMN_JITTER: f32 = 0.03;
 

@@ -5,11 +5,11 @@
 //! `far` metres below it. A pixel's normalised depth `z` in `[0, 1]` is that of the highest
 //! sphere surface point above the pixel centre, so the paper's formula
 //! `height = y_camera - n - z (f - n)` ([`height_from_depth`]) gives the height of the
-//! particle surface. The image is cleared to 1 (the far plane); a pixel no sphere covers keeps
-//! 1. Pixel `(i, j)` has its centre at `x = min_x + (i + 1/2) dx`, `z = min_z + (j + 1/2) dz`
-//! and is stored at `depth[j * width + i]` (rows along z, like the heightfield). A sphere
-//! covers the pixels whose centres lie within its radius (`d^2 <= r^2`), as the GPU's
-//! fragment discard does.
+//! particle surface. The image is cleared to the far plane (depth one); a pixel no sphere
+//! covers keeps it. Pixel `(i, j)` has its centre at `x = min_x + (i + 1/2) dx`,
+//! `z = min_z + (j + 1/2) dz` and is stored at `depth[j * width + i]` (rows along z, like the
+//! heightfield). A sphere covers the pixels whose centres lie within its radius
+//! (`d^2 <= r^2`), as the GPU's fragment discard does.
 
 use glam::Vec3;
 use rayon::prelude::*;

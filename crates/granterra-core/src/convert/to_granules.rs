@@ -23,6 +23,9 @@ const REFERENCE_HALF_EXTENT: f32 = 0.353_553_4 + 0.5;
 /// Farthest point of a granule from its centroid in any orientation, diameters
 /// (`sqrt(3/8)` plus the radius).
 const ANY_HALF_EXTENT: f32 = 0.612_372_4 + 0.5;
+/// Depth of a settled bed's top granule centroids below its rendered surface, diameters (the
+/// highest sphere of a randomly oriented granule reaches about this far above its centroid).
+const RING_TOP_BELOW_SURFACE: f32 = 0.85;
 /// Gap left between a placed granule and the bedrock, diameters.
 const FLOOR_GAP: f32 = 0.02;
 /// Closest two spheres of different granules may be placed, diameters.
@@ -180,11 +183,16 @@ impl GranulePatch {
 
 /// Granules already placed, by column, for the overlap checks of randomly oriented granules.
 struct Placed {
-    by_column: HashMap<(i64, i64), Vec<(Vec3, Quat, bool)>>,
+    by_column: HashMap<(i64, i64), Vec<PlacedGranule>>,
 }
 
+/// Centroid, orientation and frozen flag of a placed granule.
+type PlacedGranule = (Vec3, Quat, bool);
+
 impl Placed {
-    fn overlaps(&self, col: (i64, i64), p: Vec3, q: Quat) -> bool {
+    /// Whether a granule at `p`, `q` would touch one already placed in the 3 x 3 columns
+    /// around `col`, frozen ones left out when `skip_frozen`.
+    fn overlaps(&self, col: (i64, i64), p: Vec3, q: Quat, skip_frozen: bool) -> bool {
         let offs = granule_offsets();
         let reach = 2.0 * ANY_HALF_EXTENT;
         for dz in -1..=1 {
@@ -192,8 +200,8 @@ impl Placed {
                 let Some(list) = self.by_column.get(&(col.0 + dx, col.1 + dz)) else {
                     continue;
                 };
-                for &(p2, q2, _) in list {
-                    if (p2 - p).length_squared() >= reach * reach {
+                for &(p2, q2, f2) in list {
+                    if (skip_frozen && f2) || (p2 - p).length_squared() >= reach * reach {
                         continue;
                     }
                     for o in offs {
@@ -215,17 +223,20 @@ impl Placed {
 /// Converts a square region of the heightfield into granules.
 ///
 /// The patch is divided into columns `calibration.column_spacing` diameters apart (centred in
-/// the patch, jittered by the seed). Each column is sampled bilinearly at its centre; its
-/// bedrock lies `depth_m` lower. It receives `granules_per_column(depth / s)` granules, the
-/// fractional parts carried from column to column in serpentine order so the volume of any
-/// row of columns is exact to within one granule. The granules of a column are placed from
-/// the bedrock up at `placing_spacing`, in the reference orientation (which cannot overlap at
-/// these spacings); the top granule of each column takes a seeded random orientation, redrawn
-/// where it would overlap a neighbour. `ring_columns` columns of frozen granules in random
-/// orientations continue the lattice around the patch (their bedrock sampled from the
-/// heightfield, clamped at its edges), each with its share of granules spread evenly through
-/// the bulk thickness (`depth / s - surface_offset`), so the ring's surface meets the settled
-/// bed's. The lowest `frozen_base_layers` granules of each column are frozen too.
+/// the patch, jittered by the seed). Each column's bedrock is the heightfield, sampled
+/// bilinearly at its centre, minus `depth_m`; it receives `granules_per_column(depth / s)`
+/// granules, the fractional parts carried from column to column in serpentine order so the
+/// volume of any row of columns is exact to within one granule. In each column:
+/// the lowest `frozen_base_layers` granules are frozen in the reference orientation, resting on
+/// the bedrock (a rough floor that keeps a bed on a slope from sliding); the live granules
+/// above them sit in the reference orientation at heights on a lattice shared by all columns
+/// (`placing_spacing` apart), where two of neighbouring columns cannot touch whatever the
+/// slope; the top granule takes a seeded random orientation, redrawn where it would touch a
+/// neighbour. `ring_columns` columns of frozen granules in random orientations continue the
+/// lattice around the patch (their bedrock sampled from the heightfield, clamped at its
+/// edges), stacked down from the height at which a settled bed's top granules sit, so the
+/// ring's surface meets the settled bed's. The gaps the
+/// lattice leaves close when the bed settles.
 ///
 /// Errors: a NaN, infinite, zero or negative number in `spec` or `opts`, a patch outside the
 /// heightfield, more granules than `opts.max_granules`.
@@ -315,13 +326,18 @@ pub fn to_granules(
     let bedrock = bedrock_grid(hf, grid_rect, &region, &frame, spec.depth_m);
 
     let mut rng = SplitMix64::new(opts.seed ^ 0x6772_616e_756c_6573);
-    let mut placed = Placed {
-        by_column: HashMap::new(),
-    };
-    let mut live: Vec<GranuleRecord> = Vec::new();
-    let mut frozen: Vec<GranuleRecord> = Vec::new();
-    // Tops and ring granules, placed after every reference-oriented granule.
-    let mut random_later: Vec<((i64, i64), Vec3, bool)> = Vec::new();
+    // Pass 1: the columns (position, bedrock, granule count), serpentine so that the carried
+    // fractions stay local.
+    struct Column {
+        key: (i64, i64),
+        x: f32,
+        z: f32,
+        bedrock: f32,
+        slope: f32,
+        n: usize,
+        in_patch: bool,
+    }
+    let mut columns = Vec::new();
     let mut carry = 0.0f32;
     for iz in -ring..n_cols as i64 + ring {
         let serp: Vec<i64> = if (iz + ring) % 2 == 0 {
@@ -330,7 +346,6 @@ pub fn to_granules(
             (-ring..n_cols as i64 + ring).rev().collect()
         };
         for ix in serp {
-            let in_patch = ix >= 0 && iz >= 0 && ix < n_cols as i64 && iz < n_cols as i64;
             let jx = (rng.next_f32() * 2.0 - 1.0) * cal.jitter;
             let jz = (rng.next_f32() * 2.0 - 1.0) * cal.jitter;
             let cx = first + ix as f32 * a + jx;
@@ -338,57 +353,117 @@ pub fn to_granules(
             let Some((b, gx, gz)) = bedrock.sample(cx, cz) else {
                 continue;
             };
-            // The lowest centroid at which the bottom granule (reference orientation) clears
-            // the bedrock under each of its spheres.
-            let base = granule_floor(&bedrock, cx, cz, Quat::IDENTITY) + FLOOR_GAP;
-            if in_patch {
-                let v = per_column + carry;
-                let n = v.round().max(0.0);
-                carry = v - n;
-                let n = n as usize;
-                if n == 0 {
-                    continue;
-                }
-                // Reference-oriented granules bottom-up (on a slope they may touch those of a
-                // neighbouring column standing at another height; the contacts push them
-                // apart in the first substeps).
-                let mut y = base;
-                let mut last = None;
-                for k in 0..n - 1 {
-                    let p = Vec3::new(cx, y, cz);
-                    let f = k < opts.frozen_base_layers;
-                    placed
-                        .by_column
-                        .entry((ix, iz))
-                        .or_default()
-                        .push((p, Quat::IDENTITY, f));
-                    y = p.y + cal.placing_spacing;
-                    last = Some(p.y);
-                }
-                // The top granule clears the one below in any orientation.
-                let y = match last {
-                    None => b + ANY_HALF_EXTENT * (1.0 + gx.abs() + gz.abs()) + FLOOR_GAP,
-                    Some(below) => {
-                        below
-                            + (REFERENCE_HALF_EXTENT + ANY_HALF_EXTENT + FLOOR_GAP)
-                                .max(cal.placing_spacing)
-                    }
-                };
-                random_later.push(((ix, iz), Vec3::new(cx, y, cz), n <= opts.frozen_base_layers));
-            } else {
-                // Frozen ring: the column's share of granules, spread evenly through the bulk
-                // thickness so that its surface meets the settled bed's.
-                let v = per_column + carry;
-                let n = v.round().max(0.0);
-                carry = v - n;
-                let bulk = (depth_sim - cal.surface_offset).max(0.0);
-                for k in 0..n as usize {
-                    let y = b + (k as f32 + 0.5) * bulk / n;
-                    random_later.push(((ix, iz), Vec3::new(cx, y, cz), true));
-                }
-            }
+            let v = per_column + carry;
+            let n = v.round().max(0.0);
+            carry = v - n;
+            columns.push(Column {
+                key: (ix, iz),
+                x: cx,
+                z: cz,
+                bedrock: b,
+                slope: gx.abs() + gz.abs(),
+                n: n as usize,
+                in_patch: ix >= 0 && iz >= 0 && ix < n_cols as i64 && iz < n_cols as i64,
+            });
         }
     }
+    let mut placed = Placed {
+        by_column: HashMap::new(),
+    };
+    let put = |placed: &mut Placed, key, p: Vec3, q: Quat, frozen: bool| {
+        placed
+            .by_column
+            .entry(key)
+            .or_default()
+            .push((p, q, frozen));
+    };
+    // Pass 2: the frozen ring. Each column's top granule sits where a settled bed's top
+    // granules do (their centroids `RING_TOP_BELOW_SURFACE` below the surface), the others
+    // below it at the settled layer height, down to the bedrock (frozen granules may touch
+    // one another and the bedrock: their contacts move nothing).
+    let layer = cal.settled_layer();
+    for c in columns.iter().filter(|c| !c.in_patch) {
+        let top = c.bedrock + depth_sim - RING_TOP_BELOW_SURFACE;
+        let n = ((top - c.bedrock) / layer).floor().max(0.0) as usize + 1;
+        for k in 0..n {
+            let y = top - k as f32 * layer;
+            put(
+                &mut placed,
+                c.key,
+                Vec3::new(c.x, y, c.z),
+                rng.rotation(),
+                true,
+            );
+        }
+    }
+    // Pass 3: the frozen base, in the reference orientation, resting on the bedrock.
+    let lattice = cal.placing_spacing;
+    let mut next_y: HashMap<(i64, i64), f32> = HashMap::new();
+    for c in columns.iter().filter(|c| c.in_patch && c.n > 0) {
+        let floor = granule_floor(&bedrock, c.x, c.z, Quat::IDENTITY) + FLOOR_GAP;
+        let n_base = opts.frozen_base_layers.min(c.n.saturating_sub(1));
+        let mut y = floor;
+        for _ in 0..n_base {
+            put(
+                &mut placed,
+                c.key,
+                Vec3::new(c.x, y, c.z),
+                Quat::IDENTITY,
+                true,
+            );
+            y += lattice;
+        }
+        next_y.insert(c.key, y);
+    }
+    // Pass 4: the live granules below the top, in the reference orientation at heights on a
+    // lattice shared by all columns (`placing_spacing` apart): two such granules of
+    // neighbouring columns never touch, whatever the slope. One that would touch the frozen
+    // base or ring is lifted a lattice step; it drops back into place when the bed settles.
+    for c in columns.iter().filter(|c| c.in_patch && c.n > 0) {
+        let n_base = opts.frozen_base_layers.min(c.n - 1);
+        let mut y = (next_y[&c.key] / lattice).ceil() * lattice;
+        for _ in n_base..c.n - 1 {
+            let mut p = Vec3::new(c.x, y, c.z);
+            for _ in 0..8 {
+                if !placed.overlaps(c.key, p, Quat::IDENTITY, false) {
+                    break;
+                }
+                p.y += lattice;
+            }
+            put(&mut placed, c.key, p, Quat::IDENTITY, false);
+            y = p.y + lattice;
+        }
+        next_y.insert(c.key, y - lattice);
+    }
+    // Pass 5: the top granule of each column in a seeded random orientation, clear of the
+    // one below in any orientation; redrawn where it would touch a neighbour, lifted a little
+    // every 16 draws.
+    for c in columns.iter().filter(|c| c.in_patch && c.n > 0) {
+        let below_y = next_y[&c.key];
+        let mut p = if c.n == 1 {
+            Vec3::new(
+                c.x,
+                c.bedrock + ANY_HALF_EXTENT * (1.0 + c.slope) + FLOOR_GAP,
+                c.z,
+            )
+        } else {
+            let gap = (REFERENCE_HALF_EXTENT + ANY_HALF_EXTENT + FLOOR_GAP).max(lattice);
+            Vec3::new(c.x, below_y + gap, c.z)
+        };
+        let mut q = rng.rotation();
+        let mut tries = 0;
+        while placed.overlaps(c.key, p, q, false) && tries < 1024 {
+            tries += 1;
+            q = rng.rotation();
+            if tries % 16 == 0 {
+                p.y += 0.1;
+            }
+        }
+        let frozen_top = c.n <= opts.frozen_base_layers;
+        put(&mut placed, c.key, p, q, frozen_top);
+    }
+    let mut live: Vec<GranuleRecord> = Vec::new();
+    let mut frozen: Vec<GranuleRecord> = Vec::new();
     for list in placed.by_column.values() {
         for &(p, q, f) in list {
             if f {
@@ -396,31 +471,6 @@ pub fn to_granules(
             } else {
                 live.push(record(p, q, false));
             }
-        }
-    }
-    for (col, mut p, is_frozen) in random_later {
-        let mut q = rng.rotation();
-        let mut tries = 0;
-        while placed.overlaps(col, p, q) {
-            tries += 1;
-            q = rng.rotation();
-            if tries % 16 == 0 {
-                // Crowded: lift it a little (a live granule falls into place when settling).
-                p.y += 0.1;
-            }
-            if tries > 256 {
-                break;
-            }
-        }
-        placed
-            .by_column
-            .entry(col)
-            .or_default()
-            .push((p, q, is_frozen));
-        if is_frozen {
-            frozen.push(record(p, q, true));
-        } else {
-            live.push(record(p, q, false));
         }
     }
     // Deterministic upload order: frozen ring first, then live granules bottom-up.

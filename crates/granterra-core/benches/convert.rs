@@ -1,0 +1,97 @@
+//! Conversion benchmarks: heightfield -> granules for about 100k granules, granules ->
+//! heightfield (CPU depth render at 1024 x 1024, then the splice) for the same patch.
+
+#![expect(
+    missing_docs,
+    reason = "criterion_group! generates an undocumented function"
+)]
+
+use std::hint::black_box;
+
+use criterion::{Criterion, criterion_group, criterion_main};
+use glam::Vec3;
+use granterra_core::convert::{
+    PatchSpec, ToGranulesOptions, ToHeightfieldOptions, camera_for_patch, depth_render,
+    splice_depth, to_granules, to_heightfield,
+};
+use granterra_core::heightfield::Heightfield;
+
+/// A 64 m fBm-like terrain of 1 m cells and a 51 m patch of 0.25 m particles, 2 m deep:
+/// about 100k granules.
+fn setup() -> (Heightfield, PatchSpec) {
+    let n = 65;
+    let mut data = Vec::with_capacity(n * n);
+    for z in 0..n {
+        for x in 0..n {
+            let (x, z) = (x as f32, z as f32);
+            data.push(
+                10.0 + 1.5 * (x / 9.0).sin() * (z / 11.0).cos() + 0.5 * ((x + z) / 5.0).sin(),
+            );
+        }
+    }
+    let hf = Heightfield::from_vec(n, n, 1.0, data).unwrap();
+    let spec = PatchSpec {
+        center_m: [32.0, 32.0],
+        size_m: 51.5,
+        particle_scale_m: 0.25,
+        depth_m: 2.0,
+    };
+    (hf, spec)
+}
+
+fn bench(c: &mut Criterion) {
+    let (hf, spec) = setup();
+    let opts = ToGranulesOptions::default();
+    let patch = to_granules(&hf, &spec, &opts).unwrap();
+    let positions: Vec<Vec3> = patch
+        .records()
+        .flat_map(|r| {
+            let q = glam::Quat::from_array(r.orientation);
+            let p = Vec3::from(r.position);
+            granterra_core::granular::state::granule_offsets()
+                .map(|o| patch.frame.to_world(p + q * o))
+        })
+        .collect();
+    eprintln!(
+        "{} granules ({} live), {} particles",
+        patch.granules(),
+        patch.live,
+        positions.len()
+    );
+    let mut g = c.benchmark_group("convert");
+    g.sample_size(10);
+    g.bench_function("to_granules_100k", |b| {
+        b.iter(|| black_box(to_granules(&hf, &spec, &opts).unwrap()))
+    });
+    let r = 0.5 * spec.particle_scale_m;
+    let cam = camera_for_patch(&hf, &spec, &positions, r).unwrap();
+    g.bench_function("depth_render_1024", |b| {
+        b.iter(|| black_box(depth_render(&positions, r, &cam, 1024, 1024).unwrap()))
+    });
+    let img = depth_render(&positions, r, &cam, 1024, 1024).unwrap();
+    g.bench_function("splice_1024", |b| {
+        b.iter(|| {
+            let mut h = hf.clone();
+            black_box(splice_depth(&mut h, &spec, &img, &ToHeightfieldOptions::default()).unwrap())
+        })
+    });
+    g.bench_function("to_heightfield_1024", |b| {
+        b.iter(|| {
+            let mut h = hf.clone();
+            black_box(
+                to_heightfield(
+                    &mut h,
+                    &spec,
+                    &positions,
+                    r,
+                    &ToHeightfieldOptions::default(),
+                )
+                .unwrap(),
+            )
+        })
+    });
+    g.finish();
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);
