@@ -5,6 +5,8 @@
 //! - [`offscreen`]: colour + depth targets for headless frames, with readback to an image.
 //! - [`clipmap`]: the GPU geometry clipmap terrain renderer and its benchmark.
 //! - [`dem`]: the wgpu compute backend of the granular model (stages, pool, backend, bench).
+//! - [`depth`]: the depth render of the granules -> heightfield conversion (sphere impostors,
+//!   asynchronous read-back).
 //!
 //! Errors are [`GpuError`]s.
 
@@ -12,6 +14,7 @@ pub mod camera;
 pub mod clipmap;
 pub mod context;
 pub mod dem;
+pub mod depth;
 mod error;
 pub mod offscreen;
 mod readback;
