@@ -4,13 +4,13 @@ use granterra_core::granular::{BlockSpec, Ground, LabSim, MaterialSpec};
 
 fn run() -> Vec<[u32; 4]> {
     let block = BlockSpec::Cylinder {
-        center: [0.6, 0.6],
-        radius_m: 0.35,
+        center: [0.75, 0.75],
+        radius_m: 0.6,
         height_m: 0.5,
         particle_scale_m: 0.05,
         base_y_m: None,
     };
-    let mut lab = LabSim::new(&[block], &MaterialSpec::default(), Ground::flat(0.0, [0.0, 0.0], [1.2, 1.2]), 42).unwrap();
+    let mut lab = LabSim::new(&[block], &MaterialSpec::default(), Ground::flat(0.0, [0.0, 0.0], [1.5, 1.5]), 42).unwrap();
     for _ in 0..15 {
         lab.step_frame().unwrap();
     }

@@ -55,13 +55,14 @@ fn run(shear: ShearModel) {
     let (p0, l0, scale) = totals(&s);
     let mut max_contacts = 0;
     for _ in 0..60 {
-        let st = s.step_frame().unwrap();
-        max_contacts = max_contacts.max(st.contacts);
+        for _ in 0..s.substeps_per_frame() {
+            max_contacts += s.substep().unwrap().contacts;
+        }
         let (p, l, _) = totals(&s);
         assert!((p - p0).length() < 2e-5 * scale, "{shear:?}: momentum {p0} -> {p}");
         assert!((l - l0).length() < 1e-4 * scale * 6.0, "{shear:?}: angular momentum {l0} -> {l}");
     }
-    assert!(max_contacts > 50, "the bodies must actually collide ({max_contacts} contacts)");
+    assert!(max_contacts > 5000, "the bodies must actually collide ({max_contacts} contact-substeps)");
 }
 
 #[test]

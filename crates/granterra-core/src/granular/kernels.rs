@@ -99,7 +99,13 @@ fn contact_force(p: &ContactParams, n: Vec3A, xi: f32, v: Vec3A, disp: &mut Vec3
     let ft = if spring {
         // Rotate the stored displacement into the current tangent plane, accumulate, spring
         // plus dashpot, Coulomb cap (the spring then carries the capped force).
+        // (rescaled to keep its length, as LAMMPS does, so a rotating contact does not creep).
+        let u_len2 = disp.length_squared();
         let mut u = *disp - disp.dot(n) * n;
+        let p_len2 = u.length_squared();
+        if p_len2 > 0.0 {
+            u *= (u_len2 / p_len2).sqrt();
+        }
         u += vt * p.dt;
         let ks = p.k_s * sq;
         let mut ft = -ks * u - p.k_t * vt;
@@ -196,7 +202,8 @@ pub fn particle_contacts(
     let mut t = Vec3A::ZERO;
 
     // One contact: normal from i to the partner, overlap, relative contact velocity.
-    let mut apply = |n: Vec3A, xi: f32, v: Vec3A, partner: u32, counts: &mut ContactCounts| {
+    let roll = p.mu_roll > 0.0;
+    let mut apply = |n: Vec3A, xi: f32, v: Vec3A, w_rel: Vec3A, partner: u32, counts: &mut ContactCounts| {
         let mut disp = Vec3A::ZERO;
         if spring {
             disp = history_find(hp, hd, partner);
@@ -214,6 +221,14 @@ pub fn particle_contacts(
         counts.contacts += 1;
         f += fc;
         t += ((r - 0.5 * xi) * n).cross(fc);
+        if roll {
+            // Rolling resistance against the relative rotation, capped like Bell's shear.
+            let wl = w_rel.length();
+            if wl > 1e-12 {
+                let fn_mag = fc.dot(n).abs();
+                t -= ((p.mu_roll * r * fn_mag).min(p.k_roll * wl) / wl) * w_rel;
+            }
+        }
     };
 
     let g = inp.grid;
@@ -278,7 +293,7 @@ pub fn particle_contacts(
             let vj = Vec3A::from(inp.sorted_vel[k].truncate());
             let wj = Vec3A::from(inp.body_omega[so.b[k] as usize]);
             let v = vi - vj + (wi + wj).cross(r * n);
-            apply(n, xi, v, inp.sorted_index[k], counts);
+            apply(n, xi, v, wi - wj, inp.sorted_index[k], counts);
         };
         for &k in &hits[..nh.min(MAX_HITS)] {
             handle(k as usize, &mut counts);
@@ -310,7 +325,7 @@ pub fn particle_contacts(
         if xi > 0.0 {
             let n = -up;
             let v = vi + wi.cross(r * n);
-            apply(n, xi, v, PARTNER_BEDROCK, &mut counts);
+            apply(n, xi, v, wi, PARTNER_BEDROCK, &mut counts);
         }
     }
     if let Some(w) = inp.walls {
@@ -324,7 +339,7 @@ pub fn particle_contacts(
             let xi = r - dist;
             if xi > 0.0 {
                 let v = vi + wi.cross(r * n);
-                apply(n, xi, v, PARTNER_WALL0 - k as u32, &mut counts);
+                apply(n, xi, v, wi, PARTNER_WALL0 - k as u32, &mut counts);
             }
         }
     }

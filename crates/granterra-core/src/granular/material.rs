@@ -57,7 +57,7 @@ pub struct MaterialSpec {
     /// restitution about 0.58 at an impact speed of `sqrt(g d)`; restitution falls slowly with
     /// speed, see docs/dem-model.md).
     pub damping: Option<f32>,
-    /// Coulomb friction coefficient `mu`, dimensionless (sand 0.5).
+    /// Coulomb friction coefficient `mu`, dimensionless (sand 1.0).
     pub friction: Option<f32>,
     /// Tangential viscosity `k_t`, in weights x t0 per diameter: Bell's velocity cap, and the
     /// dashpot of the spring model (sand 50).
@@ -65,6 +65,14 @@ pub struct MaterialSpec {
     /// Tangential spring stiffness `k_s` of the spring model (scaled by `xi^(1/2)`), in
     /// weights per diameter^(3/2) (sand 4e3).
     pub shear_stiffness: Option<f32>,
+    /// Rolling resistance coefficient `mu_r` (dimensionless, 0 turns it off): each contact
+    /// opposes the relative rotation of the two bodies with a torque
+    /// `-min(mu_r r |f_n|, k_roll |w_rel|) w_rel/|w_rel|` (sand 0.3).
+    pub rolling_friction: Option<f32>,
+    /// Rolling viscosity `k_roll`, weights x diameters x t0: the cap of the rolling torque at
+    /// small relative rotation (sand 10; explicit stability needs the sum of `k_roll dt` over a
+    /// body's contacts to stay well under its inertia).
+    pub rolling_viscosity: Option<f32>,
     /// Which shear law: `"bell"` or `"spring"` (sand: `spring`, see docs/dem-repose.md).
     pub shear_model: Option<ShearModel>,
     /// Substeps per contact time: the stable step is the contact time (at the reference
@@ -101,6 +109,8 @@ impl MaterialSpec {
             shear_viscosity: None,
             shear_stiffness: None,
             shear_model: None,
+            rolling_friction: None,
+            rolling_viscosity: None,
             substeps_per_contact: None,
             reference_overlap: None,
             rest_speed: None,
@@ -119,6 +129,8 @@ impl MaterialSpec {
         m.shear_viscosity = o(self.shear_viscosity, m.shear_viscosity);
         m.shear_stiffness = o(self.shear_stiffness, m.shear_stiffness);
         m.shear_model = self.shear_model.unwrap_or(m.shear_model);
+        m.rolling_friction = o(self.rolling_friction, m.rolling_friction);
+        m.rolling_viscosity = o(self.rolling_viscosity, m.rolling_viscosity);
         m.substeps_per_contact = o(self.substeps_per_contact, m.substeps_per_contact);
         m.reference_overlap = o(self.reference_overlap, m.reference_overlap);
         m.rest_speed = o(self.rest_speed, m.rest_speed);
@@ -143,6 +155,10 @@ pub struct Material {
     pub shear_stiffness: f32,
     /// See [`MaterialSpec::shear_model`].
     pub shear_model: ShearModel,
+    /// See [`MaterialSpec::rolling_friction`].
+    pub rolling_friction: f32,
+    /// See [`MaterialSpec::rolling_viscosity`].
+    pub rolling_viscosity: f32,
     /// See [`MaterialSpec::substeps_per_contact`].
     pub substeps_per_contact: f32,
     /// See [`MaterialSpec::reference_overlap`].
@@ -165,10 +181,12 @@ impl Material {
         let sand = Self {
             stiffness: 1.0e4,
             damping: 100.0,
-            friction: 0.5,
+            friction: 1.0,
             shear_viscosity: 50.0,
             shear_stiffness: 4.0e3,
             shear_model: ShearModel::Spring,
+            rolling_friction: 0.3,
+            rolling_viscosity: 10.0,
             substeps_per_contact: 20.0,
             reference_overlap: 0.02,
             rest_speed: 0.02,
@@ -179,14 +197,15 @@ impl Material {
             Preset::Gravel => Self {
                 stiffness: 2.0e4,
                 damping: 150.0,
-                friction: 0.6,
+                friction: 1.1,
                 shear_stiffness: 8.0e3,
                 ..sand
             },
             Preset::Rubble => Self {
                 stiffness: 2.0e4,
                 damping: 250.0,
-                friction: 0.8,
+                friction: 1.2,
+                rolling_friction: 0.5,
                 shear_stiffness: 8.0e3,
                 shear_viscosity: 80.0,
                 ..sand
@@ -206,6 +225,7 @@ impl Material {
             ("reference_overlap", self.reference_overlap),
             ("rest_speed", self.rest_speed),
             ("rest_time_s", self.rest_time_s),
+            ("rolling_viscosity", self.rolling_viscosity),
         ];
         for (name, v) in fields {
             if !(v.is_finite() && v > 0.0) {
@@ -215,6 +235,13 @@ impl Material {
                     reason: "must be positive and finite",
                 });
             }
+        }
+        if !(self.rolling_friction.is_finite() && self.rolling_friction >= 0.0) {
+            return Err(GranularError::InvalidParameter {
+                field: "material.rolling_friction".into(),
+                value: self.rolling_friction,
+                reason: "must be finite and not negative",
+            });
         }
         if self.reference_overlap >= 0.5 {
             return Err(GranularError::InvalidParameter {
@@ -240,6 +267,8 @@ impl Material {
             mu: self.friction,
             spring: matches!(self.shear_model, ShearModel::Spring) as u32,
             dt: 0.0,
+            mu_roll: self.rolling_friction,
+            k_roll: self.rolling_viscosity * sg,
         }
     }
 
@@ -282,4 +311,8 @@ pub struct ContactParams {
     pub spring: u32,
     /// Substep, seconds.
     pub dt: f32,
+    /// Rolling resistance coefficient (0: none).
+    pub mu_roll: f32,
+    /// Rolling viscosity.
+    pub k_roll: f32,
 }

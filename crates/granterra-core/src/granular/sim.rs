@@ -288,6 +288,12 @@ impl GranularSim {
         self.state.bodies.rest_time.fill(0.0);
     }
 
+    /// Replaces the walls (e.g. lifts a container in a laboratory set-up); wakes the patch.
+    pub fn set_walls(&mut self, walls: Option<Walls>) {
+        self.config.walls = walls;
+        self.wake();
+    }
+
     /// Whether the patch is at rest (frames do not step).
     pub fn at_rest(&self) -> bool {
         self.at_rest
