@@ -1,5 +1,13 @@
-//! Conversion benchmarks: heightfield -> granules for about 100k granules, granules ->
-//! heightfield (CPU depth render at 1024 x 1024, then the splice) for the same patch.
+//! Conversion benchmarks, `cargo bench -p granterra-core --bench convert`, on a 51.5 m patch of
+//! 0.25 m particles, 2 m deep, over a rolling 64 m terrain of 1 m cells (103,329 granules of
+//! which 79,000 live; 413,316 particles):
+//! - `convert/to_granules_100k`: heightfield -> granules, chunks included;
+//! - `convert/depth_render_1024`: the CPU sphere-impostor depth render at 1024 x 1024;
+//! - `convert/splice_1024`: depth -> height, sampling, Gaussian, splice and border blend;
+//! - `convert/to_heightfield_1024`: the whole granules -> heightfield conversion on the CPU.
+//!
+//! The particles are the unsettled granules of the conversion (the timing does not depend on
+//! settling).
 
 #![expect(
     missing_docs,

@@ -181,27 +181,39 @@ impl GranulePatch {
     }
 }
 
-/// Granules already placed, by column, for the overlap checks of randomly oriented granules.
+/// Granules already placed, by column (a dense grid of `side` x `side` columns from
+/// `(first, first)`), for the overlap checks.
 struct Placed {
-    by_column: HashMap<(i64, i64), Vec<PlacedGranule>>,
+    first: i64,
+    side: i64,
+    columns: Vec<Vec<PlacedGranule>>,
 }
 
 /// Centroid, orientation and frozen flag of a placed granule.
 type PlacedGranule = (Vec3, Quat, bool);
 
 impl Placed {
+    fn get(&self, (ix, iz): (i64, i64)) -> Option<&Vec<PlacedGranule>> {
+        let (x, z) = (ix - self.first, iz - self.first);
+        (x >= 0 && z >= 0 && x < self.side && z < self.side)
+            .then(|| &self.columns[(z * self.side + x) as usize])
+    }
+    fn push(&mut self, (ix, iz): (i64, i64), g: PlacedGranule) {
+        let i = (iz - self.first) * self.side + (ix - self.first);
+        self.columns[i as usize].push(g);
+    }
     /// Whether a granule at `p`, `q` would touch one already placed in the 3 x 3 columns
-    /// around `col`, frozen ones left out when `skip_frozen`.
-    fn overlaps(&self, col: (i64, i64), p: Vec3, q: Quat, skip_frozen: bool) -> bool {
+    /// around `col` (only the frozen ones when `frozen_only`).
+    fn overlaps(&self, col: (i64, i64), p: Vec3, q: Quat, frozen_only: bool) -> bool {
         let offs = granule_offsets();
         let reach = 2.0 * ANY_HALF_EXTENT;
         for dz in -1..=1 {
             for dx in -1..=1 {
-                let Some(list) = self.by_column.get(&(col.0 + dx, col.1 + dz)) else {
+                let Some(list) = self.get((col.0 + dx, col.1 + dz)) else {
                     continue;
                 };
                 for &(p2, q2, f2) in list {
-                    if (skip_frozen && f2) || (p2 - p).length_squared() >= reach * reach {
+                    if (frozen_only && !f2) || (p2 - p).length_squared() >= reach * reach {
                         continue;
                     }
                     for o in offs {
@@ -367,15 +379,14 @@ pub fn to_granules(
             });
         }
     }
+    let side = n_cols as i64 + 2 * ring;
     let mut placed = Placed {
-        by_column: HashMap::new(),
+        first: -ring,
+        side,
+        columns: vec![Vec::new(); (side * side) as usize],
     };
     let put = |placed: &mut Placed, key, p: Vec3, q: Quat, frozen: bool| {
-        placed
-            .by_column
-            .entry(key)
-            .or_default()
-            .push((p, q, frozen));
+        placed.push(key, (p, q, frozen));
     };
     // Pass 2: the frozen ring. Each column's top granule sits where a settled bed's top
     // granules do (their centroids `RING_TOP_BELOW_SURFACE` below the surface), the others
@@ -425,7 +436,9 @@ pub fn to_granules(
         for _ in n_base..c.n - 1 {
             let mut p = Vec3::new(c.x, y, c.z);
             for _ in 0..8 {
-                if !placed.overlaps(c.key, p, Quat::IDENTITY, false) {
+                // Two reference-oriented granules on the lattice never touch: only the
+                // frozen ones need checking.
+                if !placed.overlaps(c.key, p, Quat::IDENTITY, true) {
                     break;
                 }
                 p.y += lattice;
@@ -464,7 +477,7 @@ pub fn to_granules(
     }
     let mut live: Vec<GranuleRecord> = Vec::new();
     let mut frozen: Vec<GranuleRecord> = Vec::new();
-    for list in placed.by_column.values() {
+    for list in &placed.columns {
         for &(p, q, f) in list {
             if f {
                 frozen.push(record(p, q, true));
