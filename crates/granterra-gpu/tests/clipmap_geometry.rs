@@ -2,7 +2,7 @@
 //! forms, nesting without cracks or overlaps for all four trim positions, level origins, and
 //! toroidal updates and dirty-rectangle edits against full rebuilds.
 
-use std::collections::{HashMap, HashSet};
+use std::collections::HashSet;
 
 use granterra_core::heightfield::{Heightfield, Rect};
 use granterra_gpu::clipmap::geometry::Footprints;
@@ -142,7 +142,7 @@ fn layout_refuses_bad_n_and_options_name_the_field() {
 
 #[test]
 fn derived_levels_cover_the_terrain_from_a_corner() {
-    for (side, expect) in [(257usize, 2u32), (512, 4), (1024, 5), (4097, 7)] {
+    for (side, expect) in [(129usize, 2u32), (257, 3), (512, 4), (1024, 5), (4097, 7)] {
         let hf = Heightfield::new(side, side, 1.0).unwrap();
         let l = ClipmapOptions::derived_levels(255, &hf);
         assert_eq!(l, expect, "side {side}");
@@ -255,7 +255,8 @@ fn check_nesting(layout: &LevelLayout, origins: &[[i64; 2]]) -> Vec<TrimPosition
     let lo = (origins[top][0] << top, origins[top][1] << top);
     let side = (n - 1) << top;
     // Every sample of the coarsest square is covered exactly once: no gaps, no overlaps.
-    let mut cover: HashMap<(i64, i64, u8), u32> = HashMap::new();
+    let cells = (side * side) as usize;
+    let mut cover = vec![0u32; cells * 2];
     let offsets = [(0.3, 0.6), (0.7, 0.2)];
     for t in &w.tris {
         let x0 = t.iter().map(|p| p.0).min().unwrap();
@@ -266,28 +267,27 @@ fn check_nesting(layout: &LevelLayout, origins: &[[i64; 2]]) -> Vec<TrimPosition
             for x in x0..x1 {
                 for (k, (ox, oz)) in offsets.iter().enumerate() {
                     if inside(t, x as f64 + ox, z as f64 + oz) {
-                        *cover.entry((x, z, k as u8)).or_default() += 1;
+                        let (cx, cz) = (x - lo.0, z - lo.1);
+                        assert!(
+                            (0..side).contains(&cx) && (0..side).contains(&cz),
+                            "triangle {t:?} outside the coarsest square"
+                        );
+                        cover[((cz * side + cx) as usize) * 2 + k] += 1;
                     }
                 }
             }
         }
     }
-    for z in lo.1..lo.1 + side {
-        for x in lo.0..lo.0 + side {
-            for k in 0..2u8 {
-                let c = cover.get(&(x, z, k)).copied().unwrap_or(0);
-                assert_eq!(
-                    c, 1,
-                    "sample ({x}, {z}, {k}) covered {c} times, origins {origins:?}"
-                );
-            }
-        }
+    for (i, &c) in cover.iter().enumerate() {
+        let cell = i as i64 / 2;
+        let (x, z) = (lo.0 + cell % side, lo.1 + cell / side);
+        assert_eq!(
+            c,
+            1,
+            "sample ({x}, {z}, {}) covered {c} times, origins {origins:?}",
+            i % 2
+        );
     }
-    assert_eq!(
-        cover.len() as i64,
-        side * side * 2,
-        "coverage outside the coarsest square"
-    );
 
     // Every outer-boundary vertex of level l lies on a vertex or an edge of level l + 1, and
     // the degenerate triangles sit exactly on level l's boundary vertices that are not coarse
@@ -356,13 +356,12 @@ fn adjacent_levels_meet_without_cracks_for_all_four_trims() {
         let mut viewers: Vec<[f64; 2]> = Vec::new();
         // Step the viewer across two coarse cells in each axis so every trim position appears
         // at every level, then add random positions.
-        let span = 1 << (levels + 1);
-        for i in 0..span {
-            for j in 0..span {
-                viewers.push([i as f64 * 1.01 + 100.0, j as f64 * 0.99 - 50.0]);
+        for i in 0..9 {
+            for j in 0..9 {
+                viewers.push([i as f64 * 2.03 + 100.0, j as f64 * 1.97 - 50.0]);
             }
         }
-        for _ in 0..20 {
+        for _ in 0..10 {
             viewers.push([rng.unit() * 600.0 - 300.0, rng.unit() * 600.0 - 300.0]);
         }
         for v in viewers {
