@@ -1,0 +1,260 @@
+//! `granterra bench clipmap` (the paper's Table 1 protocol) and `granterra bench dem` (the CPU
+//! stepper on a settled bed): a readable table, or JSON with `--json`.
+
+use anyhow::{Result, bail};
+use granterra_core::granular::bench::{DemBenchOptions, DemBenchReport, dem_bench};
+use granterra_gpu::clipmap::bench::{ClipmapBenchOptions, ClipmapBenchReport, ShadowSetting};
+use granterra_gpu::{ContextOptions, GpuContext};
+
+use super::scenario::Backend;
+
+/// `granterra bench <what>`.
+#[derive(Debug, clap::Args)]
+pub struct BenchArgs {
+    #[command(subcommand)]
+    pub what: BenchWhat,
+}
+
+/// The benchmarks.
+#[derive(Debug, clap::Subcommand)]
+pub enum BenchWhat {
+    /// Clipmap terrain rendering: ten seeded terrains from a corner at 1920 x 1080, frames per
+    /// second with and without shadows, triangles per frame, host and GPU memory.
+    Clipmap(ClipmapArgs),
+    /// The DEM stepper on a settled bed of granules: particle-steps per second, substeps per
+    /// frame, real-time factor, memory per particle.
+    Dem(DemArgs),
+}
+
+/// Shadow settings of the clipmap benchmark.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Shadows {
+    /// Without shadows.
+    Off,
+    /// With shadows.
+    On,
+    /// Both.
+    Both,
+}
+
+/// `granterra bench clipmap`.
+#[derive(Debug, clap::Args)]
+pub struct ClipmapArgs {
+    /// Print the report as JSON.
+    #[arg(long)]
+    pub json: bool,
+    /// Runs per terrain and shadow setting.
+    #[arg(long, default_value_t = 5, value_name = "N")]
+    pub runs: u32,
+    /// Frames per run.
+    #[arg(long, default_value_t = 200, value_name = "N")]
+    pub frames: u32,
+    /// Target width in pixels.
+    #[arg(long, default_value_t = 1920, value_name = "W")]
+    pub width: u32,
+    /// Target height in pixels.
+    #[arg(long, default_value_t = 1080, value_name = "H")]
+    pub height: u32,
+    /// Shadow settings measured.
+    #[arg(long, value_enum, default_value_t = Shadows::Both)]
+    pub shadows: Shadows,
+    /// Measure only the first N of the ten terrains.
+    #[arg(long, value_name = "N")]
+    pub terrains: Option<usize>,
+}
+
+/// `granterra bench dem`.
+#[derive(Debug, clap::Args)]
+pub struct DemArgs {
+    /// Backend that steps the bed.
+    #[arg(long, value_enum, default_value_t = Backend::Cpu)]
+    pub backend: Backend,
+    /// Granules in the bed (about; the lattice fill rounds).
+    #[arg(long, default_value_t = 5_832, value_name = "N")]
+    pub granules: usize,
+    /// Substeps timed (settling is not timed).
+    #[arg(long, default_value_t = 2_000, value_name = "K")]
+    pub steps: usize,
+    /// Worker threads (default: one per core).
+    #[arg(long, value_name = "T")]
+    pub threads: Option<usize>,
+    /// Print the report as JSON.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// Entry point of `granterra bench`.
+pub fn main(args: BenchArgs) -> Result<()> {
+    match args.what {
+        BenchWhat::Clipmap(a) => clipmap(a),
+        BenchWhat::Dem(a) => dem(a),
+    }
+}
+
+fn clipmap(a: ClipmapArgs) -> Result<()> {
+    if a.runs == 0 {
+        bail!("--runs: must be at least 1");
+    }
+    if a.frames == 0 {
+        bail!("--frames: must be at least 1");
+    }
+    let mut options = ClipmapBenchOptions {
+        width: a.width,
+        height: a.height,
+        runs: a.runs,
+        frames_per_run: a.frames,
+        shadows: match a.shadows {
+            Shadows::Off => ShadowSetting::Off,
+            Shadows::On => ShadowSetting::On,
+            Shadows::Both => ShadowSetting::Both,
+        },
+        ..Default::default()
+    };
+    if let Some(n) = a.terrains {
+        if n == 0 || n > options.terrains.len() {
+            bail!(
+                "--terrains: {n} is not between 1 and {}",
+                options.terrains.len()
+            );
+        }
+        options.terrains.truncate(n);
+    }
+    let ctx = GpuContext::new(&ContextOptions::default())?;
+    eprintln!(
+        "bench clipmap on {} ({:?}): {} x {}, {} runs of {} frames",
+        ctx.adapter_name(),
+        ctx.adapter_info.backend,
+        a.width,
+        a.height,
+        a.runs,
+        a.frames
+    );
+    let report = granterra_gpu::clipmap::bench::run(&ctx, &options, |r| {
+        eprintln!(
+            "  {:<14} shadows {:<3} {:>9.1} +- {:>6.1} fps",
+            r.terrain,
+            if r.shadows { "on" } else { "off" },
+            r.fps_mean,
+            r.fps_std
+        );
+    })?;
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+    } else {
+        print!("{}", clipmap_table(&report));
+    }
+    Ok(())
+}
+
+/// The clipmap report as a text table.
+pub fn clipmap_table(r: &ClipmapBenchReport) -> String {
+    let mut s = format!(
+        "clipmap benchmark: {} ({}), {} x {}, n = {}, {} runs of {} frames\n",
+        r.adapter, r.backend, r.width, r.height, r.n, r.runs, r.frames_per_run
+    );
+    s += &format!(
+        "{:<16} {:>11} {:>7} {:>10} {:>8} {:>12} {:>7} {:>10} {:>10}\n",
+        "terrain",
+        "size",
+        "shadows",
+        "fps mean",
+        "fps std",
+        "triangles",
+        "levels",
+        "host MiB",
+        "GPU MiB"
+    );
+    let mib = |b: u64| b as f64 / (1024.0 * 1024.0);
+    for x in &r.results {
+        s += &format!(
+            "{:<16} {:>11} {:>7} {:>10.1} {:>8.1} {:>12} {:>7} {:>10.1} {:>10.1}\n",
+            x.terrain,
+            format!("{}x{}", x.size[0], x.size[1]),
+            if x.shadows { "on" } else { "off" },
+            x.fps_mean,
+            x.fps_std,
+            x.triangles_per_frame,
+            x.levels,
+            mib(x.host_rss_bytes),
+            mib(x.gpu_bytes)
+        );
+    }
+    for shadows in [false, true] {
+        let v: Vec<f64> = r
+            .results
+            .iter()
+            .filter(|x| x.shadows == shadows)
+            .map(|x| x.fps_mean)
+            .collect();
+        if !v.is_empty() {
+            s += &format!(
+                "mean over terrains, shadows {}: {:.1} fps (the paper: {} fps)\n",
+                if shadows { "on" } else { "off" },
+                v.iter().sum::<f64>() / v.len() as f64,
+                if shadows { 776 } else { 949 }
+            );
+        }
+    }
+    s
+}
+
+fn dem(a: DemArgs) -> Result<()> {
+    if a.backend == Backend::Gpu {
+        bail!("--backend gpu: the GPU granular backend is not available yet; use --backend cpu");
+    }
+    if a.granules == 0 {
+        bail!("--granules: must be at least 1");
+    }
+    if a.steps == 0 {
+        bail!("--steps: must be at least 1");
+    }
+    if a.threads == Some(0) {
+        bail!("--threads: must be at least 1");
+    }
+    let opts = DemBenchOptions {
+        granules: a.granules,
+        steps: a.steps,
+        threads: a.threads.unwrap_or(0),
+    };
+    let report = dem_bench(&opts)?;
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+    } else {
+        print!("{}", dem_table(&report));
+    }
+    Ok(())
+}
+
+/// The DEM report as a text table.
+pub fn dem_table(r: &DemBenchReport) -> String {
+    let mut rows: Vec<(&str, String)> = vec![
+        ("backend", "cpu".to_owned()),
+        ("granules", r.granules.to_string()),
+        ("particles", r.particles.to_string()),
+        ("threads", r.threads.to_string()),
+        ("settle frames (not timed)", r.settle_frames.to_string()),
+        ("substeps timed", r.steps.to_string()),
+        ("wall time", format!("{:.3} s", r.wall_s)),
+        (
+            "particle-steps per second",
+            format!("{:.3e}", r.particle_steps_per_s),
+        ),
+        ("substeps per 20 ms frame", r.substeps_per_frame.to_string()),
+        ("real-time factor", format!("{:.3}", r.real_time_factor)),
+        ("contacts (last substep)", r.contacts.to_string()),
+        (
+            "buffer bytes per particle",
+            format!("{:.1} B", r.bytes_per_particle),
+        ),
+    ];
+    if let Some(p) = r.peak_rss_bytes {
+        rows.push((
+            "peak resident memory",
+            format!("{:.1} MiB", p as f64 / (1024.0 * 1024.0)),
+        ));
+    }
+    let w = rows.iter().map(|(k, _)| k.len()).max().unwrap_or(0);
+    rows.iter()
+        .map(|(k, v)| format!("{k:<w$}  {v}\n"))
+        .collect()
+}

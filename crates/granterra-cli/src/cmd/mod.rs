@@ -1,0 +1,7 @@
+//! One module per verb of the `granterra` binary.
+
+pub mod bench;
+pub mod demo;
+pub mod run;
+pub mod scenario;
+pub mod view;

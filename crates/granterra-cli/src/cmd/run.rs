@@ -1,0 +1,327 @@
+//! `granterra run SCENE`: a headless run (offscreen frames with the clipmap renderer) or, with
+//! `--no-render`, the simulation alone; writes metrics, events, a summary, the heightfield,
+//! particle files and plots into the output folder.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{Context, Result, bail};
+use granterra_core::metrics::{
+    Event, EventLog, FrameRow, MetricsCsv, RunSummary, peak_rss_bytes, rss_bytes,
+};
+use granterra_core::scene::{MAX_IMAGE_SIDE, Scene};
+use granterra_gpu::clipmap::{ClipmapOptions, ClipmapRenderer};
+use granterra_gpu::{ContextOptions, GpuContext, OffscreenTarget};
+
+use super::scenario::{Backend, FRAME_S, Scenario};
+use crate::output::{OutputDir, write_heightfield};
+use crate::{plots, progress};
+
+/// The flags `run` and `demo` share.
+#[derive(Debug, Clone, Default, clap::Args)]
+pub struct RunFlags {
+    /// Backend of the granular simulation.
+    #[arg(long, value_enum, default_value_t = Backend::Auto)]
+    pub backend: Backend,
+    /// Render offscreen, without a window (what `run` always does; `demo` and `view` fall back
+    /// to it where there is no display).
+    #[arg(long)]
+    pub headless: bool,
+    /// Simulate without drawing anything (no GPU adapter needed with `--backend cpu`).
+    #[arg(long)]
+    pub no_render: bool,
+    /// Simulated seconds, 50 frames of 20 ms each (default: the scene's `run.seconds`).
+    #[arg(long, value_name = "S")]
+    pub seconds: Option<f64>,
+    /// Output folder (default: out/<scene name>).
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
+    /// Write a PNG frame every K frames, 0 for none (default: the scene's `run.frames_every`).
+    #[arg(long, value_name = "K")]
+    pub frames_every: Option<u32>,
+    /// Image width in pixels (default: the scene's `run.width`).
+    #[arg(long, value_name = "W", requires = "height")]
+    pub width: Option<u32>,
+    /// Image height in pixels (default: the scene's `run.height`).
+    #[arg(long, value_name = "H", requires = "width")]
+    pub height: Option<u32>,
+    /// Render with shadow mapping.
+    #[arg(long)]
+    pub shadows: bool,
+}
+
+/// `granterra run SCENE [flags]`.
+#[derive(Debug, clap::Args)]
+pub struct RunArgs {
+    /// The scene TOML file.
+    pub scene: PathBuf,
+    #[command(flatten)]
+    pub flags: RunFlags,
+}
+
+/// The settings of one run: the scene's `[run]` table overridden by the command line.
+#[derive(Debug, Clone)]
+pub struct Settings {
+    /// Simulated seconds.
+    pub seconds: f64,
+    /// PNG every this many frames (0: none).
+    pub frames_every: u32,
+    /// Image width.
+    pub width: u32,
+    /// Image height.
+    pub height: u32,
+    /// Output folder.
+    pub out: PathBuf,
+    /// Simulation backend.
+    pub backend: Backend,
+    /// Whether frames are rendered.
+    pub render: bool,
+    /// Shadow mapping.
+    pub shadows: bool,
+}
+
+impl Settings {
+    /// Resolves the flags against the scene; `default_out` is used without `--out`.
+    pub fn resolve(scene: &Scene, flags: &RunFlags, default_out: PathBuf) -> Result<Self> {
+        let seconds = flags.seconds.unwrap_or(scene.run.seconds);
+        if !(seconds.is_finite() && seconds > 0.0 && seconds <= 1.0e6) {
+            bail!("--seconds: {seconds} is not a positive number of seconds (at most 1e6)");
+        }
+        let (width, height) = match (flags.width, flags.height) {
+            (Some(w), Some(h)) => (w, h),
+            _ => (scene.run.width, scene.run.height),
+        };
+        for (name, v) in [("--width", width), ("--height", height)] {
+            if v == 0 || v > MAX_IMAGE_SIDE {
+                bail!("{name}: {v} is not between 1 and {MAX_IMAGE_SIDE} pixels");
+            }
+        }
+        Ok(Self {
+            seconds,
+            frames_every: flags.frames_every.unwrap_or(scene.run.frames_every),
+            width,
+            height,
+            out: flags.out.clone().unwrap_or(default_out),
+            backend: flags.backend,
+            render: !flags.no_render,
+            shadows: flags.shadows,
+        })
+    }
+
+    /// Number of 20 ms frames in the run.
+    pub fn frames(&self) -> u64 {
+        ((self.seconds / FRAME_S) - 1e-6).ceil().max(1.0) as u64
+    }
+}
+
+/// The scene's input files (the scene itself and its heightmap), which a run never writes.
+pub fn inputs_of(scene: &Scene) -> Vec<PathBuf> {
+    let mut v = vec![scene.source.clone()];
+    v.extend(scene.terrain.heightmap.clone());
+    v.extend(scene.objects.iter().map(|o| o.mesh.clone()));
+    v
+}
+
+/// Entry point of `granterra run`.
+pub fn main(args: RunArgs) -> Result<()> {
+    let scene = Scene::load(&args.scene)?;
+    let default_out = Path::new("out").join(scene.name());
+    let settings = Settings::resolve(&scene, &args.flags, default_out)?;
+    let inputs = inputs_of(&scene);
+    run_scene(scene, &settings, &inputs)?;
+    Ok(())
+}
+
+/// Runs a scene to the end and writes every output file; prints where they went.
+pub fn run_scene(scene: Scene, s: &Settings, inputs: &[PathBuf]) -> Result<()> {
+    let input_refs: Vec<&Path> = inputs.iter().map(PathBuf::as_path).collect();
+    let name = scene.name();
+    let mut sc = Scenario::new(scene, s.backend)?;
+    let out = OutputDir::prepare(&s.out, &input_refs)?;
+    let mut csv = MetricsCsv::create(&out.file("metrics.csv"))?;
+    let mut log = EventLog::create(&out.file("events.jsonl"))?;
+    let mut gpu = if s.render {
+        Some(Gpu::new(&sc, s)?)
+    } else {
+        None
+    };
+    let adapter = gpu.as_ref().map(|g| g.ctx.adapter_name().to_owned());
+    log.log(
+        &Event::new(0.0, None, "run_started")
+            .with("scene", &name)
+            .with("backend", sc.backend)
+            .with("adapter", &adapter)
+            .with("frames", s.frames()),
+    )?;
+
+    let frames_dir = if s.render && s.frames_every > 0 {
+        Some(out.subdir("frames")?)
+    } else {
+        None
+    };
+    let total = s.frames();
+    let bar = progress::frames_bar(total, &name);
+    let mut rows = Vec::with_capacity(total as usize);
+    let mut events = Vec::new();
+    let mut frames_written = 0u64;
+    let wall = Instant::now();
+    for frame in 0..total {
+        let t_frame = Instant::now();
+        let step = sc.step(&mut events);
+        let mut row = FrameRow {
+            frame,
+            sim_time_s: sc.time_s(),
+            update_ms: step.ms,
+            particles_active: step.particles_active,
+            patches: step.patches,
+            ..Default::default()
+        };
+        let mut image = None;
+        if let Some(g) = &mut gpu {
+            let write = frames_dir.is_some() && frame % u64::from(s.frames_every) == 0;
+            let (up_ms, upload, render_ms, img) = g.frame(&mut sc, write)?;
+            row.update_ms += up_ms;
+            row.upload_bytes = upload;
+            row.render_ms = render_ms;
+            let stats = g.renderer.stats();
+            row.triangles = stats.triangles_per_frame;
+            row.gpu_bytes = stats.gpu_bytes + g.target.gpu_bytes();
+            image = img;
+        }
+        row.frame_ms = t_frame.elapsed().as_secs_f64() * 1e3;
+        row.rss_bytes = rss_bytes();
+        // Writing the PNG is output, not part of the frame's cost.
+        if let (Some(img), Some(dir)) = (image, &frames_dir) {
+            let p = dir.join(format!("frame_{frame:05}.png"));
+            img.save(&p)
+                .with_context(|| format!("{}: cannot write the frame", p.display()))?;
+            frames_written += 1;
+        }
+        for e in events.drain(..) {
+            log.log(&e)?;
+        }
+        csv.write_row(&row)?;
+        rows.push(row);
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+    let wall_s = wall.elapsed().as_secs_f64();
+
+    let mut files = vec![
+        "metrics.csv".to_owned(),
+        "events.jsonl".to_owned(),
+        "summary.json".to_owned(),
+        "heightfield.npy".to_owned(),
+        "heightfield.json".to_owned(),
+    ];
+    if let Some(lab) = &sc.lab {
+        let p = out.file("particles_0.ply");
+        lab.write_ply(&p)
+            .with_context(|| format!("{}: cannot write the particles", p.display()))?;
+        files.push("particles_0.ply".to_owned());
+    }
+    write_heightfield(&out, &sc.hf)?;
+    let plot_dir = out.subdir("plots")?;
+    for p in plots::write_plots(&rows, &plot_dir)? {
+        if let Ok(rel) = p.strip_prefix(out.root()) {
+            files.push(rel.display().to_string());
+        }
+    }
+    if frames_written > 0 {
+        files.push(format!("frames/ ({frames_written} PNG)"));
+    }
+    log.log(
+        &Event::new(sc.time_s(), None, "run_finished")
+            .with("frames", total)
+            .with("wall_s", wall_s)
+            .with("fault", sc.fault()),
+    )?;
+    let event_count = log.count();
+    csv.finish()?;
+    log.finish()?;
+
+    let mut summary = RunSummary::from_rows(&rows);
+    summary.scene = name;
+    summary.backend = sc.backend.to_owned();
+    summary.adapter = adapter;
+    summary.rendered = s.render;
+    summary.wall_time_s = wall_s;
+    summary.rss_peak_bytes = summary.rss_peak_bytes.max(peak_rss_bytes());
+    summary.events = event_count;
+    summary.files = files;
+    summary.write(&out.file("summary.json"))?;
+
+    println!(
+        "{} frames ({:.2} s simulated, {:.1} fps mean{}) written to {}/",
+        total,
+        summary.sim_time_s,
+        summary.mean_fps,
+        match &summary.adapter {
+            Some(a) => format!(", {a}"),
+            None => String::new(),
+        },
+        out.root().display()
+    );
+    Ok(())
+}
+
+/// The GPU side of a headless run: device, offscreen target and clipmap renderer.
+struct Gpu {
+    ctx: GpuContext,
+    target: OffscreenTarget,
+    renderer: ClipmapRenderer,
+}
+
+impl Gpu {
+    fn new(sc: &Scenario, s: &Settings) -> Result<Self> {
+        let ctx = GpuContext::new(&ContextOptions::default())?;
+        let target = OffscreenTarget::new(&ctx, s.width, s.height)
+            .with_context(|| format!("--width {} --height {}", s.width, s.height))?;
+        let options = ClipmapOptions {
+            shadows: s.shadows,
+            color_format: OffscreenTarget::COLOR_FORMAT,
+            depth_format: OffscreenTarget::DEPTH_FORMAT,
+            ..Default::default()
+        };
+        let renderer = ClipmapRenderer::new(&ctx, &sc.hf, &options)?;
+        Ok(Self {
+            ctx,
+            target,
+            renderer,
+        })
+    }
+
+    /// Updates and renders one frame at the scenario's time, waiting for the GPU; reads the
+    /// image back when `read` is set. Returns (update ms, bytes uploaded, render ms, image).
+    fn frame(
+        &mut self,
+        sc: &mut Scenario,
+        read: bool,
+    ) -> Result<(f64, u64, f64, Option<image::RgbaImage>)> {
+        let cam = sc.camera_at(sc.time_s());
+        let t0 = Instant::now();
+        let up = self
+            .renderer
+            .update(&self.ctx, &mut sc.hf, &cam, self.target.aspect());
+        let update_ms = t0.elapsed().as_secs_f64() * 1e3;
+        let t1 = Instant::now();
+        let mut enc = self
+            .ctx
+            .device
+            .create_command_encoder(&wgpu::CommandEncoderDescriptor {
+                label: Some("headless frame"),
+            });
+        self.renderer
+            .render(&mut enc, &self.target.color_view, &self.target.depth_view);
+        self.ctx.queue.submit([enc.finish()]);
+        let image = if read {
+            Some(self.target.read_rgba(&self.ctx)?)
+        } else {
+            self.ctx.wait_idle()?;
+            None
+        };
+        self.ctx.check()?;
+        let render_ms = t1.elapsed().as_secs_f64() * 1e3;
+        Ok((update_ms, up.bytes_uploaded, render_ms, image))
+    }
+}

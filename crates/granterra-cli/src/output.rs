@@ -1,0 +1,129 @@
+//! The output folder of a run: created, marked as granterra's, never holding the inputs; and
+//! the heightfield files written into it.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+use granterra_core::heightfield::{Heightfield, io};
+
+/// Name of the marker file that says a folder was written by granterra.
+pub const MARKER: &str = ".granterra-output";
+
+/// A prepared output folder.
+#[derive(Debug, Clone)]
+pub struct OutputDir {
+    root: PathBuf,
+}
+
+impl OutputDir {
+    /// Creates `dir` (and its parents). A folder that exists must be empty or an earlier
+    /// granterra output (its stale frames and particle files are removed); no input file may lie
+    /// inside it, so nothing the user gave is ever overwritten.
+    pub fn prepare(dir: &Path, inputs: &[&Path]) -> Result<Self> {
+        if dir.exists() {
+            if !dir.is_dir() {
+                bail!("{}: --out exists and is not a folder", dir.display());
+            }
+            let mut entries = std::fs::read_dir(dir)
+                .with_context(|| format!("{}: cannot list the output folder", dir.display()))?;
+            let empty = entries.next().is_none();
+            if !empty && !dir.join(MARKER).is_file() {
+                bail!(
+                    "{}: the output folder exists and was not written by granterra; \
+                     choose another --out",
+                    dir.display()
+                );
+            }
+        }
+        std::fs::create_dir_all(dir)
+            .with_context(|| format!("{}: cannot create the output folder", dir.display()))?;
+        let root_abs = dir
+            .canonicalize()
+            .with_context(|| format!("{}: cannot resolve the output folder", dir.display()))?;
+        for input in inputs {
+            if let Ok(abs) = input.canonicalize() {
+                if abs.starts_with(&root_abs) {
+                    bail!(
+                        "{}: the input {} lies inside the output folder; choose another --out",
+                        dir.display(),
+                        input.display()
+                    );
+                }
+            }
+        }
+        std::fs::write(dir.join(MARKER), "written by granterra; safe to delete\n")
+            .with_context(|| format!("{}: cannot write into the output folder", dir.display()))?;
+        let out = Self {
+            root: dir.to_path_buf(),
+        };
+        out.remove_stale()?;
+        Ok(out)
+    }
+
+    /// Removes the numbered files of an earlier run (frames, particle files, plots).
+    fn remove_stale(&self) -> Result<()> {
+        let stale = |dir: &Path, prefix: &str, ext: &str| -> Result<()> {
+            let Ok(entries) = std::fs::read_dir(dir) else {
+                return Ok(());
+            };
+            for e in entries.flatten() {
+                let name = e.file_name().to_string_lossy().into_owned();
+                if name.starts_with(prefix) && name.ends_with(ext) && e.path().is_file() {
+                    std::fs::remove_file(e.path()).with_context(|| {
+                        format!("{}: cannot remove a stale output file", e.path().display())
+                    })?;
+                }
+            }
+            Ok(())
+        };
+        stale(&self.root.join("frames"), "frame_", ".png")?;
+        stale(&self.root, "particles_", ".ply")?;
+        stale(&self.root.join("plots"), "", ".png")
+    }
+
+    /// The folder.
+    pub fn root(&self) -> &Path {
+        &self.root
+    }
+
+    /// A file in the folder.
+    pub fn file(&self, name: &str) -> PathBuf {
+        self.root.join(name)
+    }
+
+    /// A sub-folder, created.
+    pub fn subdir(&self, name: &str) -> Result<PathBuf> {
+        let p = self.root.join(name);
+        std::fs::create_dir_all(&p)
+            .with_context(|| format!("{}: cannot create the folder", p.display()))?;
+        Ok(p)
+    }
+}
+
+/// Writes `heightfield.npy` (float32, rows along z) and `heightfield.json` (size, cell size,
+/// origin, height range) into the folder.
+pub fn write_heightfield(out: &OutputDir, hf: &Heightfield) -> Result<()> {
+    let npy = out.file("heightfield.npy");
+    io::save_npy(hf, &npy)?;
+    let (lo, hi) = hf
+        .data()
+        .iter()
+        .fold((f32::INFINITY, f32::NEG_INFINITY), |(a, b), &h| {
+            (a.min(h), b.max(h))
+        });
+    let meta = serde_json::json!({
+        "file": "heightfield.npy",
+        "dtype": "float32",
+        "layout": "rows along z: heights[z][x], sample (x, z) at world (origin_m[0] + x * cell_size_m, h, origin_m[1] + z * cell_size_m)",
+        "width": hf.width(),
+        "depth": hf.depth(),
+        "cell_size_m": hf.cell_size(),
+        "origin_m": hf.origin(),
+        "min_height_m": lo,
+        "max_height_m": hi,
+    });
+    let json = out.file("heightfield.json");
+    std::fs::write(&json, serde_json::to_string_pretty(&meta)? + "\n")
+        .with_context(|| format!("{}: cannot write", json.display()))?;
+    Ok(())
+}
