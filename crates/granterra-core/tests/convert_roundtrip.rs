@@ -4,10 +4,10 @@
 //! The targets are an RMS height error of at most 0.1 particle diameters and a volume change
 //! of at most 1%, on flat, sloped (up to 30 degrees) and rough terrain. Measured with 100
 //! settling frames (a 40 x 40 diameter patch, 4 diameters deep, 1 m cells, 0.25 m particles):
-//! flat 0.042 d / +0.14%, rough 0.157 d / +0.75%, 20 degrees 0.206 d / +4.7%, 30 degrees
-//! 0.310 d / +7.2%. On slopes the settled bed stands higher than the terrain (it dilates and
-//! creeps against the frozen ring); the rough terrain's error follows its slopes. The flat
-//! test holds the targets; the others are ignored known failures until that is fixed.
+//! flat 0.042 d / +0.14%, 20 degrees 0.078 d / -0.31%, 30 degrees 0.132 d / +0.12%, rough
+//! 0.152 d / -0.35%. The volume holds everywhere; at 30 degrees and on the rough terrain the
+//! settling bed still creeps (the error follows the slopes), so those two tests are ignored
+//! known failures of the height target until that is fixed.
 
 mod convert_support;
 
@@ -43,21 +43,20 @@ fn slope(deg: f32) -> granterra_core::heightfield::Heightfield {
 }
 
 #[test]
-#[ignore = "known failure: 0.206 diameters RMS, +4.7% volume"]
 fn twenty_degree_slope_round_trip_keeps_heights_and_volume() {
     let (rt, _, _) = round_trip(&slope(20.0));
     check("slope 20", rt, 0.1);
 }
 
 #[test]
-#[ignore = "known failure: 0.310 diameters RMS, +7.2% volume"]
+#[ignore = "known failure: 0.132 diameters RMS (volume +0.12%)"]
 fn thirty_degree_slope_round_trip_keeps_heights_and_volume() {
     let (rt, _, _) = round_trip(&slope(30.0));
     check("slope 30", rt, 0.1);
 }
 
 #[test]
-#[ignore = "known failure: 0.157 diameters RMS, +0.75% volume"]
+#[ignore = "known failure: 0.152 diameters RMS (volume -0.35%)"]
 fn rough_round_trip_keeps_heights_and_volume() {
     // Bumps and hollows of up to 0.6 m (2.4 diameters) over 12-17 m: slopes up to about 15
     // degrees, curvature the 3x3 Gaussian keeps (it removes a few percent of such bumps).

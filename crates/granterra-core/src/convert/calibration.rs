@@ -32,6 +32,9 @@ pub struct Calibration {
     /// Uniform horizontal jitter of the column positions, +- diameters (default:
     /// [`COLUMN_JITTER`]).
     pub jitter: f32,
+    /// Extra rendered surface height per unit of slope (`tan` of the slope angle), diameters
+    /// (default: [`SLOPE_OFFSET`]).
+    pub slope_offset: f32,
 }
 
 /// Horizontal spacing of the columns, diameters. Above the `sqrt 2` at which two granules of
@@ -47,6 +50,13 @@ pub const VOLUME_PER_GRANULE: f32 = 3.30;
 pub const SURFACE_OFFSET: f32 = 0.36;
 /// Column jitter, +- diameters.
 pub const COLUMN_JITTER: f32 = 0.03;
+/// Extra rendered surface height per unit of slope, diameters (measured): on a slope the
+/// columns stand a step of `column_spacing * tan` apart and the top view sees the upper edge
+/// of each step, so the rendered surface of a settled bed stands higher than on flat ground.
+/// Round trips 4 diameters deep left the surface 0.158 d high at 20 degrees and 0.241 d high
+/// at 30 degrees without this term; with 0.42 it stood 0.046 d and 0.044 d low (removing
+/// granules also removes some of the creep), which interpolates to 0.33-0.35.
+pub const SLOPE_OFFSET: f32 = 0.34;
 
 impl Default for Calibration {
     fn default() -> Self {
@@ -56,14 +66,23 @@ impl Default for Calibration {
             volume_per_granule: VOLUME_PER_GRANULE,
             surface_offset: SURFACE_OFFSET,
             jitter: COLUMN_JITTER,
+            slope_offset: SLOPE_OFFSET,
         }
     }
 }
 
 impl Calibration {
-    /// Granules in a column of `height` diameters (bedrock to surface), fractional.
+    /// Granules in a column of `height` diameters (bedrock to surface) on flat ground,
+    /// fractional.
     pub fn granules_per_column(&self, height: f32) -> f32 {
-        ((height - self.surface_offset) * self.column_spacing * self.column_spacing
+        self.granules_per_column_on_slope(height, 0.0)
+    }
+    /// Granules in a column of `height` diameters on ground of slope `tan` (the tangent of
+    /// the slope angle), fractional.
+    pub fn granules_per_column_on_slope(&self, height: f32, tan: f32) -> f32 {
+        ((height - self.surface_offset - self.slope_offset * tan)
+            * self.column_spacing
+            * self.column_spacing
             / self.volume_per_granule)
             .max(0.0)
     }

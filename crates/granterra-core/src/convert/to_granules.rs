@@ -236,8 +236,8 @@ impl Placed {
 ///
 /// The patch is divided into columns `calibration.column_spacing` diameters apart (centred in
 /// the patch, jittered by the seed). Each column's bedrock is the heightfield, sampled
-/// bilinearly at its centre, minus `depth_m`; it receives `granules_per_column(depth / s)`
-/// granules, the fractional parts carried from column to column in serpentine order so the
+/// bilinearly at its centre, minus `depth_m`; it receives
+/// `granules_per_column_on_slope(depth / s, tan)` granules (`tan` the bedrock's slope there), the fractional parts carried from column to column in serpentine order so the
 /// volume of any row of columns is exact to within one granule. In each column:
 /// the lowest `frozen_base_layers` granules are frozen in the reference orientation, resting on
 /// the bedrock (a rough floor that keeps a bed on a slope from sliding); the live granules
@@ -263,11 +263,15 @@ pub fn to_granules(
     positive("calibration.placing_spacing", cal.placing_spacing)?;
     positive("calibration.volume_per_granule", cal.volume_per_granule)?;
     positive("options.headroom_m", opts.headroom_m)?;
-    if !(cal.surface_offset.is_finite() && cal.jitter.is_finite() && cal.jitter >= 0.0) {
+    if !(cal.surface_offset.is_finite()
+        && cal.slope_offset.is_finite()
+        && cal.jitter.is_finite()
+        && cal.jitter >= 0.0)
+    {
         return Err(ConvertError::InvalidParameter {
             field: "calibration.surface_offset",
             value: f64::from(cal.surface_offset),
-            reason: "surface_offset and jitter must be finite, jitter not negative",
+            reason: "surface_offset, slope_offset and jitter must be finite, jitter not negative",
         });
     }
     if opts.chunk_bytes < GRANULE_RECORD_BYTES {
@@ -365,7 +369,8 @@ pub fn to_granules(
             let Some((b, gx, gz)) = bedrock.sample(cx, cz) else {
                 continue;
             };
-            let v = per_column + carry;
+            let tan = (gx * gx + gz * gz).sqrt();
+            let v = cal.granules_per_column_on_slope(depth_sim, tan) + carry;
             let n = v.round().max(0.0);
             carry = v - n;
             columns.push(Column {
