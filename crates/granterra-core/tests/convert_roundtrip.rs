@@ -7,7 +7,8 @@
 //! flat 0.042 d / +0.14%, 20 degrees 0.078 d / -0.31%, 30 degrees 0.132 d / +0.12%, rough
 //! 0.152 d / -0.35%. The volume holds everywhere; at 30 degrees and on the rough terrain the
 //! settling bed still creeps (the error follows the slopes), so those two tests are ignored
-//! known failures of the height target until that is fixed.
+//! known failures of the height target until that is fixed. On the rough terrain the paper's
+//! two 3x3 Gaussians alone, applied to the terrain itself, give 0.080 d of the 0.152 d.
 
 mod convert_support;
 
@@ -56,7 +57,7 @@ fn thirty_degree_slope_round_trip_keeps_heights_and_volume() {
 }
 
 #[test]
-#[ignore = "known failure: 0.152 diameters RMS (volume -0.35%)"]
+#[ignore = "known failure: 0.152 diameters RMS, 0.080 of it the Gaussians (volume -0.35%)"]
 fn rough_round_trip_keeps_heights_and_volume() {
     // Bumps and hollows of up to 0.6 m (2.4 diameters) over 12-17 m: slopes up to about 15
     // degrees, curvature the 3x3 Gaussian keeps (it removes a few percent of such bumps).
@@ -65,6 +66,19 @@ fn rough_round_trip_keeps_heights_and_volume() {
         3.0 + 0.35 * (tau * x / 13.0 + 0.7).sin() * (tau * z / 17.0 + 0.3).cos()
             + 0.25 * (tau * (x - 0.6 * z) / 12.0 + 2.0).sin()
     });
+    // The share of the error that is the pipeline's own smoothing: the same filters applied
+    // to the terrain itself.
+    let mut smoothed = hf0.clone();
+    let rect = test_spec().rect(&hf0).unwrap();
+    smoothed.gaussian_3x3(rect).unwrap();
+    smoothed
+        .gaussian_3x3_border(rect.grown_within(2, 21, 21), 4)
+        .unwrap();
+    let (g_rms, _) = rms_and_mean(&hf0, &smoothed, rect);
+    println!(
+        "rough: the 3x3 Gaussians alone give {:.3} diameters RMS",
+        g_rms / f64::from(S)
+    );
     let (rt, _, _) = round_trip(&hf0);
     check("rough", rt, 0.1);
 }
