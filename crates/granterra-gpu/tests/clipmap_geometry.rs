@@ -247,6 +247,10 @@ fn inside(t: &[P; 3], x: f64, z: f64) -> bool {
     (d0 > 0.0 && d1 > 0.0 && d2 > 0.0) || (d0 < 0.0 && d1 < 0.0 && d2 < 0.0)
 }
 
+#[expect(
+    clippy::needless_range_loop,
+    reason = "each level is indexed with its coarser neighbour"
+)]
 fn check_nesting(layout: &LevelLayout, origins: &[[i64; 2]]) -> Vec<TrimPosition> {
     let levels = origins.len();
     let (w, trims) = world_triangles(layout, origins);
