@@ -560,3 +560,10 @@ fn level_texels_sample_the_heightfield_with_clamp_to_edge() {
         }
     }
 }
+
+/// `Globals` in common.wgsl: two mat4x4 (128 bytes), eight vec4 (128) and 16 level vec4 (256).
+/// (The pipeline also checks it: the bind group layout's minimum binding size is this size.)
+#[test]
+fn globals_uniform_matches_the_wgsl_layout() {
+    assert_eq!(granterra_gpu::clipmap::renderer::GLOBALS_SIZE, 128 + 8 * 16 + 16 * 16);
+}
