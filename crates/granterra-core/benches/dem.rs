@@ -1,5 +1,9 @@
 //! Criterion benchmarks of the DEM substep, one group per stage, on a settled bed of sand
 //! granules (the `dem` benchmark's bed, smaller). `cargo bench -p granterra-core --bench dem`.
+#![expect(
+    missing_docs,
+    reason = "criterion_group! generates an undocumented function"
+)]
 
 use std::hint::black_box;
 
@@ -12,7 +16,12 @@ use granterra_core::granular::{BlockSpec, Ground, LabSim, MaterialSpec};
 fn settled_bed() -> LabSim {
     let s = 0.05;
     let w = 1.6;
-    let block = BlockSpec::Box { min: [0.0, 0.0, 0.0], max: [w, 0.9, w], particle_scale_m: s, base_y_m: None };
+    let block = BlockSpec::Box {
+        min: [0.0, 0.0, 0.0],
+        max: [w, 0.9, w],
+        particle_scale_m: s,
+        base_y_m: None,
+    };
     let ground = Ground::flat(0.0, [0.0, 0.0], [w, w]).with_walls(true);
     let mut lab = LabSim::new(&[block], &MaterialSpec::default(), ground, 1).unwrap();
     for _ in 0..40 {
@@ -34,22 +43,43 @@ fn stages(c: &mut Criterion) {
     let mut start = vec![0u32; cells + 1];
     let mut cursor = vec![0u32; cells];
     let mut sorted = vec![0u32; n];
-    let (mut sx, mut sy, mut sz, mut sb) =
-        (vec![0f32; n + SORTED_PAD], vec![0f32; n + SORTED_PAD], vec![0f32; n + SORTED_PAD], vec![0f32; n + SORTED_PAD]);
+    let (mut sx, mut sy, mut sz, mut sb) = (
+        vec![0f32; n + SORTED_PAD],
+        vec![0f32; n + SORTED_PAD],
+        vec![0f32; n + SORTED_PAD],
+        vec![0f32; n + SORTED_PAD],
+    );
     let mut svel = vec![Vec4::ZERO; n];
 
     let mut g = c.benchmark_group(format!("dem_grid_{n}_particles"));
-    g.bench_function("grid_clear", |b| b.iter(|| grid::grid_clear(black_box(&mut count))));
+    g.bench_function("grid_clear", |b| {
+        b.iter(|| grid::grid_clear(black_box(&mut count)))
+    });
     g.bench_function("grid_count", |b| {
         b.iter(|| {
             grid::grid_clear(&mut count);
             grid::grid_count(&grid, black_box(&pos), &mut particle_cell, &mut count)
         })
     });
-    g.bench_function("prefix_scan", |b| b.iter(|| grid::prefix_scan(black_box(&count), &mut start)));
-    g.bench_function("grid_scatter", |b| b.iter(|| grid::grid_scatter(black_box(&particle_cell), &start, &mut cursor, &mut sorted)));
+    g.bench_function("prefix_scan", |b| {
+        b.iter(|| grid::prefix_scan(black_box(&count), &mut start))
+    });
+    g.bench_function("grid_scatter", |b| {
+        b.iter(|| grid::grid_scatter(black_box(&particle_cell), &start, &mut cursor, &mut sorted))
+    });
     g.bench_function("grid_reorder", |b| {
-        b.iter(|| grid::grid_reorder(black_box(&sorted), &pos, &vel, &mut sx, &mut sy, &mut sz, &mut sb, &mut svel))
+        b.iter(|| {
+            grid::grid_reorder(
+                black_box(&sorted),
+                &pos,
+                &vel,
+                &mut sx,
+                &mut sy,
+                &mut sz,
+                &mut sb,
+                &mut svel,
+            )
+        })
     });
     g.finish();
 
@@ -67,7 +97,12 @@ fn stages(c: &mut Criterion) {
                 params: &params,
                 grid: &grid,
                 cell_start: &start,
-                sorted: SortedSoa { x: &sx, y: &sy, z: &sz, b: &sb },
+                sorted: SortedSoa {
+                    x: &sx,
+                    y: &sy,
+                    z: &sz,
+                    b: &sb,
+                },
                 sorted_vel: &svel,
                 sorted_index: &sorted,
                 positions: &pos,
@@ -91,16 +126,50 @@ fn stages(c: &mut Criterion) {
     let mut g = c.benchmark_group(format!("dem_bodies_{nb}_bodies"));
     g.bench_function("body_reduce", |b| {
         b.iter(|| {
-            kernels::body_reduce(&st.bodies.first_particle, &st.bodies.particle_count, &st.bodies.position, &st.bodies.mass, Vec3::NEG_Y, &pos, &force, &torque, &mut bf, &mut bt)
+            kernels::body_reduce(
+                &st.bodies.first_particle,
+                &st.bodies.particle_count,
+                &st.bodies.position,
+                &st.bodies.mass,
+                Vec3::NEG_Y,
+                &pos,
+                &force,
+                &torque,
+                &mut bf,
+                &mut bt,
+            )
         })
     });
     g.bench_function("integrate", |b| {
         b.iter(|| {
-            kernels::integrate(1e-6, &bf, &bt, &b2.inv_mass, &b2.inv_inertia, &mut b2.position, &mut b2.orientation, &mut b2.momentum, &mut b2.angular_momentum, &mut b2.velocity, &mut b2.omega)
+            kernels::integrate(
+                1e-6,
+                &bf,
+                &bt,
+                &b2.inv_mass,
+                &b2.inv_inertia,
+                &mut b2.position,
+                &mut b2.orientation,
+                &mut b2.momentum,
+                &mut b2.angular_momentum,
+                &mut b2.velocity,
+                &mut b2.omega,
+            )
         })
     });
     g.bench_function("particle_update", |b| {
-        b.iter(|| kernels::particle_update(&st.particles.body, &st.particles.offset, &b2.position, &b2.orientation, &b2.velocity, &b2.omega, &mut ppos, &mut pvel))
+        b.iter(|| {
+            kernels::particle_update(
+                &st.particles.body,
+                &st.particles.offset,
+                &b2.position,
+                &b2.orientation,
+                &b2.velocity,
+                &b2.omega,
+                &mut ppos,
+                &mut pvel,
+            )
+        })
     });
     g.finish();
 

@@ -1,7 +1,9 @@
 //! Materials, blocks, bad input, faults, the grid stages, boundaries and the backend trait.
 
 use glam::{Quat, Vec3, Vec4};
-use granterra_core::granular::grid::{GridParams, grid_clear, grid_count, grid_scatter, prefix_scan};
+use granterra_core::granular::grid::{
+    GridParams, grid_clear, grid_count, grid_scatter, prefix_scan,
+};
 use granterra_core::granular::lab::SplitMix64;
 use granterra_core::granular::{
     Bedrock, BlockSpec, BodyInit, CpuBackend, GranularBackend, GranularError, GranularSim, Ground,
@@ -25,10 +27,34 @@ fn material_spec_parses_presets_and_overrides() {
 #[test]
 fn bad_material_parameters_name_the_field() {
     for (field, spec) in [
-        ("material.friction", MaterialSpec { friction: Some(f32::NAN), ..Default::default() }),
-        ("material.stiffness", MaterialSpec { stiffness: Some(-1.0), ..Default::default() }),
-        ("material.damping", MaterialSpec { damping: Some(0.0), ..Default::default() }),
-        ("material.rest_time_s", MaterialSpec { rest_time_s: Some(f32::INFINITY), ..Default::default() }),
+        (
+            "material.friction",
+            MaterialSpec {
+                friction: Some(f32::NAN),
+                ..Default::default()
+            },
+        ),
+        (
+            "material.stiffness",
+            MaterialSpec {
+                stiffness: Some(-1.0),
+                ..Default::default()
+            },
+        ),
+        (
+            "material.damping",
+            MaterialSpec {
+                damping: Some(0.0),
+                ..Default::default()
+            },
+        ),
+        (
+            "material.rest_time_s",
+            MaterialSpec {
+                rest_time_s: Some(f32::INFINITY),
+                ..Default::default()
+            },
+        ),
     ] {
         match spec.resolve() {
             Err(GranularError::InvalidParameter { field: f, .. }) => assert_eq!(f, field),
@@ -38,12 +64,21 @@ fn bad_material_parameters_name_the_field() {
 }
 
 fn cyl(r: f32) -> BlockSpec {
-    BlockSpec::Cylinder { center: [0.5, 0.5], radius_m: r, height_m: 0.3, particle_scale_m: 0.05, base_y_m: None }
+    BlockSpec::Cylinder {
+        center: [0.5, 0.5],
+        radius_m: r,
+        height_m: 0.3,
+        particle_scale_m: 0.05,
+        base_y_m: None,
+    }
 }
 
 #[test]
 fn block_specs_parse_and_bad_blocks_are_refused() {
-    let b: BlockSpec = toml::from_str("shape = \"box\"\nmin = [0.0, 0.0, 0.0]\nmax = [1.0, 0.5, 1.0]\nparticle_scale_m = 0.05").unwrap();
+    let b: BlockSpec = toml::from_str(
+        "shape = \"box\"\nmin = [0.0, 0.0, 0.0]\nmax = [1.0, 0.5, 1.0]\nparticle_scale_m = 0.05",
+    )
+    .unwrap();
     assert!(matches!(b, BlockSpec::Box { .. }));
     let e = toml::from_str::<BlockSpec>("shape = \"cylinder\"\ncenter = [1.0, 1.0]\nradius_m = 0.5\nheight_m = 1.0\nparticle_scale_m = 0.05\nradius = 2.0").unwrap_err();
     assert!(e.to_string().contains("radius"), "{e}");
@@ -51,7 +86,9 @@ fn block_specs_parse_and_bad_blocks_are_refused() {
     let m = MaterialSpec::default();
     // NaN radius in the second block.
     match LabSim::new(&[cyl(0.2), cyl(f32::NAN)], &m, ground(), 1).map(|_| ()) {
-        Err(GranularError::InvalidParameter { field, .. }) => assert_eq!(field, "block[1].radius_m"),
+        Err(GranularError::InvalidParameter { field, .. }) => {
+            assert_eq!(field, "block[1].radius_m")
+        }
         other => panic!("{other:?}"),
     }
     // Outside the ground.
@@ -61,26 +98,47 @@ fn block_specs_parse_and_bad_blocks_are_refused() {
     }
     // Capacity.
     match LabSim::with_capacity(&[cyl(0.3)], &m, ground(), 1, 20).map(|_| ()) {
-        Err(GranularError::CapacityExceeded { what: "particles", capacity: 20, .. }) => {}
+        Err(GranularError::CapacityExceeded {
+            what: "particles",
+            capacity: 20,
+            ..
+        }) => {}
         other => panic!("{other:?}"),
     }
     // Mixed particle scales.
-    let other = BlockSpec::Cylinder { center: [0.5, 0.5], radius_m: 0.2, height_m: 0.3, particle_scale_m: 0.04, base_y_m: None };
+    let other = BlockSpec::Cylinder {
+        center: [0.5, 0.5],
+        radius_m: 0.2,
+        height_m: 0.3,
+        particle_scale_m: 0.04,
+        base_y_m: None,
+    };
     match LabSim::new(&[cyl(0.2), other], &m, ground(), 1).map(|_| ()) {
-        Err(GranularError::InvalidParameter { field, .. }) => assert_eq!(field, "block[1].particle_scale_m"),
+        Err(GranularError::InvalidParameter { field, .. }) => {
+            assert_eq!(field, "block[1].particle_scale_m")
+        }
         other => panic!("{other:?}"),
     }
 }
 
 #[test]
 fn lab_blocks_fill_their_shape_without_overlap_and_write_ply() {
-    let lab = LabSim::new(&[cyl(0.3)], &MaterialSpec::default(), Ground::flat(0.25, [0.0, 0.0], [1.0, 1.0]), 4).unwrap();
+    let lab = LabSim::new(
+        &[cyl(0.3)],
+        &MaterialSpec::default(),
+        Ground::flat(0.25, [0.0, 0.0], [1.0, 1.0]),
+        4,
+    )
+    .unwrap();
     let pos = lab.world_positions();
     let st = lab.sim().state();
     assert_eq!(pos.len(), 4 * st.bodies.len());
     for p in &pos {
         let r = ((p.x - 0.5).powi(2) + (p.z - 0.5).powi(2)).sqrt();
-        assert!(r < 0.3 + 0.03 && p.y > 0.25 && p.y < 0.25 + 0.3 + 0.05, "{p}");
+        assert!(
+            r < 0.3 + 0.03 && p.y > 0.25 && p.y < 0.25 + 0.3 + 0.05,
+            "{p}"
+        );
     }
     // No two particles of different granules overlap at the start.
     for i in 0..pos.len() {
@@ -97,7 +155,16 @@ fn lab_blocks_fill_their_shape_without_overlap_and_write_ply() {
     let text = std::fs::read_to_string(&path).unwrap();
     assert!(text.starts_with("ply\nformat ascii 1.0\n"));
     assert!(text.contains(&format!("element vertex {}", pos.len())));
-    let first: Vec<f32> = text.split("end_header\n").nth(1).unwrap().lines().next().unwrap().split(' ').map(|v| v.parse().unwrap()).collect();
+    let first: Vec<f32> = text
+        .split("end_header\n")
+        .nth(1)
+        .unwrap()
+        .lines()
+        .next()
+        .unwrap()
+        .split(' ')
+        .map(|v| v.parse().unwrap())
+        .collect();
     assert_eq!(first.len(), 4);
     assert!((first[0] - pos[0].x).abs() < 1e-5 && first[3] == 0.0);
     std::fs::remove_dir_all(&dir).unwrap();
@@ -105,7 +172,13 @@ fn lab_blocks_fill_their_shape_without_overlap_and_write_ply() {
 
 #[test]
 fn a_non_finite_state_stops_the_sim_with_a_fault() {
-    let mut lab = LabSim::new(&[cyl(0.2)], &MaterialSpec::default(), Ground::flat(0.0, [0.0, 0.0], [1.0, 1.0]), 2).unwrap();
+    let mut lab = LabSim::new(
+        &[cyl(0.2)],
+        &MaterialSpec::default(),
+        Ground::flat(0.0, [0.0, 0.0], [1.0, 1.0]),
+        2,
+    )
+    .unwrap();
     lab.step_frame().unwrap();
     lab.sim_mut().state_mut().bodies.momentum[3] = Vec3::new(f32::NAN, 0.0, 0.0);
     match lab.step_frame().map(|_| ()) {
@@ -127,7 +200,11 @@ fn counting_sort_grid_finds_every_pair_even_outside_the_volume() {
         .map(|i| {
             let f = if i % 2 == 0 { 1.0 } else { 4.0 };
             let c = Vec3::new(3.0, 2.0, 2.5);
-            let r = Vec3::new(rng.next_f32() - 0.5, rng.next_f32() - 0.5, rng.next_f32() - 0.5);
+            let r = Vec3::new(
+                rng.next_f32() - 0.5,
+                rng.next_f32() - 0.5,
+                rng.next_f32() - 0.5,
+            );
             (c + r * Vec3::new(6.0, 4.0, 5.0) * f).extend(i as f32)
         })
         .collect();
@@ -162,7 +239,10 @@ fn counting_sort_grid_finds_every_pair_even_outside_the_volume() {
                 pairs += 1;
                 let (a, b) = (coords(cell[i]), coords(cell[j]));
                 for k in 0..3 {
-                    assert!(a[k].abs_diff(b[k]) <= 1, "pair {i} {j} not in neighbouring cells");
+                    assert!(
+                        a[k].abs_diff(b[k]) <= 1,
+                        "pair {i} {j} not in neighbouring cells"
+                    );
                 }
             }
         }
@@ -191,15 +271,30 @@ fn contacts_above_the_grid_are_still_found() {
     // Two granules colliding head-on far above the grid volume (no gravity effect on the
     // contact: both fall together).
     let mut s = free_sim(Bedrock::None, 2);
-    s.add_granule(Vec3::new(-1.2, 40.0, 0.0), Quat::IDENTITY, Vec3::new(20.0, 0.0, 0.0), false).unwrap();
-    s.add_granule(Vec3::new(1.2, 40.0, 0.0), Quat::IDENTITY, Vec3::new(-20.0, 0.0, 0.0), false).unwrap();
+    s.add_granule(
+        Vec3::new(-1.2, 40.0, 0.0),
+        Quat::IDENTITY,
+        Vec3::new(20.0, 0.0, 0.0),
+        false,
+    )
+    .unwrap();
+    s.add_granule(
+        Vec3::new(1.2, 40.0, 0.0),
+        Quat::IDENTITY,
+        Vec3::new(-20.0, 0.0, 0.0),
+        false,
+    )
+    .unwrap();
     let mut max_contacts = 0;
     for _ in 0..10 * s.substeps_per_frame() {
         max_contacts = max_contacts.max(s.substep().unwrap().contacts);
     }
     assert!(max_contacts > 0);
     let b = &s.state().bodies;
-    assert!(b.velocity[0].x < 0.0 && b.velocity[1].x > 0.0, "they must bounce apart");
+    assert!(
+        b.velocity[0].x < 0.0 && b.velocity[1].x > 0.0,
+        "they must bounce apart"
+    );
 }
 
 #[test]
@@ -226,7 +321,8 @@ fn granule_rests_on_a_sloped_heightfield_with_the_right_normal() {
     // Resting on three of its particles: a tetrahedron pointing up.
     let q = Quat::from_rotation_arc(Vec3::new(1.0, 1.0, 1.0).normalize(), Vec3::Y);
     let q = Quat::from_rotation_z(10f32.to_radians()) * q;
-    s.add_granule(Vec3::new(10.0, 10.0 * t + 0.8, 10.0), q, Vec3::ZERO, false).unwrap();
+    s.add_granule(Vec3::new(10.0, 10.0 * t + 0.8, 10.0), q, Vec3::ZERO, false)
+        .unwrap();
     for _ in 0..100 {
         s.step_frame().unwrap();
     }
@@ -235,10 +331,17 @@ fn granule_rests_on_a_sloped_heightfield_with_the_right_normal() {
         s.step_frame().unwrap();
     }
     let b = &s.state().bodies;
-    assert!(b.position[0].distance(start) < 0.01, "slid {}", b.position[0].distance(start));
+    assert!(
+        b.position[0].distance(start) < 0.01,
+        "slid {}",
+        b.position[0].distance(start)
+    );
     let f: Vec3 = s.state().particles.force.iter().map(|f| f.truncate()).sum();
     let g = s.gravity() * 4.0;
-    assert!((f + g).length() < 0.02 * g.length(), "contact force {f} vs weight {g}");
+    assert!(
+        (f + g).length() < 0.02 * g.length(),
+        "contact force {f} vs weight {g}"
+    );
 }
 
 #[test]
@@ -247,11 +350,33 @@ fn cpu_backend_through_the_trait() {
     assert!(matches!(be.step_frame(), Err(GranularError::NotAllocated)));
     let cfg = free_sim(Bedrock::Flat { height: 0.0 }, 3).config().clone();
     be.allocate(cfg).unwrap();
-    let g = |x: f32, frozen| BodyInit::Granule { position: Vec3::new(x, 1.0, 0.0), orientation: Quat::IDENTITY, velocity: Vec3::ZERO, frozen };
-    be.upload(&UploadChunk { bodies: vec![g(-1.2, false), g(1.2, true)] }).unwrap();
+    let g = |x: f32, frozen| BodyInit::Granule {
+        position: Vec3::new(x, 1.0, 0.0),
+        orientation: Quat::IDENTITY,
+        velocity: Vec3::ZERO,
+        frozen,
+    };
+    be.upload(&UploadChunk {
+        bodies: vec![g(-1.2, false), g(1.2, true)],
+    })
+    .unwrap();
     // Two more bodies than capacity: refused whole, nothing added.
-    let e = be.upload(&UploadChunk { bodies: vec![g(0.0, false), g(0.5, false)] }).unwrap_err();
-    assert!(matches!(e, GranularError::CapacityExceeded { what: "bodies", capacity: 3, requested: 4 }), "{e}");
+    let e = be
+        .upload(&UploadChunk {
+            bodies: vec![g(0.0, false), g(0.5, false)],
+        })
+        .unwrap_err();
+    assert!(
+        matches!(
+            e,
+            GranularError::CapacityExceeded {
+                what: "bodies",
+                capacity: 3,
+                requested: 4
+            }
+        ),
+        "{e}"
+    );
     assert_eq!(be.stats().bodies, 2);
     for _ in 0..50 {
         be.step_frame().unwrap();

@@ -8,7 +8,9 @@
 //! `v0^(1/5)` for light damping; the measured `e` must follow both.
 
 use glam::{Mat3, Quat, Vec3};
-use granterra_core::granular::{Bedrock, GranularSim, Material, MaterialSpec, SimConfig, ShearModel};
+use granterra_core::granular::{
+    Bedrock, GranularSim, Material, MaterialSpec, ShearModel, SimConfig,
+};
 
 fn sim(material: Material, scale: f32) -> GranularSim {
     GranularSim::new(SimConfig {
@@ -38,8 +40,14 @@ fn reference_restitution(k_r: f64, k_d: f64, m_eff: f64, v0: f64, dt: f64) -> f6
     let (mut x, mut v) = (0.0f64, v0);
     loop {
         let (k1x, k1v) = (v, acc(x, v));
-        let (k2x, k2v) = (v + 0.5 * dt * k1v, acc(x + 0.5 * dt * k1x, v + 0.5 * dt * k1v));
-        let (k3x, k3v) = (v + 0.5 * dt * k2v, acc(x + 0.5 * dt * k2x, v + 0.5 * dt * k2v));
+        let (k2x, k2v) = (
+            v + 0.5 * dt * k1v,
+            acc(x + 0.5 * dt * k1x, v + 0.5 * dt * k1v),
+        );
+        let (k3x, k3v) = (
+            v + 0.5 * dt * k2v,
+            acc(x + 0.5 * dt * k2x, v + 0.5 * dt * k2v),
+        );
         let (k4x, k4v) = (v + dt * k3v, acc(x + dt * k3x, v + dt * k3v));
         x += dt / 6.0 * (k1x + 2.0 * k2x + 2.0 * k3x + k4x);
         v += dt / 6.0 * (k1v + 2.0 * k2v + 2.0 * k3v + k4v);
@@ -55,10 +63,26 @@ fn measured_restitution(material: Material, v0: f32) -> (f32, f64, f64, f64) {
     let inertia = Mat3::from_diagonal(Vec3::splat(0.1));
     let scale = s.config().particle_scale_m;
     // Velocities enter in m/s and are divided by the particle scale.
-    s.add_object(&[Vec3::ZERO], 1.0, inertia, Vec3::new(-0.6, 0.0, 0.0), Quat::IDENTITY, Vec3::new(0.5 * v0 * scale, 0.0, 0.0), Vec3::ZERO)
-        .unwrap();
-    s.add_object(&[Vec3::ZERO], 1.0, inertia, Vec3::new(0.6, 0.0, 0.0), Quat::IDENTITY, Vec3::new(-0.5 * v0 * scale, 0.0, 0.0), Vec3::ZERO)
-        .unwrap();
+    s.add_object(
+        &[Vec3::ZERO],
+        1.0,
+        inertia,
+        Vec3::new(-0.6, 0.0, 0.0),
+        Quat::IDENTITY,
+        Vec3::new(0.5 * v0 * scale, 0.0, 0.0),
+        Vec3::ZERO,
+    )
+    .unwrap();
+    s.add_object(
+        &[Vec3::ZERO],
+        1.0,
+        inertia,
+        Vec3::new(0.6, 0.0, 0.0),
+        Quat::IDENTITY,
+        Vec3::new(-0.5 * v0 * scale, 0.0, 0.0),
+        Vec3::ZERO,
+    )
+    .unwrap();
     // Run until separated after the contact.
     let mut touched = false;
     for _ in 0..200_000 {
@@ -94,14 +118,20 @@ fn head_on_restitution_matches_the_contact_law() {
         let (e, k_r, k_d, dt) = measured_restitution(material, v0);
         let e_ref = reference_restitution(k_r, k_d, 0.5, v0 as f64, dt / 100.0);
         println!("v0 = {v_nat} sqrt(g d): e = {e:.4}, reference {e_ref:.4}");
-        assert!((e as f64 - e_ref).abs() < 0.01, "v0 {v_nat}: e {e} vs reference {e_ref}");
+        assert!(
+            (e as f64 - e_ref).abs() < 0.01,
+            "v0 {v_nat}: e {e} vs reference {e_ref}"
+        );
         assert!(e > 0.0 && e < 1.0);
         points.push((v0 as f64, e as f64));
     }
     // Restitution falls with impact speed, 1 - e ~ v0^(1/5) for light damping (the exponent
     // shrinks somewhat as damping grows; the fit is over the measured points).
     for w in points.windows(2) {
-        assert!(w[1].1 < w[0].1, "restitution must fall with speed: {points:?}");
+        assert!(
+            w[1].1 < w[0].1,
+            "restitution must fall with speed: {points:?}"
+        );
     }
     let n = points.len() as f64;
     let (sx, sy, sxx, sxy) = points.iter().fold((0.0, 0.0, 0.0, 0.0), |a, &(v, e)| {

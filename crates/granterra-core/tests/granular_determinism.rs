@@ -10,7 +10,13 @@ fn run() -> Vec<[u32; 4]> {
         particle_scale_m: 0.05,
         base_y_m: None,
     };
-    let mut lab = LabSim::new(&[block], &MaterialSpec::default(), Ground::flat(0.0, [0.0, 0.0], [1.5, 1.5]), 42).unwrap();
+    let mut lab = LabSim::new(
+        &[block],
+        &MaterialSpec::default(),
+        Ground::flat(0.0, [0.0, 0.0], [1.5, 1.5]),
+        42,
+    )
+    .unwrap();
     for _ in 0..15 {
         lab.step_frame().unwrap();
     }
@@ -25,8 +31,14 @@ fn run() -> Vec<[u32; 4]> {
 
 #[test]
 fn identical_across_runs_and_thread_counts() {
-    let one = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap();
-    let two = rayon::ThreadPoolBuilder::new().num_threads(2).build().unwrap();
+    let one = rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build()
+        .unwrap();
+    let two = rayon::ThreadPoolBuilder::new()
+        .num_threads(2)
+        .build()
+        .unwrap();
     let a = one.install(run);
     let b = two.install(run);
     let c = two.install(run);

@@ -3,7 +3,7 @@
 
 use glam::{Mat3, Quat, Vec3};
 use granterra_core::granular::lab::SplitMix64;
-use granterra_core::granular::{Bedrock, GranularSim, MaterialSpec, Preset, SimConfig, ShearModel};
+use granterra_core::granular::{Bedrock, GranularSim, MaterialSpec, Preset, ShearModel, SimConfig};
 
 fn totals(s: &GranularSim) -> (Vec3, Vec3, f32) {
     let b = &s.state().bodies;
@@ -44,14 +44,29 @@ fn run(shear: ShearModel) {
         for iy in 0..3 {
             for iz in 0..4 {
                 let p = Vec3::new(ix as f32 - 1.5, iy as f32 - 1.0, iz as f32 - 1.5) * 2.3;
-                let v = -p * 0.4 + Vec3::new(rng.next_f32() - 0.5, rng.next_f32() - 0.5, rng.next_f32() - 0.5);
+                let v = -p * 0.4
+                    + Vec3::new(
+                        rng.next_f32() - 0.5,
+                        rng.next_f32() - 0.5,
+                        rng.next_f32() - 0.5,
+                    );
                 s.add_granule(p, rng.rotation(), v * 5.0, false).unwrap();
             }
         }
     }
-    let offs: Vec<Vec3> = (0..8).map(|k| Vec3::new((k & 1) as f32, ((k >> 1) & 1) as f32, (k >> 2) as f32) - 0.5).collect();
-    s.add_object(&offs, 16.0, Mat3::from_diagonal(Vec3::splat(8.0)), Vec3::new(0.0, 9.0, 0.0), Quat::IDENTITY, Vec3::new(0.0, -0.6, 0.0), Vec3::new(0.0, 0.0, 2.0))
-        .unwrap();
+    let offs: Vec<Vec3> = (0..8)
+        .map(|k| Vec3::new((k & 1) as f32, ((k >> 1) & 1) as f32, (k >> 2) as f32) - 0.5)
+        .collect();
+    s.add_object(
+        &offs,
+        16.0,
+        Mat3::from_diagonal(Vec3::splat(8.0)),
+        Vec3::new(0.0, 9.0, 0.0),
+        Quat::IDENTITY,
+        Vec3::new(0.0, -0.6, 0.0),
+        Vec3::new(0.0, 0.0, 2.0),
+    )
+    .unwrap();
     let (p0, l0, scale) = totals(&s);
     let mut max_contacts = 0;
     for _ in 0..60 {
@@ -59,10 +74,19 @@ fn run(shear: ShearModel) {
             max_contacts += s.substep().unwrap().contacts;
         }
         let (p, l, _) = totals(&s);
-        assert!((p - p0).length() < 2e-5 * scale, "{shear:?}: momentum {p0} -> {p}");
-        assert!((l - l0).length() < 1e-4 * scale * 6.0, "{shear:?}: angular momentum {l0} -> {l}");
+        assert!(
+            (p - p0).length() < 2e-5 * scale,
+            "{shear:?}: momentum {p0} -> {p}"
+        );
+        assert!(
+            (l - l0).length() < 1e-4 * scale * 6.0,
+            "{shear:?}: angular momentum {l0} -> {l}"
+        );
     }
-    assert!(max_contacts > 5000, "the bodies must actually collide ({max_contacts} contact-substeps)");
+    assert!(
+        max_contacts > 5000,
+        "the bodies must actually collide ({max_contacts} contact-substeps)"
+    );
 }
 
 #[test]

@@ -10,7 +10,13 @@ use granterra_core::granular::{Bedrock, GranularSim, MaterialSpec, ShearModel, S
 
 /// Settles a cylinder of sand and returns the fitted repose angle (degrees) and positions.
 fn repose(shear: ShearModel, seed: u64) -> (f32, Vec<[f32; 3]>, f32) {
-    repose_with(MaterialSpec { shear_model: Some(shear), ..MaterialSpec::default() }, seed)
+    repose_with(
+        MaterialSpec {
+            shear_model: Some(shear),
+            ..MaterialSpec::default()
+        },
+        seed,
+    )
 }
 
 fn repose_with(material: MaterialSpec, seed: u64) -> (f32, Vec<[f32; 3]>, f32) {
@@ -21,7 +27,12 @@ fn repose_with(material: MaterialSpec, seed: u64) -> (f32, Vec<[f32; 3]>, f32) {
     let w = 8.0f32; // half-width of the column, diameters
     let height = 36.0f32;
     let mut rng = SplitMix64::new(seed);
-    let g = fill_lattice(|_| true, Vec3::new(-w, 0.0, -w), Vec3::new(w, height, w), &mut rng);
+    let g = fill_lattice(
+        |_| true,
+        Vec3::new(-w, 0.0, -w),
+        Vec3::new(w, height, w),
+        &mut rng,
+    );
     let n = g.len();
     let mut sim = GranularSim::new(SimConfig {
         body_capacity: n,
@@ -32,7 +43,10 @@ fn repose_with(material: MaterialSpec, seed: u64) -> (f32, Vec<[f32; 3]>, f32) {
         bounds_min: Vec3::new(-half, -1.0, -half),
         bounds_max: Vec3::new(half, height + 2.0, half),
         bedrock: Bedrock::Flat { height: 0.0 },
-        walls: Some(Walls { min: [-w, -w], max: [w, w] }),
+        walls: Some(Walls {
+            min: [-w, -w],
+            max: [w, w],
+        }),
         material: material.resolve().unwrap(),
     })
     .unwrap();
@@ -53,10 +67,23 @@ fn repose_with(material: MaterialSpec, seed: u64) -> (f32, Vec<[f32; 3]>, f32) {
     if std::env::var("GRANTERRA_REPOSE_PROFILE").is_ok() {
         let b = &sim.state().bodies;
         let vmax = b.velocity.iter().map(|v| v.length()).fold(0.0f32, f32::max);
-        let rmax = b.position.iter().map(|v| (v.x * v.x + v.z * v.z).sqrt()).fold(0.0f32, f32::max);
-        println!("{n} granules, frames after lifting {frame}, vmax {vmax}, rmax {rmax}, at rest {}", sim.at_rest());
+        let rmax = b
+            .position
+            .iter()
+            .map(|v| (v.x * v.x + v.z * v.z).sqrt())
+            .fold(0.0f32, f32::max);
+        println!(
+            "{n} granules, frames after lifting {frame}, vmax {vmax}, rmax {rmax}, at rest {}",
+            sim.at_rest()
+        );
     }
-    let pos: Vec<[f32; 3]> = sim.state().particles.position.iter().map(|p| (p.truncate() * s).to_array()).collect();
+    let pos: Vec<[f32; 3]> = sim
+        .state()
+        .particles
+        .position
+        .iter()
+        .map(|p| (p.truncate() * s).to_array())
+        .collect();
     (pile_angle(&pos, [0.0, 0.0], s), pos, s)
 }
 
@@ -82,7 +109,10 @@ pub fn pile_angle(pos: &[[f32; 3]], c: [f32; 2], d: f32) -> f32 {
     // diameters (beyond it lie only the scattered single granules of the splash).
     let kpeak = top.iter().position(|&h| h == peak).unwrap();
     let kend = (kpeak..bins).find(|&k| !(top[k] > 3.0 * d)).unwrap_or(bins);
-    let (lo, hi) = (3.0 * d + 0.15 * (peak - 3.0 * d), 3.0 * d + 0.85 * (peak - 3.0 * d));
+    let (lo, hi) = (
+        3.0 * d + 0.15 * (peak - 3.0 * d),
+        3.0 * d + 0.85 * (peak - 3.0 * d),
+    );
     let (mut sx, mut sy, mut sxx, mut sxy, mut n) = (0.0f64, 0.0f64, 0.0f64, 0.0f64, 0.0f64);
     for (k, &h) in top.iter().enumerate().take(kend).skip(kpeak) {
         if h > lo && h < hi {
@@ -121,11 +151,17 @@ fn sand_settles_at_thirty_to_thirty_five_degrees() {
 fn sand_holds_a_steeper_slope_than_bell_shear_alone() {
     let (sand, pos, s) = repose(ShearModel::Spring, 11);
     let bell = repose_with(
-        MaterialSpec { shear_model: Some(ShearModel::Bell), rolling_friction: Some(0.0), ..MaterialSpec::default() },
+        MaterialSpec {
+            shear_model: Some(ShearModel::Bell),
+            rolling_friction: Some(0.0),
+            ..MaterialSpec::default()
+        },
         11,
     )
     .0;
-    println!("repose angle: sand (spring + rolling) {sand:.1} degrees, Bell's shear alone {bell:.1} degrees");
+    println!(
+        "repose angle: sand (spring + rolling) {sand:.1} degrees, Bell's shear alone {bell:.1} degrees"
+    );
     if let Ok(path) = std::env::var("GRANTERRA_REPOSE_PLOT") {
         plot(&path, &pos, s, sand);
     }
@@ -143,12 +179,22 @@ fn calibrate() {
         let m = MaterialSpec {
             friction: Some(v[0]),
             damping: Some(v[1]),
-            shear_model: Some(if v.get(2) == Some(&0.0) { ShearModel::Bell } else { ShearModel::Spring }),
+            shear_model: Some(if v.get(2) == Some(&0.0) {
+                ShearModel::Bell
+            } else {
+                ShearModel::Spring
+            }),
             rolling_friction: v.get(3).copied(),
             ..MaterialSpec::default()
         };
         let (a, ..) = repose_with(m, 11);
-        println!("CAL friction {} damping {} model {:?} rolling {:?}: {a:.1} degrees", v[0], v[1], v.get(2), v.get(3));
+        println!(
+            "CAL friction {} damping {} model {:?} rolling {:?}: {a:.1} degrees",
+            v[0],
+            v[1],
+            v.get(2),
+            v.get(3)
+        );
     }
 }
 
@@ -181,17 +227,20 @@ fn plot(path: &str, pos: &[[f32; 3]], s: f32, angle: f32) {
             }
         }
     }
-    // Reference lines at the fitted angle from the pile's foot on each side.
+    // Reference lines at the fitted angle through the top of the pile, both sides.
     let t = angle.to_radians().tan();
+    let peak = pos
+        .iter()
+        .filter(|p| p[0].abs() < 2.0 * s && p[2].abs() < 2.0 * s)
+        .map(|p| p[1] + 0.5 * s)
+        .fold(0.0f32, f32::max);
     for x in 0..w {
         let wx = x as f32 / ppm + x0;
-        for (foot, sign) in [(pos.iter().map(|p| p[0]).fold(f32::MAX, f32::min), 1.0f32), (pos.iter().map(|p| p[0]).fold(f32::MIN, f32::max), -1.0)] {
-            let y = sign * (wx - foot) * t;
-            if y > 0.0 {
-                let py = ground as i32 - (y * ppm) as i32;
-                if py >= 0 && py < h as i32 && (wx + x0 - 0.0).abs() < foot.abs() {
-                    img.put_pixel(x, py as u32, image::Rgb([30, 60, 200]));
-                }
+        let y = peak - wx.abs() * t;
+        if y > 0.0 {
+            let py = ground as i32 - (y * ppm) as i32;
+            if py >= 0 && py < h as i32 {
+                img.put_pixel(x, py as u32, image::Rgb([30, 60, 200]));
             }
         }
     }

@@ -1,12 +1,17 @@
 //! A settled stack stays put; energy never rises in a closed box; rest and wake.
 
 use glam::Vec3;
-use granterra_core::granular::{
-    BlockSpec, GranularSim, Ground, LabSim, MaterialSpec, ShearModel,
-};
+use granterra_core::granular::{BlockSpec, GranularSim, Ground, LabSim, MaterialSpec, ShearModel};
 
 fn small_box_lab(shear: ShearModel, walls: bool, seed: u64) -> LabSim {
-    small_box_lab_with(MaterialSpec { shear_model: Some(shear), ..MaterialSpec::default() }, walls, seed)
+    small_box_lab_with(
+        MaterialSpec {
+            shear_model: Some(shear),
+            ..MaterialSpec::default()
+        },
+        walls,
+        seed,
+    )
 }
 
 fn small_box_lab_with(material: MaterialSpec, walls: bool, seed: u64) -> LabSim {
@@ -32,8 +37,17 @@ fn body_positions(s: &GranularSim) -> Vec<Vec3> {
 #[test]
 #[ignore = "open: largest drift 0.048 diameters over 10 s, target 0.01 (docs/dem-repose.md)"]
 fn settled_stack_stays_put_for_ten_seconds() {
-    let roll: Option<f32> = std::env::var("GRANTERRA_ROLL").ok().map(|v| v.parse().unwrap());
-    let mut lab = small_box_lab_with(MaterialSpec { rolling_friction: roll, ..MaterialSpec::default() }, true, 3);
+    let roll: Option<f32> = std::env::var("GRANTERRA_ROLL")
+        .ok()
+        .map(|v| v.parse().unwrap());
+    let mut lab = small_box_lab_with(
+        MaterialSpec {
+            rolling_friction: roll,
+            ..MaterialSpec::default()
+        },
+        true,
+        3,
+    );
     let n = lab.sim().state().bodies.len();
     assert!(n > 100, "{n} granules");
     // Settle for 10 s, then watch 10 s more, stepping even if the patch reports rest.
@@ -47,7 +61,11 @@ fn settled_stack_stays_put_for_ten_seconds() {
         lab.step_frame().unwrap();
     }
     let end = body_positions(lab.sim());
-    let mut drifts: Vec<f32> = start.iter().zip(&end).map(|(a, b)| a.distance(*b)).collect();
+    let mut drifts: Vec<f32> = start
+        .iter()
+        .zip(&end)
+        .map(|(a, b)| a.distance(*b))
+        .collect();
     drifts.sort_by(f32::total_cmp);
     let drift = drifts[n - 1];
     println!(
@@ -123,7 +141,10 @@ fn rest_then_wake_continues_without_a_jump() {
             && a.particles.velocity == b.particles.velocity
             && a.particles.hist_partner == b.particles.hist_partner
     };
-    assert!(same(&snapshot, lab.sim().state()), "state changed while at rest");
+    assert!(
+        same(&snapshot, lab.sim().state()),
+        "state changed while at rest"
+    );
     // Wake: the state just after waking equals the state at the stop.
     lab.wake();
     assert!(!lab.sim().at_rest());
@@ -139,7 +160,10 @@ fn rest_then_wake_continues_without_a_jump() {
         .zip(&lab.sim().state().bodies.position)
         .map(|(a, b)| a.distance(*b))
         .fold(0.0f32, f32::max);
-    assert!(moved < 0.01, "a resting pile must not jump on wake ({moved} diameters)");
+    assert!(
+        moved < 0.01,
+        "a resting pile must not jump on wake ({moved} diameters)"
+    );
     // An object entering wakes the patch by itself; it falls onto the sand and disturbs it.
     for _ in 0..400 {
         if lab.step_frame().unwrap().at_rest {
@@ -150,7 +174,14 @@ fn rest_then_wake_continues_without_a_jump() {
     let offs: Vec<Vec3> = (0..27)
         .map(|k| Vec3::new((k % 3) as f32, ((k / 3) % 3) as f32, (k / 9) as f32) - 1.0)
         .collect();
-    let top = lab.sim().state().bodies.position.iter().map(|p| p.y).fold(0.0, f32::max);
+    let top = lab
+        .sim()
+        .state()
+        .bodies
+        .position
+        .iter()
+        .map(|p| p.y)
+        .fold(0.0, f32::max);
     let err = lab.sim_mut().add_object(
         &offs,
         27.0,

@@ -4,9 +4,9 @@
 use glam::{Mat3, Quat, Vec3};
 use serde::Serialize;
 
+use super::GranularError;
 use super::sim::{FrameStats, GranularSim, SimConfig};
 use super::state::{BodyKind, GRANULE_PARTICLES};
-use super::GranularError;
 
 /// One body to upload (sim units; velocities already divided by the particle scale).
 #[derive(Debug, Clone, PartialEq)]

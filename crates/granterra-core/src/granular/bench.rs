@@ -86,7 +86,12 @@ pub fn peak_rss_bytes() -> Option<u64> {
 pub fn dem_bench(opts: &DemBenchOptions) -> Result<DemBenchReport, GranularError> {
     if opts.granules == 0 || opts.steps == 0 {
         return Err(GranularError::InvalidParameter {
-            field: if opts.granules == 0 { "granules" } else { "steps" }.into(),
+            field: if opts.granules == 0 {
+                "granules"
+            } else {
+                "steps"
+            }
+            .into(),
             value: 0.0,
             reason: "must be positive",
         });
@@ -104,7 +109,9 @@ pub fn dem_bench(opts: &DemBenchOptions) -> Result<DemBenchReport, GranularError
 fn run(opts: &DemBenchOptions, threads: usize) -> Result<DemBenchReport, GranularError> {
     let s = 0.05f32;
     // A square box about 3/2 as wide as the loose lattice is high: side n cells of 2 diameters.
-    let side = ((opts.granules as f32).powf(1.0 / 3.0) * 1.15).ceil().max(2.0);
+    let side = ((opts.granules as f32).powf(1.0 / 3.0) * 1.15)
+        .ceil()
+        .max(2.0);
     let layers = (opts.granules as f32 / (side * side)).ceil().max(1.0);
     let w = side * 2.0 * s + 1.24 * s;
     let h = layers * 2.0 * s + 1.24 * s;

@@ -69,7 +69,8 @@ impl Bedrock {
                 let tx = fx - ix as f32;
                 let tz = fz - iz as f32;
                 let h = |i: usize, k: usize| heights[k * width + i];
-                let (h00, h10, h01, h11) = (h(ix, iz), h(ix + 1, iz), h(ix, iz + 1), h(ix + 1, iz + 1));
+                let (h00, h10, h01, h11) =
+                    (h(ix, iz), h(ix + 1, iz), h(ix, iz + 1), h(ix + 1, iz + 1));
                 let hx0 = h00 + (h10 - h00) * tx;
                 let hx1 = h01 + (h11 - h01) * tx;
                 let hh = hx0 + (hx1 - hx0) * tz;

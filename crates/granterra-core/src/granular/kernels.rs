@@ -90,7 +90,14 @@ pub struct ContactInputs<'a> {
 /// relative contact velocity `v = v1 - v2`. Returns the force and, for the spring model, the new
 /// tangential displacement (written into `disp`).
 #[inline(always)]
-fn contact_force(p: &ContactParams, n: Vec3A, xi: f32, v: Vec3A, disp: &mut Vec3A, spring: bool) -> Vec3A {
+fn contact_force(
+    p: &ContactParams,
+    n: Vec3A,
+    xi: f32,
+    v: Vec3A,
+    disp: &mut Vec3A,
+    spring: bool,
+) -> Vec3A {
     let sq = xi.sqrt();
     let xi_dot = v.dot(n);
     let fn_ = (-(p.k_d * sq * xi_dot + p.k_r * xi * sq)).min(0.0);
@@ -203,33 +210,34 @@ pub fn particle_contacts(
 
     // One contact: normal from i to the partner, overlap, relative contact velocity.
     let roll = p.mu_roll > 0.0;
-    let mut apply = |n: Vec3A, xi: f32, v: Vec3A, w_rel: Vec3A, partner: u32, counts: &mut ContactCounts| {
-        let mut disp = Vec3A::ZERO;
-        if spring {
-            disp = history_find(hp, hd, partner);
-        }
-        let fc = contact_force(p, n, xi, v, &mut disp, spring);
-        if spring {
-            if n_new < HISTORY_SLOTS {
-                new_p[n_new] = partner;
-                new_d[n_new] = Vec3::from(disp);
-                n_new += 1;
-            } else {
-                counts.history_overflow += 1;
+    let mut apply =
+        |n: Vec3A, xi: f32, v: Vec3A, w_rel: Vec3A, partner: u32, counts: &mut ContactCounts| {
+            let mut disp = Vec3A::ZERO;
+            if spring {
+                disp = history_find(hp, hd, partner);
             }
-        }
-        counts.contacts += 1;
-        f += fc;
-        t += ((r - 0.5 * xi) * n).cross(fc);
-        if roll {
-            // Rolling resistance against the relative rotation, capped like Bell's shear.
-            let wl = w_rel.length();
-            if wl > 1e-12 {
-                let fn_mag = fc.dot(n).abs();
-                t -= ((p.mu_roll * r * fn_mag).min(p.k_roll * wl) / wl) * w_rel;
+            let fc = contact_force(p, n, xi, v, &mut disp, spring);
+            if spring {
+                if n_new < HISTORY_SLOTS {
+                    new_p[n_new] = partner;
+                    new_d[n_new] = Vec3::from(disp);
+                    n_new += 1;
+                } else {
+                    counts.history_overflow += 1;
+                }
             }
-        }
-    };
+            counts.contacts += 1;
+            f += fc;
+            t += ((r - 0.5 * xi) * n).cross(fc);
+            if roll {
+                // Rolling resistance against the relative rotation, capped like Bell's shear.
+                let wl = w_rel.length();
+                if wl > 1e-12 {
+                    let fn_mag = fc.dot(n).abs();
+                    t -= ((p.mu_roll * r * fn_mag).min(p.k_roll * wl) / wl) * w_rel;
+                }
+            }
+        };
 
     let g = inp.grid;
     let c = inp.particle_cell[i];
@@ -261,7 +269,12 @@ pub fn particle_contacts(
         let mut hits = [0u32; MAX_HITS];
         let mut nh = 0usize;
         let d2 = Vec4::splat(d * d);
-        let (px, py, pz, pb) = (Vec4::splat(pi.x), Vec4::splat(pi.y), Vec4::splat(pi.z), Vec4::splat(bi));
+        let (px, py, pz, pb) = (
+            Vec4::splat(pi.x),
+            Vec4::splat(pi.y),
+            Vec4::splat(pi.z),
+            Vec4::splat(bi),
+        );
         for &(start, end) in &ranges[..nr] {
             let mut k = start;
             while k < end {
@@ -444,7 +457,12 @@ pub fn integrate(
                 q[k] = qn;
                 let rot = Mat3::from_quat(qn);
                 w[k] = rot * (inv_inertia[b] * (rot.transpose() * l[k]));
-                if bad.is_none() && !(x[k].is_finite() && pm[k].is_finite() && l[k].is_finite() && qn.is_finite()) {
+                if bad.is_none()
+                    && !(x[k].is_finite()
+                        && pm[k].is_finite()
+                        && l[k].is_finite()
+                        && qn.is_finite())
+                {
                     bad = Some(b as u32);
                 }
             }
@@ -502,7 +520,8 @@ pub fn rest_detect(
         if inv_mass[b] == 0.0 {
             continue;
         }
-        let e = 0.5 * mass[b] * velocity[b].length_squared() + 0.5 * omega[b].dot(angular_momentum[b]);
+        let e =
+            0.5 * mass[b] * velocity[b].length_squared() + 0.5 * omega[b].dot(angular_momentum[b]);
         ke += e as f64;
         if e / mass[b] < limit {
             rest_time[b] += frame_dt;

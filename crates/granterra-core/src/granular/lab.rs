@@ -6,11 +6,11 @@ use std::io::Write;
 use glam::{Quat, Vec3};
 use serde::{Deserialize, Serialize};
 
+use super::GranularError;
 use super::boundary::{Bedrock, Walls};
 use super::material::MaterialSpec;
 use super::sim::{FrameStats, GranularSim, SimConfig};
-use super::state::{granule_offsets, GRANULE_PARTICLES};
-use super::GranularError;
+use super::state::{GRANULE_PARTICLES, granule_offsets};
 use crate::heightfield::Heightfield;
 
 /// Default most particles of a laboratory sim.
@@ -57,9 +57,12 @@ impl BlockSpec {
     /// The particle scale of the block.
     pub fn particle_scale_m(&self) -> f32 {
         match self {
-            BlockSpec::Box { particle_scale_m, .. } | BlockSpec::Cylinder { particle_scale_m, .. } => {
-                *particle_scale_m
+            BlockSpec::Box {
+                particle_scale_m, ..
             }
+            | BlockSpec::Cylinder {
+                particle_scale_m, ..
+            } => *particle_scale_m,
         }
     }
 
@@ -67,7 +70,9 @@ impl BlockSpec {
     fn xz_bounds(&self) -> ([f32; 2], [f32; 2]) {
         match self {
             BlockSpec::Box { min, max, .. } => ([min[0], min[2]], [max[0], max[2]]),
-            BlockSpec::Cylinder { center, radius_m, .. } => (
+            BlockSpec::Cylinder {
+                center, radius_m, ..
+            } => (
                 [center[0] - radius_m, center[1] - radius_m],
                 [center[0] + radius_m, center[1] + radius_m],
             ),
@@ -88,7 +93,13 @@ impl BlockSpec {
                 Err(bad(f, v, "must be positive and finite"))
             }
         };
-        let fin = |f: &str, v: f32| if v.is_finite() { Ok(()) } else { Err(bad(f, v, "must be finite")) };
+        let fin = |f: &str, v: f32| {
+            if v.is_finite() {
+                Ok(())
+            } else {
+                Err(bad(f, v, "must be finite"))
+            }
+        };
         match self {
             BlockSpec::Box {
                 min,
@@ -208,7 +219,9 @@ impl Ground {
     fn min_height(&self) -> f32 {
         match &self.surface {
             GroundSurface::Flat { height_m } => *height_m,
-            GroundSurface::Heightfield(hf) => hf.data().iter().copied().fold(f32::INFINITY, f32::min),
+            GroundSurface::Heightfield(hf) => {
+                hf.data().iter().copied().fold(f32::INFINITY, f32::min)
+            }
         }
     }
 }
@@ -254,8 +267,13 @@ impl SplitMix64 {
         let (u1, u2, u3) = (self.next_f32(), self.next_f32(), self.next_f32());
         let tau = std::f32::consts::TAU;
         let (a, b) = ((1.0 - u1).sqrt(), u1.sqrt());
-        Quat::from_xyzw(a * (tau * u2).sin(), a * (tau * u2).cos(), b * (tau * u3).sin(), b * (tau * u3).cos())
-            .normalize()
+        Quat::from_xyzw(
+            a * (tau * u2).sin(),
+            a * (tau * u2).cos(),
+            b * (tau * u3).sin(),
+            b * (tau * u3).cos(),
+        )
+        .normalize()
     }
 }
 
@@ -334,7 +352,12 @@ pub struct LabSim {
 impl LabSim {
     /// Fills the blocks with granules on the ground (see [`LabSim::with_capacity`]) with at most
     /// [`DEFAULT_MAX_PARTICLES`] particles.
-    pub fn new(blocks: &[BlockSpec], material: &MaterialSpec, ground: Ground, seed: u64) -> Result<Self, GranularError> {
+    pub fn new(
+        blocks: &[BlockSpec],
+        material: &MaterialSpec,
+        ground: Ground,
+        seed: u64,
+    ) -> Result<Self, GranularError> {
         Self::with_capacity(blocks, material, ground, seed, DEFAULT_MAX_PARTICLES)
     }
 
@@ -395,13 +418,23 @@ impl LabSim {
         // Blocks must lie on the ground.
         for (i, b) in blocks.iter().enumerate() {
             let (lo, hi) = b.xz_bounds();
-            if lo[0] < ground.min_xz[0] || lo[1] < ground.min_xz[1] || hi[0] > ground.max_xz[0] || hi[1] > ground.max_xz[1]
+            if lo[0] < ground.min_xz[0]
+                || lo[1] < ground.min_xz[1]
+                || hi[0] > ground.max_xz[0]
+                || hi[1] > ground.max_xz[1]
             {
                 return Err(GranularError::BlockOutside {
                     field: format!("block[{i}]"),
                     reason: format!(
                         "spans x {}..{}, z {}..{} m; the ground covers x {}..{}, z {}..{} m",
-                        lo[0], hi[0], lo[1], hi[1], ground.min_xz[0], ground.max_xz[0], ground.min_xz[1], ground.max_xz[1]
+                        lo[0],
+                        hi[0],
+                        lo[1],
+                        hi[1],
+                        ground.min_xz[0],
+                        ground.max_xz[0],
+                        ground.min_xz[1],
+                        ground.max_xz[1]
                     ),
                 });
             }
@@ -416,7 +449,9 @@ impl LabSim {
         let mut top = 0.0f32;
         for (i, b) in blocks.iter().enumerate() {
             let (min_w, max_w, cyl) = match b {
-                BlockSpec::Box { min, max, base_y_m, .. } => {
+                BlockSpec::Box {
+                    min, max, base_y_m, ..
+                } => {
                     let (mut lo, mut hi) = (Vec3::from(*min), Vec3::from(*max));
                     if let Some(by) = base_y_m {
                         let h = hi.y - lo.y;

@@ -193,7 +193,12 @@ impl GranularSim {
         let b = self.state.bodies.len();
         self.particle_cell.resize(n, 0);
         self.sorted_index.resize(n, 0);
-        for a in [&mut self.sorted_x, &mut self.sorted_y, &mut self.sorted_z, &mut self.sorted_b] {
+        for a in [
+            &mut self.sorted_x,
+            &mut self.sorted_y,
+            &mut self.sorted_z,
+            &mut self.sorted_b,
+        ] {
             a.resize(n + kernels::SORTED_PAD, 0.0);
         }
         self.sorted_vel.resize(n, Vec4::ZERO);
@@ -258,7 +263,11 @@ impl GranularSim {
     }
 
     /// Sets a body's world velocity (m/s, divided by `s`); an object moving wakes the patch.
-    pub fn set_body_velocity_m_s(&mut self, body: u32, velocity_m_s: Vec3) -> Result<(), GranularError> {
+    pub fn set_body_velocity_m_s(
+        &mut self,
+        body: u32,
+        velocity_m_s: Vec3,
+    ) -> Result<(), GranularError> {
         let b = body as usize;
         if b >= self.state.bodies.len() {
             return Err(GranularError::NoSuchBody(body));
@@ -385,9 +394,19 @@ impl GranularSim {
         let p = &mut st.particles;
         let b = &mut st.bodies;
         grid::grid_clear(&mut self.cell_count);
-        grid::grid_count(&self.grid, &p.position, &mut self.particle_cell, &mut self.cell_count);
+        grid::grid_count(
+            &self.grid,
+            &p.position,
+            &mut self.particle_cell,
+            &mut self.cell_count,
+        );
         grid::prefix_scan(&self.cell_count, &mut self.cell_start);
-        grid::grid_scatter(&self.particle_cell, &self.cell_start, &mut self.cursor, &mut self.sorted_index);
+        grid::grid_scatter(
+            &self.particle_cell,
+            &self.cell_start,
+            &mut self.cursor,
+            &mut self.sorted_index,
+        );
         grid::grid_reorder(
             &self.sorted_index,
             &p.position,
@@ -417,7 +436,13 @@ impl GranularSim {
             bedrock: &self.config.bedrock,
             walls: self.config.walls.as_ref(),
         };
-        let counts = kernels::contact_forces(&inp, &mut p.force, &mut p.torque, &mut p.hist_partner, &mut p.hist_disp);
+        let counts = kernels::contact_forces(
+            &inp,
+            &mut p.force,
+            &mut p.torque,
+            &mut p.hist_partner,
+            &mut p.hist_disp,
+        );
         kernels::body_reduce(
             &b.first_particle,
             &b.particle_count,
@@ -561,7 +586,12 @@ impl GranularSim {
                 }
             }
             if let Some(w) = &self.config.walls {
-                for dist in [x.x - w.min[0], w.max[0] - x.x, x.z - w.min[1], w.max[1] - x.z] {
+                for dist in [
+                    x.x - w.min[0],
+                    w.max[0] - x.x,
+                    x.z - w.min[1],
+                    w.max[1] - x.z,
+                ] {
                     let xi = c.radius - dist;
                     if xi > 0.0 {
                         e.elastic += hertz(xi);
@@ -578,7 +608,11 @@ impl GranularSim {
                         continue;
                     }
                     let u = p.hist_disp[i * super::state::HISTORY_SLOTS + k];
-                    let half = if partner >= super::state::PARTNER_WALL0 - 3 { 1.0 } else { 0.5 };
+                    let half = if partner >= super::state::PARTNER_WALL0 - 3 {
+                        1.0
+                    } else {
+                        0.5
+                    };
                     // xi^(1/2) of that contact is not stored; bound it by the reference overlap.
                     let ks = c.k_s * self.config.material.reference_overlap.sqrt();
                     e.elastic += half * 0.5 * (ks * u.length_squared()) as f64;

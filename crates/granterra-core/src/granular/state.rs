@@ -307,8 +307,11 @@ impl State {
         b.mass.push(mass);
         b.inv_mass.push(if frozen { 0.0 } else { 1.0 / mass });
         b.inertia.push(inertia);
-        b.inv_inertia
-            .push(if frozen { Mat3::ZERO } else { inertia.inverse() });
+        b.inv_inertia.push(if frozen {
+            Mat3::ZERO
+        } else {
+            inertia.inverse()
+        });
         b.frozen.push(frozen);
         b.kind.push(kind);
         b.first_particle.push(p.len() as u32);
