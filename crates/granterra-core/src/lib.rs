@@ -8,12 +8,15 @@
 //!   and granules -> heightfield (top-down depth render, Gaussian, splice, border blend).
 //! - [`mesh`]: object meshes (OBJ/glTF loading, signed distance field, mass properties) and
 //!   the particle shells objects enter a patch as.
+//! - [`manager`]: the terrain manager, the lifecycle of patches leased from a fixed pool of
+//!   simulations (staging, settling, fade-in, rest, wake, revert, abort with restore).
 //! - [`scene`]: the scene TOML schema.
 //! - [`metrics`]: per-frame metrics, events and run summaries.
 
 pub mod convert;
 pub mod granular;
 pub mod heightfield;
+pub mod manager;
 pub mod mesh;
 pub mod metrics;
 pub mod scene;

@@ -1,0 +1,825 @@
+//! The terrain manager: the lifecycle of granular patches leased from a fixed pool of
+//! simulations, driven against the [`GranularBackend`] trait.
+//!
+//! A request leases a pooled backend for a square patch of terrain. Each
+//! [`TerrainManager::update`] then does the frame's work for every live patch:
+//!
+//! ```text
+//! Free -> Staging -> Settling -> FadingIn -> Active <-> AtRest -> Reverting -> Free
+//!         (upload     (hidden,    (alpha     (stepped)  (drawn,    (granules ->
+//!          chunks in   stepped)    0..1,                 not        heightfield)
+//!          a budget)               stepped)              stepped)
+//! ```
+//!
+//! - **Staging**: at its first update the patch's region is converted to granules
+//!   ([`crate::convert::to_granules`]), the leased heightfield region (the patch's samples and
+//!   the border band the revert blends) is snapshotted and the backend is allocated with the
+//!   pool's fixed capacity; chunks are then uploaded while the frame's byte budget (shared by
+//!   all staging patches, oldest first) lasts.
+//! - **Settling**: stepped hidden for `settle_frames` frames, or until the backend is at rest.
+//! - **FadingIn**: stepped and drawn, alpha `(now - start) / fade_in_s`. A contact wakes the
+//!   backend and the patch keeps fading (and stepping).
+//! - **Active** -> **AtRest** when the backend reports rest; a contact wakes it back.
+//! - After `revert_after_s` without contact an active or resting patch turns **Reverting**;
+//!   at the next update its particles are rendered into the heightfield
+//!   ([`crate::convert::to_heightfield`]) and the backend returns to the pool. A contact
+//!   before then cancels the revert.
+//! - **Abort**: any backend error, a non-finite or runaway kinetic energy, a failed
+//!   conversion: the snapshot is written back (the heightfield is bit-identical to the lease)
+//!   and the backend returns to the pool.
+//!
+//! Overlaps: a request whose centre lies inside a live patch is *merged* (served by that
+//! patch, counted as a contact); one whose square, grown by `lease_margin_m`, overlaps a live
+//! patch's grown square is *refused*. At conversion the leased rectangles are checked again
+//! and a patch whose lease would touch another's is aborted.
+//!
+//! Memory: every lease allocates its backend with the same capacities and grid (from the
+//! settings, not from the terrain), so memory does not grow with the number of cycles.
+//!
+//! Every transition, wake, refusal and merge is a [`ManagerEvent`], collected until
+//! [`TerrainManager::events_drain`]; a full pool is an event and an error, never a panic.
+
+mod events;
+mod settings;
+
+pub use events::{EventKind, ManagerEvent, PatchId, PatchState, Reason};
+pub use settings::ManagerSettings;
+
+use std::time::Instant;
+
+use glam::Vec3;
+
+use crate::convert::{
+    GranulePatch, PatchSpec, SpliceReport, ToGranulesOptions, ToHeightfieldOptions, to_granules,
+    to_heightfield,
+};
+use crate::granular::{FRAME_DT, GranularBackend, GranularError, SimConfig};
+use crate::heightfield::{Heightfield, Rect};
+
+/// Errors of the terrain manager.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ManagerError {
+    /// A setting is NaN, infinite, zero or negative, or otherwise out of range.
+    #[error("{field} = {value}: {reason}")]
+    InvalidSetting {
+        /// The setting, e.g. `manager.patch_size_m`.
+        field: &'static str,
+        /// The offending value.
+        value: f64,
+        /// What is wrong.
+        reason: &'static str,
+    },
+    /// The material (with the rest overrides) is invalid.
+    #[error("manager.material: {0}")]
+    Material(String),
+    /// The pool handed to the manager does not hold `pool_size` backends.
+    #[error("manager.pool_size = {expected} but the pool holds {got} backends")]
+    PoolSize {
+        /// `pool_size`.
+        expected: usize,
+        /// Backends handed over.
+        got: usize,
+    },
+    /// A request's centre is NaN or infinite.
+    #[error("patch centre ({x}, {z}) is not finite")]
+    InvalidCenter {
+        /// x, metres.
+        x: f32,
+        /// z, metres.
+        z: f32,
+    },
+    /// Every pooled simulation is leased.
+    #[error("all {pool_size} pooled simulations are in use")]
+    PoolExhausted {
+        /// The pool's size.
+        pool_size: usize,
+    },
+    /// The requested patch overlaps a live patch (squares grown by `lease_margin_m`).
+    #[error("the requested patch overlaps live {existing}")]
+    Overlap {
+        /// The live patch it overlaps.
+        existing: PatchId,
+    },
+    /// No live patch has this id (never leased, or already back in the pool).
+    #[error("no live {0}")]
+    NoSuchPatch(PatchId),
+}
+
+/// What a caller sees of a live patch.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PatchInfo {
+    /// Its id.
+    pub id: PatchId,
+    /// Its state.
+    pub state: PatchState,
+    /// Opacity for drawing: 0 while staging and settling, rising over the fade-in, then 1.
+    pub alpha: f32,
+    /// The patch square.
+    pub spec: PatchSpec,
+    /// The heightfield samples it covers (known once converted, from its first update).
+    pub region: Option<Rect>,
+    /// The samples leased and snapshotted (the region and its border band).
+    pub leased: Option<Rect>,
+    /// Particles uploaded so far.
+    pub particles: usize,
+    /// The pool slot of its backend.
+    pub slot: usize,
+    /// Particle positions are `origin_m + particle_scale_m * sim` (once converted).
+    pub origin_m: Option<Vec3>,
+}
+
+/// Patches in each state, at the end of an update.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
+pub struct StateCounts {
+    /// Staging.
+    pub staging: u32,
+    /// Settling.
+    pub settling: u32,
+    /// Fading in.
+    pub fading_in: u32,
+    /// Active.
+    pub active: u32,
+    /// At rest.
+    pub at_rest: u32,
+    /// Reverting.
+    pub reverting: u32,
+}
+
+/// What one [`TerrainManager::update`] did.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct FrameReport {
+    /// 20 ms frames due this update (the accumulated `dt`, at most `max_frames_per_update`).
+    pub frames: u32,
+    /// Frames due beyond `max_frames_per_update`, dropped.
+    pub frames_dropped: u32,
+    /// Bytes of granule records uploaded.
+    pub upload_bytes: usize,
+    /// Chunks uploaded.
+    pub chunks_uploaded: usize,
+    /// Backend frames stepped, over all patches.
+    pub patch_frames_stepped: u32,
+    /// Particles of the patches stepped this update.
+    pub particles_active: usize,
+    /// Particles of the patches drawn (fading in, active, at rest, reverting).
+    pub particles_drawn: usize,
+    /// Patches in each state at the end of the update.
+    pub counts: StateCounts,
+    /// Patches converted back into the heightfield, with what the splice changed.
+    pub reverted: Vec<(PatchId, SpliceReport)>,
+    /// Patches aborted (region restored).
+    pub aborted: Vec<PatchId>,
+    /// Wall time of the conversions (to granules and back), milliseconds.
+    pub convert_ms: f64,
+    /// Wall time of the uploads, milliseconds.
+    pub upload_ms: f64,
+    /// Wall time of the stepping, milliseconds.
+    pub step_ms: f64,
+}
+
+/// A live patch.
+#[derive(Debug)]
+struct Patch {
+    id: PatchId,
+    slot: usize,
+    state: PatchState,
+    spec: PatchSpec,
+    /// The conversion, from the first update on.
+    granules: Option<GranulePatch>,
+    /// Leased rectangle and its heights at lease.
+    snapshot: Option<(Rect, Vec<f32>)>,
+    next_chunk: usize,
+    settle_frames: u32,
+    fade_start_s: f64,
+    /// `now` of the last update (the fade's clock).
+    now_s: f64,
+    last_contact_s: f64,
+    /// A fault found outside `update` (a failed wake), handled at the next update.
+    pending_fault: Option<String>,
+}
+
+/// The terrain manager: a fixed pool of backends and the patches leased from it.
+#[derive(Debug)]
+pub struct TerrainManager<B: GranularBackend> {
+    settings: ManagerSettings,
+    pool: Vec<B>,
+    leased: Vec<Option<PatchId>>,
+    patches: Vec<Patch>,
+    events: Vec<ManagerEvent>,
+    next_id: u64,
+    accum_s: f64,
+    body_capacity: usize,
+    particle_capacity: usize,
+    scratch: Vec<[f32; 3]>,
+}
+
+impl<B: GranularBackend> TerrainManager<B> {
+    /// A manager over a pool of backends (exactly `settings.pool_size`; they are allocated
+    /// at each lease with the same fixed capacity).
+    pub fn new(settings: ManagerSettings, pool: Vec<B>) -> Result<Self, ManagerError> {
+        settings.validate()?;
+        if pool.len() != settings.pool_size {
+            return Err(ManagerError::PoolSize {
+                expected: settings.pool_size,
+                got: pool.len(),
+            });
+        }
+        let granules = settings.granule_capacity();
+        let reserve = settings.object_reserve_particles;
+        Ok(Self {
+            leased: vec![None; pool.len()],
+            pool,
+            patches: Vec::new(),
+            events: Vec::new(),
+            next_id: 0,
+            accum_s: 0.0,
+            body_capacity: granules + reserve,
+            particle_capacity: granules * crate::granular::state::GRANULE_PARTICLES + reserve,
+            scratch: Vec::new(),
+            settings,
+        })
+    }
+
+    /// The settings.
+    pub fn settings(&self) -> &ManagerSettings {
+        &self.settings
+    }
+
+    /// Bodies and particles every pooled simulation is allocated with.
+    pub fn capacity(&self) -> (usize, usize) {
+        (self.body_capacity, self.particle_capacity)
+    }
+
+    /// The pooled backends, leased or not (for statistics).
+    pub fn pool(&self) -> &[B] {
+        &self.pool
+    }
+
+    /// Pooled backends not leased.
+    pub fn free_slots(&self) -> usize {
+        self.leased.iter().filter(|l| l.is_none()).count()
+    }
+
+    /// The backend of a live patch (e.g. to add an object's particles).
+    pub fn backend_mut(&mut self, id: PatchId) -> Option<&mut B> {
+        let slot = self.patches.iter().find(|p| p.id == id)?.slot;
+        Some(&mut self.pool[slot])
+    }
+
+    /// The live patches, oldest first.
+    pub fn patches(&self) -> Vec<PatchInfo> {
+        self.patches
+            .iter()
+            .map(|p| PatchInfo {
+                id: p.id,
+                state: p.state,
+                alpha: self.alpha(p),
+                spec: p.spec,
+                region: p.granules.as_ref().map(|g| g.rect),
+                leased: p.snapshot.as_ref().map(|s| s.0),
+                particles: if p.granules.is_some() {
+                    self.pool[p.slot].stats().particles
+                } else {
+                    0
+                },
+                slot: p.slot,
+                origin_m: p.granules.as_ref().map(|g| g.frame.origin_m),
+            })
+            .collect()
+    }
+
+    /// One live patch.
+    pub fn patch(&self, id: PatchId) -> Option<PatchInfo> {
+        self.patches().into_iter().find(|p| p.id == id)
+    }
+
+    /// Takes the events collected since the last call, in order.
+    pub fn events_drain(&mut self) -> Vec<ManagerEvent> {
+        std::mem::take(&mut self.events)
+    }
+
+    fn alpha(&self, p: &Patch) -> f32 {
+        match p.state {
+            PatchState::Free | PatchState::Staging | PatchState::Settling => 0.0,
+            PatchState::FadingIn => {
+                // The fade's clock is the last update's `now`, kept in `fade_start_s` math.
+                p.fade_alpha(self.settings.fade_in_s)
+            }
+            PatchState::Active | PatchState::AtRest | PatchState::Reverting => 1.0,
+        }
+    }
+
+    fn event(
+        &mut self,
+        time_s: f64,
+        patch: Option<PatchId>,
+        kind: EventKind,
+        from: Option<PatchState>,
+        to: Option<PatchState>,
+        reason: Reason,
+        detail: Option<String>,
+    ) {
+        self.events.push(ManagerEvent {
+            time_s,
+            patch,
+            kind,
+            from,
+            to,
+            reason,
+            detail,
+        });
+    }
+
+    fn transition(&mut self, i: usize, to: PatchState, now: f64, reason: Reason) {
+        let p = &mut self.patches[i];
+        let from = p.state;
+        p.state = to;
+        let id = p.id;
+        self.event(
+            now,
+            Some(id),
+            EventKind::Transition,
+            Some(from),
+            Some(to),
+            reason,
+            None,
+        );
+    }
+
+    /// Asks for a patch of `patch_size_m` centred on world `(x, z)` at time `now` (s).
+    ///
+    /// A centre inside a live patch is served by it (a contact, `merged` event); a square
+    /// that overlaps a live patch's (both grown by `lease_margin_m`) is refused; a full pool is
+    /// refused. Refusals are events as well as errors. The region is converted and checked
+    /// against the heightfield at the next update (a patch outside it is aborted there).
+    pub fn request_patch(
+        &mut self,
+        center_xz: [f32; 2],
+        now: f64,
+    ) -> Result<PatchId, ManagerError> {
+        let [x, z] = center_xz;
+        if !(x.is_finite() && z.is_finite()) {
+            return Err(ManagerError::InvalidCenter { x, z });
+        }
+        let half = 0.5 * self.settings.patch_size_m;
+        if let Some(p) = self.patches.iter().find(|p| {
+            (x - p.spec.center_m[0]).abs() <= half && (z - p.spec.center_m[1]).abs() <= half
+        }) {
+            let id = p.id;
+            self.event(
+                now,
+                Some(id),
+                EventKind::Merged,
+                None,
+                None,
+                Reason::Merged,
+                Some(format!("request at ({x}, {z})")),
+            );
+            self.notify_contact(id, now)?;
+            return Ok(id);
+        }
+        let reach = self.settings.patch_size_m + 2.0 * self.settings.lease_margin_m;
+        if let Some(p) = self.patches.iter().find(|p| {
+            (x - p.spec.center_m[0]).abs() < reach && (z - p.spec.center_m[1]).abs() < reach
+        }) {
+            let existing = p.id;
+            self.event(
+                now,
+                Some(existing),
+                EventKind::Refused,
+                None,
+                None,
+                Reason::Overlap,
+                Some(format!("request at ({x}, {z}) overlaps {existing}")),
+            );
+            return Err(ManagerError::Overlap { existing });
+        }
+        let Some(slot) = self.leased.iter().position(|l| l.is_none()) else {
+            self.event(
+                now,
+                None,
+                EventKind::Refused,
+                None,
+                None,
+                Reason::PoolExhausted,
+                Some(format!(
+                    "request at ({x}, {z}): all {} pooled simulations in use",
+                    self.pool.len()
+                )),
+            );
+            return Err(ManagerError::PoolExhausted {
+                pool_size: self.pool.len(),
+            });
+        };
+        let id = PatchId(self.next_id);
+        self.next_id += 1;
+        self.leased[slot] = Some(id);
+        self.patches.push(Patch {
+            id,
+            slot,
+            state: PatchState::Free,
+            spec: PatchSpec {
+                center_m: center_xz,
+                size_m: self.settings.patch_size_m,
+                particle_scale_m: self.settings.particle_scale_m,
+                depth_m: self.settings.patch_depth_m,
+            },
+            granules: None,
+            snapshot: None,
+            next_chunk: 0,
+            settle_frames: 0,
+            fade_start_s: now,
+            now_s: now,
+            last_contact_s: now,
+            pending_fault: None,
+        });
+        let i = self.patches.len() - 1;
+        self.transition(i, PatchState::Staging, now, Reason::Requested);
+        Ok(id)
+    }
+
+    /// A contact with a patch at time `now` (s): restarts its idle clock and wakes it. A patch
+    /// at rest becomes active; one reverting is kept (active again); one fading in keeps
+    /// fading and stepping (a `woke` event).
+    pub fn notify_contact(&mut self, id: PatchId, now: f64) -> Result<(), ManagerError> {
+        let i = self
+            .patches
+            .iter()
+            .position(|p| p.id == id)
+            .ok_or(ManagerError::NoSuchPatch(id))?;
+        self.patches[i].last_contact_s = now;
+        let state = self.patches[i].state;
+        let uploaded = self.patches[i].granules.is_some();
+        if !uploaded || state == PatchState::Staging {
+            return Ok(());
+        }
+        let slot = self.patches[i].slot;
+        let was_resting = self.pool[slot].stats().at_rest;
+        if let Err(e) = self.pool[slot].wake() {
+            self.patches[i].pending_fault = Some(format!("wake: {e}"));
+            return Ok(());
+        }
+        match state {
+            PatchState::AtRest | PatchState::Reverting => {
+                self.transition(i, PatchState::Active, now, Reason::Contact);
+            }
+            PatchState::FadingIn | PatchState::Settling | PatchState::Active if was_resting => {
+                self.event(
+                    now,
+                    Some(id),
+                    EventKind::Woke,
+                    Some(state),
+                    Some(state),
+                    Reason::Contact,
+                    None,
+                );
+            }
+            _ => {}
+        }
+        Ok(())
+    }
+
+    /// Does one frame's work at world time `now` (s) after `dt` seconds: reverts the patches
+    /// marked last update, steps the settling, fading and active patches by the 20 ms frames
+    /// due, uploads staging chunks within the byte budget, and moves patches along their
+    /// lifecycle. Faults abort the patch and restore its region; they never fail the call.
+    pub fn update(&mut self, hf: &mut Heightfield, now: f64, dt: f64) -> FrameReport {
+        let mut report = FrameReport::default();
+        // Frames due.
+        if dt.is_finite() && dt > 0.0 {
+            self.accum_s += dt;
+        }
+        let due = ((self.accum_s + 1e-9) / f64::from(FRAME_DT))
+            .floor()
+            .max(0.0) as u64;
+        self.accum_s = (self.accum_s - due as f64 * f64::from(FRAME_DT)).max(0.0);
+        let max = u64::from(self.settings.max_frames_per_update);
+        report.frames = due.min(max) as u32;
+        report.frames_dropped = due.saturating_sub(max) as u32;
+
+        // Faults found between updates.
+        let mut i = 0;
+        while i < self.patches.len() {
+            if let Some(msg) = self.patches[i].pending_fault.take() {
+                self.abort(i, hf, now, msg, &mut report);
+            } else {
+                i += 1;
+            }
+        }
+
+        // Reverts marked at the last update.
+        let mut i = 0;
+        while i < self.patches.len() {
+            if self.patches[i].state == PatchState::Reverting {
+                let t = Instant::now();
+                let r = self.revert(i, hf);
+                report.convert_ms += t.elapsed().as_secs_f64() * 1e3;
+                match r {
+                    Ok(splice) => {
+                        let id = self.patches[i].id;
+                        self.transition(i, PatchState::Free, now, Reason::Reverted);
+                        self.release(i);
+                        report.reverted.push((id, splice));
+                    }
+                    Err(msg) => self.abort(i, hf, now, msg, &mut report),
+                }
+            } else {
+                i += 1;
+            }
+        }
+
+        // Stepping.
+        let t = Instant::now();
+        let mut i = 0;
+        while i < self.patches.len() {
+            let state = self.patches[i].state;
+            let steps = matches!(
+                state,
+                PatchState::Settling | PatchState::FadingIn | PatchState::Active
+            );
+            if !steps || report.frames == 0 {
+                i += 1;
+                continue;
+            }
+            match self.step(i, now, report.frames, &mut report) {
+                Ok(()) => i += 1,
+                Err(msg) => self.abort(i, hf, now, msg, &mut report),
+            }
+        }
+        report.step_ms = t.elapsed().as_secs_f64() * 1e3;
+
+        // Staging: conversion at the first update, then chunks within the budget.
+        let mut budget = self.settings.upload_budget_bytes_per_frame;
+        let mut i = 0;
+        while i < self.patches.len() {
+            if self.patches[i].state != PatchState::Staging {
+                i += 1;
+                continue;
+            }
+            match self.stage(i, hf, now, &mut budget, &mut report) {
+                Ok(()) => i += 1,
+                Err(msg) => self.abort(i, hf, now, msg, &mut report),
+            }
+        }
+
+        // Idle patches start reverting.
+        for i in 0..self.patches.len() {
+            let p = &self.patches[i];
+            if matches!(p.state, PatchState::Active | PatchState::AtRest)
+                && now - p.last_contact_s >= self.settings.revert_after_s
+            {
+                self.transition(i, PatchState::Reverting, now, Reason::Idle);
+            }
+        }
+
+        // Counts.
+        for p in &self.patches {
+            let n = if p.granules.is_some() {
+                self.pool[p.slot].stats().particles
+            } else {
+                0
+            };
+            let c = &mut report.counts;
+            match p.state {
+                PatchState::Free => {}
+                PatchState::Staging => c.staging += 1,
+                PatchState::Settling => c.settling += 1,
+                PatchState::FadingIn => c.fading_in += 1,
+                PatchState::Active => c.active += 1,
+                PatchState::AtRest => c.at_rest += 1,
+                PatchState::Reverting => c.reverting += 1,
+            }
+            if matches!(
+                p.state,
+                PatchState::FadingIn
+                    | PatchState::Active
+                    | PatchState::AtRest
+                    | PatchState::Reverting
+            ) {
+                report.particles_drawn += n;
+            }
+        }
+        // Fade alphas are computed from the last update's time.
+        for p in &mut self.patches {
+            p.now_s = now;
+        }
+        report
+    }
+
+    /// Steps a patch `frames` frames and moves it along; an error message on a fault.
+    fn step(
+        &mut self,
+        i: usize,
+        now: f64,
+        frames: u32,
+        report: &mut FrameReport,
+    ) -> Result<(), String> {
+        let slot = self.patches[i].slot;
+        let s = self.settings.particle_scale_m;
+        let v = self.settings.max_speed_m_s / s;
+        // Kinetic energy per particle (mass 1) of a particle at `max_speed_m_s`, sim units.
+        let ke_limit = 0.5 * f64::from(v) * f64::from(v);
+        let mut at_rest = false;
+        for _ in 0..frames {
+            let st = self.pool[slot].step_frame().map_err(|e| e.to_string())?;
+            report.patch_frames_stepped += 1;
+            if !st.kinetic_energy.is_finite() {
+                return Err(format!("non-finite kinetic energy in frame {}", st.frame));
+            }
+            let n = st.particles.max(1) as f64;
+            if st.kinetic_energy / n > ke_limit {
+                return Err(format!(
+                    "runaway energy in frame {}: {:.3e} per particle (limit {:.3e})",
+                    st.frame,
+                    st.kinetic_energy / n,
+                    ke_limit
+                ));
+            }
+            at_rest = st.at_rest;
+            if matches!(self.patches[i].state, PatchState::Settling) {
+                self.patches[i].settle_frames += 1;
+            }
+        }
+        report.particles_active += self.pool[slot].stats().particles;
+        let p = &self.patches[i];
+        match p.state {
+            PatchState::Settling => {
+                if p.settle_frames >= self.settings.settle_frames || at_rest {
+                    self.patches[i].fade_start_s = now;
+                    self.patches[i].now_s = now;
+                    self.transition(i, PatchState::FadingIn, now, Reason::Settled);
+                    self.finish_fade(i, now);
+                }
+            }
+            PatchState::FadingIn => self.finish_fade(i, now),
+            PatchState::Active => {
+                if at_rest {
+                    self.transition(i, PatchState::AtRest, now, Reason::CameToRest);
+                }
+            }
+            _ => {}
+        }
+        Ok(())
+    }
+
+    fn finish_fade(&mut self, i: usize, now: f64) {
+        let p = &self.patches[i];
+        if now - p.fade_start_s >= self.settings.fade_in_s {
+            self.transition(i, PatchState::Active, now, Reason::FadedIn);
+        }
+    }
+
+    /// Converts (first time) and uploads chunks of a staging patch within `budget`.
+    fn stage(
+        &mut self,
+        i: usize,
+        hf: &Heightfield,
+        now: f64,
+        budget: &mut usize,
+        report: &mut FrameReport,
+    ) -> Result<(), String> {
+        if self.patches[i].granules.is_none() {
+            let t = Instant::now();
+            let r = self.convert(i, hf);
+            report.convert_ms += t.elapsed().as_secs_f64() * 1e3;
+            r?;
+        }
+        let t = Instant::now();
+        let slot = self.patches[i].slot;
+        loop {
+            let p = &self.patches[i];
+            let g = p.granules.as_ref().expect("converted above");
+            let Some(chunk) = g.chunks.get(p.next_chunk) else {
+                break;
+            };
+            let bytes = chunk.bytes();
+            if bytes > *budget {
+                break;
+            }
+            let up = chunk.to_upload();
+            self.pool[slot]
+                .upload(&up)
+                .map_err(|e| format!("upload: {e}"))?;
+            *budget -= bytes;
+            report.upload_bytes += bytes;
+            report.chunks_uploaded += 1;
+            self.patches[i].next_chunk += 1;
+        }
+        report.upload_ms += t.elapsed().as_secs_f64() * 1e3;
+        let p = &self.patches[i];
+        let done = p.next_chunk >= p.granules.as_ref().map_or(0, |g| g.chunks.len());
+        if done {
+            self.patches[i].settle_frames = 0;
+            self.transition(i, PatchState::Settling, now, Reason::Uploaded);
+        }
+        Ok(())
+    }
+
+    /// The first update of a patch: to granules, the lease's snapshot, the allocation.
+    fn convert(&mut self, i: usize, hf: &Heightfield) -> Result<(), String> {
+        let set = &self.settings;
+        let opts = ToGranulesOptions {
+            seed: set.seed ^ self.patches[i].id.0.wrapping_mul(0x9e37_79b9_7f4a_7c15),
+            chunk_bytes: set.chunk_bytes.min(set.upload_budget_bytes_per_frame),
+            max_granules: self.body_capacity - set.object_reserve_particles,
+            calibration: set.calibration,
+            ..Default::default()
+        };
+        let spec = self.patches[i].spec;
+        let g = to_granules(hf, &spec, &opts).map_err(|e| format!("to granules: {e}"))?;
+        let leased = g.rect.grown_within(set.border_ring, hf.width(), hf.depth());
+        if let Some(other) = self.patches.iter().find(|p| {
+            p.id != self.patches[i].id
+                && p.snapshot.as_ref().is_some_and(|(r, _)| r.touches(&leased))
+        }) {
+            return Err(format!(
+                "the leased region {leased:?} touches {}'s",
+                other.id
+            ));
+        }
+        let heights = hf
+            .read_region(leased)
+            .map_err(|e| format!("snapshot: {e}"))?;
+        self.patches[i].snapshot = Some((leased, heights));
+        let mut config: SimConfig = g.sim_config(set.resolved_material());
+        config.body_capacity = self.body_capacity;
+        config.particle_capacity = self.particle_capacity;
+        // A grid of fixed height: every lease allocates the same.
+        config.bounds_max.y = config.bounds_min.y + set.grid_height_m / set.particle_scale_m;
+        let slot = self.patches[i].slot;
+        self.pool[slot]
+            .allocate(config)
+            .map_err(|e| format!("allocate: {e}"))?;
+        self.patches[i].granules = Some(g);
+        self.patches[i].next_chunk = 0;
+        Ok(())
+    }
+
+    /// Granules -> heightfield for a reverting patch.
+    fn revert(&mut self, i: usize, hf: &mut Heightfield) -> Result<SpliceReport, String> {
+        let slot = self.patches[i].slot;
+        let mut pos = std::mem::take(&mut self.scratch);
+        let r = (|| {
+            self.pool[slot]
+                .read_positions(&mut pos)
+                .map_err(|e: GranularError| format!("read back: {e}"))?;
+            let p = &self.patches[i];
+            let g = p.granules.as_ref().ok_or("reverting before conversion")?;
+            let world = g.frame.positions_to_world(&pos);
+            let opts = ToHeightfieldOptions {
+                resolution: self.settings.revert_resolution,
+                border_ring: self.settings.border_ring,
+            };
+            to_heightfield(hf, &p.spec, &world, g.frame.radius_m(), &opts)
+                .map_err(|e| format!("to heightfield: {e}"))
+        })();
+        self.scratch = pos;
+        r
+    }
+
+    /// Restores the snapshot, logs the fault and returns the backend to the pool.
+    fn abort(
+        &mut self,
+        i: usize,
+        hf: &mut Heightfield,
+        now: f64,
+        msg: String,
+        report: &mut FrameReport,
+    ) {
+        let mut detail = msg;
+        if let Some((rect, heights)) = &self.patches[i].snapshot {
+            if let Err(e) = hf.write_region(*rect, heights) {
+                detail.push_str(&format!("; restoring the snapshot failed: {e}"));
+            }
+        }
+        let p = &mut self.patches[i];
+        let from = p.state;
+        p.state = PatchState::Free;
+        let id = p.id;
+        self.event(
+            now,
+            Some(id),
+            EventKind::Transition,
+            Some(from),
+            Some(PatchState::Free),
+            Reason::Fault,
+            Some(detail),
+        );
+        report.aborted.push(id);
+        self.release(i);
+    }
+
+    /// Returns patch `i`'s backend to the pool and forgets the patch.
+    fn release(&mut self, i: usize) {
+        let p = self.patches.remove(i);
+        self.leased[p.slot] = None;
+    }
+}
+
+impl Patch {
+    fn fade_alpha(&self, fade_in_s: f64) -> f32 {
+        if fade_in_s <= 0.0 {
+            return 1.0;
+        }
+        ((self.now_s - self.fade_start_s) / fade_in_s).clamp(0.0, 1.0) as f32
+    }
+}

@@ -1,0 +1,226 @@
+//! The manager's settings: plain public fields, each with its units and default.
+
+use crate::convert::calibration::Calibration;
+use crate::granular::Material;
+use crate::scene::ManagerSpec;
+
+use super::ManagerError;
+
+/// How the terrain manager leases, stages, settles, fades in, rests and reverts patches.
+///
+/// Every field is public and documented with its units and default, in the manner of rapier's
+/// `IntegrationParameters`; [`ManagerSettings::validate`] refuses bad values naming the field.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ManagerSettings {
+    /// Number of pooled simulations; the pool handed to [`super::TerrainManager::new`] must
+    /// hold exactly this many backends. (default: 10)
+    pub pool_size: usize,
+    /// Side of a square patch, metres. (default: 16.0)
+    pub patch_size_m: f32,
+    /// Depth of sand a patch turns into particles, metres: the bedrock lies this far below the
+    /// heightfield. (default: 2.0)
+    pub patch_depth_m: f32,
+    /// Particle scale `s`: the particle diameter in metres. (default: 0.25)
+    pub particle_scale_m: f32,
+    /// Time without contact after which a patch (active or at rest) is converted back into the
+    /// heightfield, seconds. (default: 120.0)
+    pub revert_after_s: f64,
+    /// Time over which a settled patch's particles fade in, seconds (0: at once).
+    /// (default: 1.0)
+    pub fade_in_s: f64,
+    /// Frames (20 ms each) a freshly uploaded patch is stepped hidden before it fades in; the
+    /// settle ends earlier if the backend reports the patch at rest. (default: 100, 2 s)
+    pub settle_frames: u32,
+    /// Bytes of granule records uploaded per frame, over all staging patches together; at
+    /// least one 32-byte record. (default: 4 MiB)
+    pub upload_budget_bytes_per_frame: usize,
+    /// Largest upload chunk, bytes; the chunks are cut at `min(chunk_bytes,
+    /// upload_budget_bytes_per_frame)`. (default: 64 KiB)
+    pub chunk_bytes: usize,
+    /// Rest speed override, diameters per `t0` (see `MaterialSpec::rest_speed`); `None` keeps
+    /// the material's. (default: None)
+    pub rest_speed: Option<f32>,
+    /// Rest time override: how long every body must rest for the patch to be at rest, seconds;
+    /// `None` keeps the material's. (default: None)
+    pub rest_time_s: Option<f32>,
+    /// A patch whose kinetic energy per particle exceeds that of a particle moving at this
+    /// speed has blown up and is aborted, m/s. (default: 100.0)
+    pub max_speed_m_s: f32,
+    /// Two live patches whose squares, each grown by this margin, overlap are refused, metres.
+    /// It should cover the frozen boundary ring and the border blend (`border_ring` cells).
+    /// (default: 2.0)
+    pub lease_margin_m: f32,
+    /// Height of every pooled simulation's neighbour grid, metres, fixed so that every lease
+    /// allocates the same capacity; particles above it are clamped into the top cells (slower,
+    /// nothing lost). (default: 6.0)
+    pub grid_height_m: f32,
+    /// Particles (and one body each) reserved in every pooled simulation for objects entering
+    /// the patch. (default: 0)
+    pub object_reserve_particles: usize,
+    /// Depth image of the revert (granules -> heightfield), pixels along x and z.
+    /// (default: [1024, 1024], the paper's)
+    pub revert_resolution: [u32; 2],
+    /// Width of the border blend after the splice, heightfield samples. (default: 2)
+    pub border_ring: usize,
+    /// Most 20 ms frames stepped in one [`super::TerrainManager::update`]; frames due beyond
+    /// it are dropped and counted in the frame report. (default: 2)
+    pub max_frames_per_update: u32,
+    /// Seed of the granule placement. (default: 0)
+    pub seed: u64,
+    /// The granular material. (default: sand)
+    pub material: Material,
+    /// The packing constants of the conversion. (default: the measured calibration)
+    pub calibration: Calibration,
+}
+
+impl Default for ManagerSettings {
+    fn default() -> Self {
+        Self {
+            pool_size: 10,
+            patch_size_m: 16.0,
+            patch_depth_m: 2.0,
+            particle_scale_m: 0.25,
+            revert_after_s: 120.0,
+            fade_in_s: 1.0,
+            settle_frames: 100,
+            upload_budget_bytes_per_frame: 4 << 20,
+            chunk_bytes: 64 << 10,
+            rest_speed: None,
+            rest_time_s: None,
+            max_speed_m_s: 100.0,
+            lease_margin_m: 2.0,
+            grid_height_m: 6.0,
+            object_reserve_particles: 0,
+            revert_resolution: [1024, 1024],
+            border_ring: 2,
+            max_frames_per_update: 2,
+            seed: 0,
+            material: Material::default(),
+            calibration: Calibration::default(),
+        }
+    }
+}
+
+impl ManagerSettings {
+    /// The settings of a scene's `[manager]` table (the fields it lacks keep their defaults).
+    pub fn from_spec(spec: &ManagerSpec) -> Self {
+        Self {
+            pool_size: spec.pool_size as usize,
+            patch_size_m: spec.patch_size_m,
+            patch_depth_m: spec.patch_depth_m,
+            revert_after_s: f64::from(spec.revert_after_s),
+            fade_in_s: f64::from(spec.fade_in_s),
+            upload_budget_bytes_per_frame: spec.upload_budget_bytes as usize,
+            ..Self::default()
+        }
+    }
+
+    /// The material with the rest overrides applied.
+    pub fn resolved_material(&self) -> Material {
+        let mut m = self.material.clone();
+        if let Some(v) = self.rest_speed {
+            m.rest_speed = v;
+        }
+        if let Some(v) = self.rest_time_s {
+            m.rest_time_s = v;
+        }
+        m
+    }
+
+    /// Refuses NaN, infinite, zero or negative numbers where they make no sense, naming the
+    /// field.
+    pub fn validate(&self) -> Result<(), ManagerError> {
+        let bad = |field: &'static str, value: f64, reason: &'static str| {
+            Err(ManagerError::InvalidSetting {
+                field,
+                value,
+                reason,
+            })
+        };
+        let pos = |field: &'static str, v: f64| {
+            if v.is_finite() && v > 0.0 {
+                Ok(())
+            } else {
+                bad(field, v, "must be positive and finite")
+            }
+        };
+        let non_neg = |field: &'static str, v: f64| {
+            if v.is_finite() && v >= 0.0 {
+                Ok(())
+            } else {
+                bad(field, v, "must be finite and not negative")
+            }
+        };
+        if self.pool_size == 0 {
+            return bad("manager.pool_size", 0.0, "must be at least 1");
+        }
+        pos("manager.patch_size_m", f64::from(self.patch_size_m))?;
+        pos("manager.patch_depth_m", f64::from(self.patch_depth_m))?;
+        pos("manager.particle_scale_m", f64::from(self.particle_scale_m))?;
+        if self.patch_size_m < 2.0 * self.particle_scale_m {
+            return bad(
+                "manager.patch_size_m",
+                f64::from(self.patch_size_m),
+                "must be at least two particle diameters",
+            );
+        }
+        non_neg("manager.revert_after_s", self.revert_after_s)?;
+        non_neg("manager.fade_in_s", self.fade_in_s)?;
+        if self.upload_budget_bytes_per_frame < crate::convert::GRANULE_RECORD_BYTES {
+            return bad(
+                "manager.upload_budget_bytes_per_frame",
+                self.upload_budget_bytes_per_frame as f64,
+                "must hold at least one 32-byte granule record",
+            );
+        }
+        if self.chunk_bytes < crate::convert::GRANULE_RECORD_BYTES {
+            return bad(
+                "manager.chunk_bytes",
+                self.chunk_bytes as f64,
+                "must hold at least one 32-byte granule record",
+            );
+        }
+        if let Some(v) = self.rest_speed {
+            pos("manager.rest_speed", f64::from(v))?;
+        }
+        if let Some(v) = self.rest_time_s {
+            pos("manager.rest_time_s", f64::from(v))?;
+        }
+        pos("manager.max_speed_m_s", f64::from(self.max_speed_m_s))?;
+        non_neg("manager.lease_margin_m", f64::from(self.lease_margin_m))?;
+        pos("manager.grid_height_m", f64::from(self.grid_height_m))?;
+        for (i, r) in self.revert_resolution.iter().enumerate() {
+            if *r == 0 || *r > 16_384 {
+                return bad(
+                    if i == 0 {
+                        "manager.revert_resolution[0]"
+                    } else {
+                        "manager.revert_resolution[1]"
+                    },
+                    f64::from(*r),
+                    "must be 1 to 16384 pixels",
+                );
+            }
+        }
+        if self.max_frames_per_update == 0 {
+            return bad("manager.max_frames_per_update", 0.0, "must be at least 1");
+        }
+        self.resolved_material()
+            .validate()
+            .map_err(|e| ManagerError::Material(e.to_string()))?;
+        Ok(())
+    }
+
+    /// Granules (live and frozen) every pooled simulation holds at most: the columns of the
+    /// patch and its two-column ring, each with the calibrated granules of a column of
+    /// `patch_depth_m` plus two (the carried fractions, the frozen base and the ring's
+    /// rounding).
+    pub fn granule_capacity(&self) -> usize {
+        let cal = &self.calibration;
+        let s = self.particle_scale_m;
+        let n_cols = (self.patch_size_m / s / cal.column_spacing).floor() as usize;
+        let side = n_cols + 2 * crate::convert::ToGranulesOptions::default().ring_columns;
+        let per_column = cal.granules_per_column(self.patch_depth_m / s).ceil() as usize + 2;
+        side * side * per_column
+    }
+}
