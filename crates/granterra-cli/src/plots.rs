@@ -10,7 +10,7 @@ use plotters::prelude::*;
 use plotters::style::FontStyle;
 
 /// DejaVu Sans (assets/fonts, Bitstream Vera licence), registered as "sans-serif".
-static FONT: &[u8] = include_bytes!("../../../assets/fonts/DejaVuSans.ttf");
+pub static FONT: &[u8] = include_bytes!("../../../assets/fonts/DejaVuSans.ttf");
 
 /// Size of each plot, pixels.
 const SIZE: (u32, u32) = (960, 480);

@@ -168,7 +168,7 @@ fn bad_flag_values_are_one_line() {
     let dir = temp_dir("flags");
     std::fs::write(dir.join("s.toml"), TINY_TERRAIN).unwrap();
     let line = one_line_error(&run(
-        &["run", "s.toml", "--no-render", "--seconds", "-1"],
+        &["run", "s.toml", "--no-render", "--seconds=-1"],
         &dir,
     ));
     assert!(line.contains("--seconds"), "{line}");

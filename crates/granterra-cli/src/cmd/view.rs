@@ -370,6 +370,7 @@ impl Viewer {
         let renderer =
             make_renderer(&ctx, &scenario, srgb_format, shadows).map_err(WindowError::Failed)?;
         let egui_ctx = egui::Context::default();
+        egui_ctx.set_fonts(overlay_fonts());
         let egui_state = egui_winit::State::new(
             egui_ctx.clone(),
             egui::ViewportId::ROOT,
@@ -526,7 +527,7 @@ impl Viewer {
         let adapter = self.ctx.adapter_name().to_owned();
         let eye = camera.eye;
         let upload = self.upload_bytes;
-        let output = self.egui_ctx.run_pass(raw, |ctx| {
+        let mut output = self.egui_ctx.run_pass(raw, |ctx| {
             egui::Window::new("granterra")
                 .default_pos([12.0, 12.0])
                 .resizable(false)
@@ -568,10 +569,12 @@ impl Viewer {
             size_in_pixels: [self.config.width, self.config.height],
             pixels_per_point: output.pixels_per_point,
         };
-        for (id, deltas) in &output.textures_delta.set {
+        // Every texture delta must be applied (egui checks that none is dropped).
+        let mut textures = std::mem::take(&mut output.textures_delta);
+        for (id, deltas) in textures.set.drain() {
             for delta in deltas {
                 self.egui_renderer
-                    .update_texture(&self.ctx.device, &self.ctx.queue, *id, delta);
+                    .update_texture(&self.ctx.device, &self.ctx.queue, id, &delta);
             }
         }
         let extra = self.egui_renderer.update_buffers(
@@ -599,8 +602,8 @@ impl Viewer {
                 .forget_lifetime();
             self.egui_renderer.render(&mut pass, &prims, &screen);
         }
-        for id in &output.textures_delta.free {
-            self.egui_renderer.free_texture(id);
+        for id in textures.free.drain() {
+            self.egui_renderer.free_texture(&id);
         }
         self.ctx
             .queue
@@ -615,6 +618,19 @@ impl Viewer {
         }
         Ok(())
     }
+}
+
+/// The overlay's fonts: DejaVu Sans, embedded (egui is built without its default fonts).
+fn overlay_fonts() -> egui::FontDefinitions {
+    let mut fonts = egui::FontDefinitions::empty();
+    fonts.font_data.insert(
+        "dejavu".to_owned(),
+        Arc::new(egui::FontData::from_static(crate::plots::FONT)),
+    );
+    for family in [egui::FontFamily::Proportional, egui::FontFamily::Monospace] {
+        fonts.families.insert(family, vec!["dejavu".to_owned()]);
+    }
+    fonts
 }
 
 fn make_renderer(
