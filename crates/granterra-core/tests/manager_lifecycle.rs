@@ -308,3 +308,401 @@ fn a_full_cycle_on_flat_terrain_walks_every_state_and_returns_the_heightfield() 
         "{line}"
     );
 }
+
+#[test]
+fn contacts_wake_a_resting_patch_keep_a_fading_one_fading_and_cancel_a_revert() {
+    let mut run = Run::new(
+        ManagerSettings {
+            revert_after_s: 3.0,
+            ..settings(1)
+        },
+        vec![CpuBackend::new()],
+        flat(),
+    );
+    let id = run.m.request_patch(CENTRE, 0.0).unwrap();
+    run.until(id, PatchState::FadingIn, 40);
+    // A contact during the fade: it keeps fading and stepping, no transition.
+    let before = run.transitions(id).len();
+    run.m.notify_contact(id, run.now).unwrap();
+    assert_eq!(run.state(id), Some(PatchState::FadingIn));
+    let a0 = run.m.patch(id).unwrap().alpha;
+    let r = run.frame().clone();
+    assert_eq!(run.state(id), Some(PatchState::FadingIn));
+    assert!(r.patch_frames_stepped > 0);
+    assert!(run.m.patch(id).unwrap().alpha > a0);
+    assert_eq!(
+        run.transitions(id).len(),
+        before,
+        "a wake while fading is no transition"
+    );
+    run.until(id, PatchState::Active, 20);
+
+    // At rest, a contact wakes it back to active, and it steps again.
+    run.until(id, PatchState::AtRest, 400);
+    let t_contact = run.now;
+    run.m.notify_contact(id, t_contact).unwrap();
+    assert_eq!(run.state(id), Some(PatchState::Active));
+    let r = run.frame().clone();
+    assert!(r.patch_frames_stepped > 0, "a woken patch steps");
+    let last = *run.transitions(id).last().unwrap();
+    assert!(
+        matches!(
+            last,
+            (PatchState::AtRest, PatchState::Active, Reason::Contact)
+                | (PatchState::Active, PatchState::AtRest, Reason::CameToRest)
+        ),
+        "{last:?}"
+    );
+    assert!(run.transitions(id).contains(&(
+        PatchState::AtRest,
+        PatchState::Active,
+        Reason::Contact
+    )));
+
+    // The contact restarted the idle clock: the revert comes revert_after_s after it.
+    run.until(id, PatchState::Reverting, 400);
+    assert!(
+        run.now >= t_contact + 3.0 - 1e-9,
+        "reverting at {} s, contact at {t_contact} s",
+        run.now
+    );
+    // A contact before the conversion cancels the revert.
+    run.m.notify_contact(id, run.now).unwrap();
+    assert_eq!(run.state(id), Some(PatchState::Active));
+    run.frame();
+    assert!(run.state(id).is_some(), "the patch was not reverted");
+    assert!(run.reports.iter().all(|r| r.reverted.is_empty()));
+    assert!(run.transitions(id).contains(&(
+        PatchState::Reverting,
+        PatchState::Active,
+        Reason::Contact
+    )));
+}
+
+#[test]
+fn staging_spreads_the_upload_over_frames_under_the_byte_budget() {
+    let budget = 2048; // 64 granule records
+    let mut run = Run::new(
+        ManagerSettings {
+            upload_budget_bytes_per_frame: budget,
+            lease_margin_m: 0.5,
+            ..settings(2)
+        },
+        vec![CpuBackend::new(), CpuBackend::new()],
+        Heightfield::from_vec(40, 24, 0.5, vec![SURFACE; 40 * 24]).unwrap(),
+    );
+    let a = run.m.request_patch([5.0, 6.0], 0.0).unwrap();
+    let b = run.m.request_patch([14.0, 6.0], 0.0).unwrap();
+    let mut frames = 0;
+    let mut last_particles = 0;
+    while run.state(a) == Some(PatchState::Staging) || run.state(b) == Some(PatchState::Staging) {
+        let r = run.frame().clone();
+        frames += 1;
+        assert!(
+            r.upload_bytes <= budget,
+            "{} bytes in one frame",
+            r.upload_bytes
+        );
+        assert!(r.upload_bytes > 0, "every staging frame uploads");
+        let p = run.m.patch(a).unwrap().particles;
+        assert!(p >= last_particles);
+        last_particles = p;
+        assert!(frames < 100);
+    }
+    let total: usize = run.reports.iter().map(|r| r.upload_bytes).sum();
+    let particles: usize = run.m.patches().iter().map(|p| p.particles).sum();
+    assert_eq!(total, particles / 4 * 32, "every granule uploaded once");
+    assert!(
+        frames as usize >= total / budget,
+        "{frames} frames for {total} bytes"
+    );
+    // The older patch is served first.
+    let up = |id: PatchId| {
+        run.events
+            .iter()
+            .position(|e| e.patch == Some(id) && e.reason == Reason::Uploaded)
+            .unwrap()
+    };
+    assert!(up(a) < up(b));
+    assert_eq!(run.state(a), Some(PatchState::Settling));
+    assert_eq!(run.state(b), Some(PatchState::Settling));
+}
+
+#[test]
+fn a_full_pool_overlaps_and_merges_are_events_not_panics() {
+    let mut run = Run::new(
+        settings(1),
+        vec![CpuBackend::new()],
+        Heightfield::from_vec(40, 24, 0.5, vec![SURFACE; 40 * 24]).unwrap(),
+    );
+    let a = run.m.request_patch([5.0, 6.0], 0.0).unwrap();
+    // A centre inside the live patch is served by it.
+    assert_eq!(run.m.request_patch([6.0, 7.0], 0.0), Ok(a));
+    // An overlapping square is refused.
+    assert_eq!(
+        run.m.request_patch([9.0, 6.0], 0.0),
+        Err(ManagerError::Overlap { existing: a })
+    );
+    // A free square with the pool empty is refused.
+    assert_eq!(
+        run.m.request_patch([15.0, 6.0], 0.0),
+        Err(ManagerError::PoolExhausted { pool_size: 1 })
+    );
+    let kinds: Vec<(EventKind, Reason)> = run
+        .events_now()
+        .iter()
+        .map(|e| (e.kind, e.reason))
+        .collect();
+    assert_eq!(
+        kinds,
+        vec![
+            (EventKind::Transition, Reason::Requested),
+            (EventKind::Merged, Reason::Merged),
+            (EventKind::Refused, Reason::Overlap),
+            (EventKind::Refused, Reason::PoolExhausted),
+        ]
+    );
+    assert!(
+        run.events
+            .iter()
+            .any(|e| e.reason == Reason::PoolExhausted && e.patch.is_none())
+    );
+    assert_eq!(run.m.patches().len(), 1);
+    // Bad input is a typed error.
+    assert!(matches!(
+        run.m.request_patch([f32::NAN, 1.0], 0.0),
+        Err(ManagerError::InvalidCenter { .. })
+    ));
+    assert_eq!(
+        run.m.notify_contact(PatchId(99), 0.0),
+        Err(ManagerError::NoSuchPatch(PatchId(99)))
+    );
+    assert!(matches!(
+        TerrainManager::new(settings(2), vec![CpuBackend::new()]),
+        Err(ManagerError::PoolSize {
+            expected: 2,
+            got: 1
+        })
+    ));
+    let bad = ManagerSettings {
+        patch_size_m: f32::NAN,
+        ..settings(1)
+    };
+    match TerrainManager::new(bad, vec![CpuBackend::new()]) {
+        Err(ManagerError::InvalidSetting { field, .. }) => {
+            assert_eq!(field, "manager.patch_size_m")
+        }
+        other => panic!("{other:?}"),
+    }
+    // A patch outside the terrain is aborted at its first update; nothing is written.
+    let mut run2 = Run::new(settings(1), vec![CpuBackend::new()], flat());
+    let far = run2.m.request_patch([100.0, 6.0], 0.0).unwrap();
+    run2.frame();
+    assert_eq!(run2.state(far), None);
+    assert_eq!(run2.transitions(far).last().unwrap().2, Reason::Fault);
+    assert_eq!(run2.hf.data(), flat().data());
+    assert_eq!(run2.m.free_slots(), 1);
+}
+
+impl<B: GranularBackend> Run<B> {
+    fn events_now(&mut self) -> Vec<ManagerEvent> {
+        self.events.extend(self.m.events_drain());
+        self.events.clone()
+    }
+}
+
+/// Runs a patch on the rolling terrain with a test backend until it is aborted; returns the
+/// run and the patch.
+fn abort_run(backend: TestBackend, scribble: bool) -> (Run<TestBackend>, PatchId, Heightfield) {
+    let hf0 = rolling();
+    let mut run = Run::new(
+        ManagerSettings {
+            revert_after_s: 0.3,
+            ..settings(1)
+        },
+        vec![backend],
+        hf0.clone(),
+    );
+    let id = run.m.request_patch(CENTRE, 0.0).unwrap();
+    run.until(id, PatchState::Settling, 5);
+    if scribble {
+        // A stand-in for a half-written splice: the leased samples are overwritten.
+        let leased = run.m.patch(id).unwrap().leased.unwrap();
+        let junk = vec![SURFACE + 5.0; leased.w * leased.h];
+        run.hf.write_region(leased, &junk).unwrap();
+    }
+    run.until(id, PatchState::Free, 200);
+    (run, id, hf0)
+}
+
+#[test]
+fn an_aborted_patch_restores_its_region_bit_for_bit() {
+    // A backend error while settling.
+    let (run, id, hf0) = abort_run(
+        TestBackend {
+            fail_at_step: Some(5),
+            ..Default::default()
+        },
+        true,
+    );
+    assert_eq!(bits(&run.hf), bits(&hf0), "restored bit for bit");
+    let t = run.transitions(id);
+    assert_eq!(
+        t.last().unwrap(),
+        &(PatchState::Settling, PatchState::Free, Reason::Fault)
+    );
+    let e = run
+        .events
+        .iter()
+        .rev()
+        .find(|e| e.reason == Reason::Fault)
+        .unwrap();
+    assert!(e.detail.as_deref().unwrap().contains("non-finite"), "{e:?}");
+    assert_eq!(
+        run.reports.iter().map(|r| r.aborted.len()).sum::<usize>(),
+        1
+    );
+    assert_eq!(run.m.free_slots(), 1, "the backend is back in the pool");
+
+    // A NaN energy reported while fading in or active.
+    let (run, id, hf0) = abort_run(
+        TestBackend {
+            nan_energy_at_step: Some(25),
+            ..Default::default()
+        },
+        true,
+    );
+    assert_eq!(bits(&run.hf), bits(&hf0));
+    let (from, to, why) = *run.transitions(id).last().unwrap();
+    assert!(
+        matches!(from, PatchState::FadingIn | PatchState::Active),
+        "{from:?}"
+    );
+    assert_eq!((to, why), (PatchState::Free, Reason::Fault));
+
+    // NaN positions at the read back of the revert.
+    let (run, id, hf0) = abort_run(
+        TestBackend {
+            nan_readback: true,
+            ..Default::default()
+        },
+        false,
+    );
+    assert_eq!(bits(&run.hf), bits(&hf0));
+    assert_eq!(
+        *run.transitions(id).last().unwrap(),
+        (PatchState::Reverting, PatchState::Free, Reason::Fault)
+    );
+    // The manager carries on: a new lease on the same slot runs.
+    let mut run = run;
+    let again = run.m.request_patch(CENTRE, run.now).unwrap();
+    run.m.backend_mut(again).unwrap().nan_readback = false;
+    run.until(again, PatchState::Settling, 5);
+}
+
+#[test]
+fn a_crater_dug_in_the_particles_survives_the_revert() {
+    let hf0 = flat();
+    let mut run = Run::new(
+        ManagerSettings {
+            revert_after_s: 2.0,
+            ..settings(1)
+        },
+        vec![TestBackend::default()],
+        hf0.clone(),
+    );
+    let id = run.m.request_patch(CENTRE, 0.0).unwrap();
+    run.until(id, PatchState::Active, 60);
+    let origin = run.m.patch(id).unwrap().origin_m.unwrap();
+    // A crater of 1 m radius, dug 2 diameters deep at the patch centre (sim units).
+    let cut = SURFACE - 2.0 * S;
+    let sim = |w: f32, o: f32| (w - o) / S;
+    run.m.backend_mut(id).unwrap().crater = Some((
+        [sim(CENTRE[0], origin.x), sim(CENTRE[1], origin.z)],
+        1.0 / S,
+        sim(cut, origin.y),
+    ));
+    run.until(id, PatchState::Free, 400);
+    let rep = run.reports.iter().find(|r| !r.reverted.is_empty()).unwrap();
+    let splice = &rep.reverted[0].1;
+    let c = run.hf.get(12, 12);
+    println!(
+        "crater floor {c:.3} m (surface {SURFACE}, cut {cut}), volume {:.3} -> {:.3} m^3",
+        splice.volume_before_m3, splice.volume_after_m3
+    );
+    assert!(c < SURFACE - 1.0 * S, "crater floor {c} m");
+    assert!(
+        c > SURFACE - 0.75 - 0.5 * S,
+        "crater floor {c} m below the bedrock"
+    );
+    assert!(
+        splice.volume_after_m3 < splice.volume_before_m3 - 0.5,
+        "{splice:?}"
+    );
+    // Away from the crater the terrain is where it was.
+    for (x, z) in [(8usize, 8usize), (16, 8), (8, 16), (16, 16)] {
+        let d = run.hf.get(x, z) - SURFACE;
+        assert!(d.abs() < 0.4 * S, "({x}, {z}) moved {d} m");
+    }
+}
+
+#[test]
+fn memory_stays_flat_over_twenty_cycles() {
+    let fast = ManagerSettings {
+        settle_frames: 25,
+        fade_in_s: 0.0,
+        revert_after_s: 0.6,
+        upload_budget_bytes_per_frame: 8 << 10,
+        ..settings(2)
+    };
+    let hf = Heightfield::from_vec(40, 24, 0.5, vec![SURFACE; 40 * 24]).unwrap();
+    let mut run = Run::new(fast, vec![CpuBackend::new(), CpuBackend::new()], hf);
+    let mut seen: Vec<(usize, usize, usize, usize)> = Vec::new();
+    let mut cycles = 0;
+    while cycles < 20 {
+        let a = run.m.request_patch([5.0, 6.0], run.now).unwrap();
+        let b = run.m.request_patch([14.5, 6.0], run.now).unwrap();
+        run.until(a, PatchState::Settling, 20);
+        run.until(b, PatchState::Settling, 20);
+        for be in run.m.pool() {
+            let sim = be.sim().unwrap();
+            let st = sim.state();
+            seen.push((
+                be.stats().bytes,
+                st.particles.position.capacity(),
+                st.bodies.position.capacity(),
+                sim.grid().cell_count(),
+            ));
+        }
+        run.until(a, PatchState::Free, 200);
+        run.until(b, PatchState::Free, 200);
+        cycles += 2;
+    }
+    assert_eq!(seen.len(), 20);
+    assert!(
+        seen.iter().all(|s| *s == seen[0]),
+        "capacities changed: {seen:?}"
+    );
+    let (bodies, particles) = run.m.capacity();
+    assert_eq!(seen[0].1, particles);
+    assert_eq!(seen[0].2, bodies);
+    let reverted = run
+        .events
+        .iter()
+        .filter(|e| e.reason == Reason::Reverted)
+        .count();
+    assert_eq!(reverted, 20);
+    assert_eq!(run.m.free_slots(), 2);
+    // Reverted after 0.6 s of settling (short of rest), a bed stands a little higher each
+    // cycle (about 0.3 m after ten cycles on one site; reverted after 0.1 s it was 2.4 m):
+    // the terrain stays finite and within the patch depth of where it was.
+    let drift = run
+        .hf
+        .data()
+        .iter()
+        .map(|h| (h - SURFACE).abs())
+        .fold(0.0f32, f32::max);
+    println!("largest height change after 10 cycles per site: {drift:.3} m");
+    assert!(run.hf.data().iter().all(|h| h.is_finite()));
+    assert!(drift < 0.5, "drift {drift} m");
+}
