@@ -254,7 +254,7 @@ impl State {
             });
         }
         let det = inertia.determinant();
-        if !(det.is_finite() && det > 0.0) || !inertia.is_finite() {
+        if !(det.is_finite() && det > 0.0 && inertia.is_finite()) {
             return Err(GranularError::InvalidParameter {
                 field: "body.inertia".into(),
                 value: det,
