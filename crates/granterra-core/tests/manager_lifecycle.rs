@@ -494,6 +494,12 @@ fn a_full_pool_overlaps_and_merges_are_events_not_panics() {
         }
         other => panic!("{other:?}"),
     }
+    // The scene's [manager] table maps onto the settings with the same defaults.
+    let spec = granterra_core::scene::ManagerSpec::default();
+    assert_eq!(
+        ManagerSettings::from_spec(&spec),
+        ManagerSettings::default()
+    );
     // A patch outside the terrain is aborted at its first update; nothing is written.
     let mut run2 = Run::new(settings(1), vec![CpuBackend::new()], flat());
     let far = run2.m.request_patch([100.0, 6.0], 0.0).unwrap();

@@ -300,10 +300,8 @@ impl<B: GranularBackend> TerrainManager<B> {
     fn alpha(&self, p: &Patch) -> f32 {
         match p.state {
             PatchState::Free | PatchState::Staging | PatchState::Settling => 0.0,
-            PatchState::FadingIn => {
-                // The fade's clock is the last update's `now`, kept in `fade_start_s` math.
-                p.fade_alpha(self.settings.fade_in_s)
-            }
+            // The fade's clock is the `now` of the last update.
+            PatchState::FadingIn => p.fade_alpha(self.settings.fade_in_s),
             PatchState::Active | PatchState::AtRest | PatchState::Reverting => 1.0,
         }
     }
@@ -598,7 +596,7 @@ impl<B: GranularBackend> TerrainManager<B> {
                 report.particles_drawn += n;
             }
         }
-        // Fade alphas are computed from the last update's time.
+        // The fade's clock for `patches()`.
         for p in &mut self.patches {
             p.now_s = now;
         }
@@ -641,20 +639,17 @@ impl<B: GranularBackend> TerrainManager<B> {
         }
         report.particles_active += self.pool[slot].stats().particles;
         let p = &self.patches[i];
+        let settled = p.settle_frames >= self.settings.settle_frames || at_rest;
         match p.state {
-            PatchState::Settling => {
-                if p.settle_frames >= self.settings.settle_frames || at_rest {
-                    self.patches[i].fade_start_s = now;
-                    self.patches[i].now_s = now;
-                    self.transition(i, PatchState::FadingIn, now, Reason::Settled);
-                    self.finish_fade(i, now);
-                }
+            PatchState::Settling if settled => {
+                self.patches[i].fade_start_s = now;
+                self.patches[i].now_s = now;
+                self.transition(i, PatchState::FadingIn, now, Reason::Settled);
+                self.finish_fade(i, now);
             }
             PatchState::FadingIn => self.finish_fade(i, now),
-            PatchState::Active => {
-                if at_rest {
-                    self.transition(i, PatchState::AtRest, now, Reason::CameToRest);
-                }
+            PatchState::Active if at_rest => {
+                self.transition(i, PatchState::AtRest, now, Reason::CameToRest);
             }
             _ => {}
         }

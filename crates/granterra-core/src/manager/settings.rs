@@ -117,7 +117,7 @@ impl ManagerSettings {
 
     /// The material with the rest overrides applied.
     pub fn resolved_material(&self) -> Material {
-        let mut m = self.material.clone();
+        let mut m = self.material;
         if let Some(v) = self.rest_speed {
             m.rest_speed = v;
         }
