@@ -712,3 +712,20 @@ fn memory_stays_flat_over_twenty_cycles() {
     assert!(run.hf.data().iter().all(|h| h.is_finite()));
     assert!(drift < 0.5, "drift {drift} m");
 }
+
+#[test]
+fn frames_due_follow_the_accumulated_dt_and_the_excess_is_dropped() {
+    let mut hf = flat();
+    let mut m = TerrainManager::new(settings(1), vec![CpuBackend::new()]).unwrap();
+    // Half frames: one frame due every other update.
+    let due: Vec<u32> = (1..=6)
+        .map(|k| m.update(&mut hf, 0.01 * k as f64, 0.01).frames)
+        .collect();
+    assert_eq!(due, vec![0, 1, 0, 1, 0, 1]);
+    // A long frame: at most max_frames_per_update (2) stepped, the rest counted as dropped.
+    let r = m.update(&mut hf, 0.2, 0.1);
+    assert_eq!((r.frames, r.frames_dropped), (2, 3));
+    // A bad dt steps nothing.
+    let r = m.update(&mut hf, 0.2, f64::NAN);
+    assert_eq!((r.frames, r.frames_dropped), (0, 0));
+}
