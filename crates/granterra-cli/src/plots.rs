@@ -59,6 +59,9 @@ pub fn write_plots(rows: &[FrameRow], dir: &Path) -> Result<Vec<PathBuf>> {
     Ok(vec![a, b])
 }
 
+/// A plotted column: its legend, colour and how to read it from a row.
+type Series = (&'static str, RGBColor, fn(&FrameRow) -> f64);
+
 type PlotResult = std::result::Result<(), Box<dyn std::error::Error>>;
 
 fn frame_rate(rows: &[FrameRow], path: &Path) -> PlotResult {
@@ -136,7 +139,7 @@ fn update_vs_render(rows: &[FrameRow], path: &Path) -> PlotResult {
         .y_desc("milliseconds")
         .label_style(("sans-serif", 14))
         .draw()?;
-    let series: [(&str, RGBColor, fn(&FrameRow) -> f64); 3] = [
+    let series: [Series; 3] = [
         ("update", RGBColor(30, 120, 40), |r| r.update_ms),
         ("render", RGBColor(200, 60, 40), |r| r.render_ms),
         ("conversion", RGBColor(120, 60, 160), |r| r.convert_ms),

@@ -161,10 +161,11 @@ impl ApplicationHandler for App {
                     v.key(code, event.state == ElementState::Pressed);
                 }
             }
-            WindowEvent::MouseInput { state, button, .. } => {
-                if button == MouseButton::Right && !(consumed && state == ElementState::Pressed) {
-                    v.set_looking(state == ElementState::Pressed);
-                }
+            WindowEvent::MouseInput { state, button, .. }
+                if button == MouseButton::Right
+                    && !(consumed && state == ElementState::Pressed) =>
+            {
+                v.set_looking(state == ElementState::Pressed);
             }
             WindowEvent::Focused(false) => {
                 v.keys.clear();
