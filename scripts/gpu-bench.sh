@@ -30,6 +30,11 @@ command -v nvidia-smi >/dev/null && nvidia-smi --query-gpu=name,memory.total,dri
 
 # Paper Table 1: ten terrains, 1920x1080, five runs each, with and without shadows.
 run clipmap bench clipmap --runs 5
-# DEM on the CPU for reference (2M is too slow for the CPU; 100k only).
-run dem-cpu-100k bench dem --backend cpu --granules 25000 --steps 200
+# DEM on the GPU at 100k, 462k (the paper's scenario 1: 115,502 granules) and 2M particles;
+# a granule is 4 particles. Settling is not timed.
+run dem-gpu-100k bench dem --backend gpu --granules 25000 --steps 2000
+run dem-gpu-462k bench dem --backend gpu --granules 115502 --steps 1000
+run dem-gpu-2m bench dem --backend gpu --granules 500000 --steps 500
+# The CPU stepper on the same machine, 100k particles, for the ratio.
+run dem-cpu-100k bench dem --backend cpu --granules 25000 --steps 100
 exit $failed

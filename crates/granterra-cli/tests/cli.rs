@@ -458,6 +458,34 @@ fn dem_bench_prints_json() {
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     assert!(v["particle_steps_per_s"].as_f64().unwrap() > 0.0);
     assert_eq!(v["steps"], 20);
-    let line = one_line_error(&run(&["bench", "dem", "--backend", "gpu"], &dir));
-    assert!(line.contains("--backend gpu"), "{line}");
+}
+
+#[test]
+fn gpu_dem_bench_prints_json_with_the_adapter() {
+    let dir = temp_dir("bench-gpu");
+    let o = run(
+        &[
+            "bench",
+            "dem",
+            "--backend",
+            "gpu",
+            "--granules",
+            "40",
+            "--steps",
+            "20",
+            "--json",
+        ],
+        &dir,
+    );
+    if no_adapter(&o, "gpu_dem_bench_prints_json_with_the_adapter") {
+        return;
+    }
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert!(!v["adapter"].as_str().unwrap().is_empty());
+    assert!(v["particle_steps_per_s"].as_f64().unwrap() > 0.0);
+    assert_eq!(v["steps"], 20);
+    let granules = v["granules"].as_u64().unwrap();
+    assert!(granules >= 20, "a bed of about 40 granules, got {granules}");
+    assert_eq!(v["particles"].as_u64().unwrap(), 4 * granules);
 }

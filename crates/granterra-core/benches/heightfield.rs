@@ -8,7 +8,10 @@
 //!   border ring (2 samples) of a 64 x 64 patch, the conversion's seam filter;
 //! - `volume/1024`: the trapezoidal volume of a 1024 x 1024 grid.
 
-#![expect(missing_docs, reason = "criterion_group! generates an undocumented function")]
+#![expect(
+    missing_docs,
+    reason = "criterion_group! generates an undocumented function"
+)]
 
 use std::hint::black_box;
 

@@ -565,5 +565,8 @@ fn level_texels_sample_the_heightfield_with_clamp_to_edge() {
 /// (The pipeline also checks it: the bind group layout's minimum binding size is this size.)
 #[test]
 fn globals_uniform_matches_the_wgsl_layout() {
-    assert_eq!(granterra_gpu::clipmap::renderer::GLOBALS_SIZE, 128 + 8 * 16 + 16 * 16);
+    assert_eq!(
+        granterra_gpu::clipmap::renderer::GLOBALS_SIZE,
+        128 + 8 * 16 + 16 * 16
+    );
 }

@@ -199,9 +199,6 @@ pub fn clipmap_table(r: &ClipmapBenchReport) -> String {
 }
 
 fn dem(a: DemArgs) -> Result<()> {
-    if a.backend == Backend::Gpu {
-        bail!("--backend gpu: the GPU granular backend is not available yet; use --backend cpu");
-    }
     if a.granules == 0 {
         bail!("--granules: must be at least 1");
     }
@@ -216,19 +213,33 @@ fn dem(a: DemArgs) -> Result<()> {
         steps: a.steps,
         threads: a.threads.unwrap_or(0),
     };
+    if a.backend == Backend::Gpu {
+        let ctx = GpuContext::new(&ContextOptions::default())?;
+        let report = granterra_gpu::dem::bench::run(&ctx, &opts)?;
+        if a.json {
+            println!("{}", serde_json::to_string_pretty(&report)?);
+        } else {
+            print!(
+                "{}",
+                dem_table(&report.report, &format!("gpu ({})", report.adapter))
+            );
+            println!("settle on the GPU (not timed): {:.2} s", report.settle_s);
+        }
+        return Ok(());
+    }
     let report = dem_bench(&opts)?;
     if a.json {
         println!("{}", serde_json::to_string_pretty(&report)?);
     } else {
-        print!("{}", dem_table(&report));
+        print!("{}", dem_table(&report, "cpu"));
     }
     Ok(())
 }
 
 /// The DEM report as a text table.
-pub fn dem_table(r: &DemBenchReport) -> String {
+pub fn dem_table(r: &DemBenchReport, backend: &str) -> String {
     let mut rows: Vec<(&str, String)> = vec![
-        ("backend", "cpu".to_owned()),
+        ("backend", backend.to_owned()),
         ("granules", r.granules.to_string()),
         ("particles", r.particles.to_string()),
         ("threads", r.threads.to_string()),
