@@ -574,47 +574,8 @@ impl Scene {
         self.material
             .resolve()
             .map_err(|e| self.granular_error(e))?;
-        let v = Validator { scene: self };
         for (i, b) in self.blocks.iter().enumerate() {
-            let f = |name: &str| format!("block[{i}].{name}");
-            match b {
-                BlockSpec::Box {
-                    min,
-                    max,
-                    particle_scale_m,
-                    base_y_m,
-                } => {
-                    v.finite_all(&f("min"), min)?;
-                    v.finite_all(&f("max"), max)?;
-                    for k in 0..3 {
-                        if max[k] <= min[k] {
-                            return Err(self.invalid(
-                                format!("block[{i}].max[{k}]"),
-                                format!("{} does not exceed min[{k}] = {}", max[k], min[k]),
-                            ));
-                        }
-                    }
-                    v.positive(&f("particle_scale_m"), *particle_scale_m)?;
-                    if let Some(y) = base_y_m {
-                        v.finite_all(&f("base_y_m"), &[*y])?;
-                    }
-                }
-                BlockSpec::Cylinder {
-                    center,
-                    radius_m,
-                    height_m,
-                    particle_scale_m,
-                    base_y_m,
-                } => {
-                    v.finite_all(&f("center"), center)?;
-                    v.positive(&f("radius_m"), *radius_m)?;
-                    v.positive(&f("height_m"), *height_m)?;
-                    v.positive(&f("particle_scale_m"), *particle_scale_m)?;
-                    if let Some(y) = base_y_m {
-                        v.finite_all(&f("base_y_m"), &[*y])?;
-                    }
-                }
-            }
+            b.validate(i).map_err(|e| self.granular_error(e))?;
         }
         if let Some(first) = self.blocks.first() {
             let s0 = first.particle_scale_m();

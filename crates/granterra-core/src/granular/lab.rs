@@ -79,8 +79,10 @@ impl BlockSpec {
         }
     }
 
-    /// Validates the numbers, naming fields as `block[i].<field>`.
-    fn validate(&self, i: usize) -> Result<(), GranularError> {
+    /// Validates the numbers (finite; sizes and scale positive; `max` above `min`), naming
+    /// fields as `block[i].<field>`. Whether the block lies on its ground is checked when the
+    /// simulation is built.
+    pub fn validate(&self, i: usize) -> Result<(), GranularError> {
         let bad = |f: &str, v: f32, reason: &'static str| GranularError::InvalidParameter {
             field: format!("block[{i}].{f}"),
             value: v,
