@@ -19,6 +19,25 @@ pub struct DemBenchOptions {
     pub threads: usize,
 }
 
+impl DemBenchOptions {
+    /// Refuses zero granules or zero steps, naming the field.
+    pub fn validate(&self) -> Result<(), GranularError> {
+        if self.granules == 0 || self.steps == 0 {
+            return Err(GranularError::InvalidParameter {
+                field: if self.granules == 0 {
+                    "granules"
+                } else {
+                    "steps"
+                }
+                .into(),
+                value: 0.0,
+                reason: "must be positive",
+            });
+        }
+        Ok(())
+    }
+}
+
 impl Default for DemBenchOptions {
     fn default() -> Self {
         Self {
@@ -84,18 +103,7 @@ pub fn peak_rss_bytes() -> Option<u64> {
 /// Builds a bed of about `granules` sand granules in a walled square box (particle scale
 /// 5 cm), settles it for 1.5 simulated seconds (not timed), then times `steps` substeps.
 pub fn dem_bench(opts: &DemBenchOptions) -> Result<DemBenchReport, GranularError> {
-    if opts.granules == 0 || opts.steps == 0 {
-        return Err(GranularError::InvalidParameter {
-            field: if opts.granules == 0 {
-                "granules"
-            } else {
-                "steps"
-            }
-            .into(),
-            value: 0.0,
-            reason: "must be positive",
-        });
-    }
+    opts.validate()?;
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(opts.threads)
         .build()

@@ -110,11 +110,12 @@ pub struct GranularSim {
     body_torque: Vec<Vec3>,
 }
 
-impl GranularSim {
-    /// A sim with fixed capacities and no bodies yet.
-    pub fn new(config: SimConfig) -> Result<Self, GranularError> {
-        config.material.validate()?;
-        let s = config.particle_scale_m;
+impl SimConfig {
+    /// Checks the numbers every backend needs: a valid material, a positive finite particle
+    /// scale, and finite origin, gravity and bounds (each error names its field).
+    pub fn validate_numbers(&self) -> Result<(), GranularError> {
+        self.material.validate()?;
+        let s = self.particle_scale_m;
         if !(s.is_finite() && s > 0.0) {
             return Err(GranularError::InvalidParameter {
                 field: "particle_scale_m".into(),
@@ -123,10 +124,10 @@ impl GranularSim {
             });
         }
         for (name, v) in [
-            ("origin_m", config.origin_m),
-            ("gravity_m_s2", config.gravity_m_s2),
-            ("bounds_min", config.bounds_min),
-            ("bounds_max", config.bounds_max),
+            ("origin_m", self.origin_m),
+            ("gravity_m_s2", self.gravity_m_s2),
+            ("bounds_min", self.bounds_min),
+            ("bounds_max", self.bounds_max),
         ] {
             if !v.is_finite() {
                 return Err(GranularError::InvalidParameter {
@@ -136,6 +137,15 @@ impl GranularSim {
                 });
             }
         }
+        Ok(())
+    }
+}
+
+impl GranularSim {
+    /// A sim with fixed capacities and no bodies yet.
+    pub fn new(config: SimConfig) -> Result<Self, GranularError> {
+        config.validate_numbers()?;
+        let s = config.particle_scale_m;
         if config.particle_capacity > (1 << 24) {
             return Err(GranularError::CapacityExceeded {
                 what: "particles",

@@ -63,19 +63,7 @@ pub fn lab_chunk(lab: &LabSim) -> UploadChunk {
 /// then times `opts.steps` substeps, submitted a frame's worth at a time and waited for at the
 /// end (wall clock: the context requests no timestamp-query feature).
 pub fn run(ctx: &GpuContext, opts: &DemBenchOptions) -> Result<GpuDemBenchReport, DemError> {
-    if opts.granules == 0 || opts.steps == 0 {
-        return Err(GranularError::InvalidParameter {
-            field: if opts.granules == 0 {
-                "granules"
-            } else {
-                "steps"
-            }
-            .into(),
-            value: 0.0,
-            reason: "must be positive",
-        }
-        .into());
-    }
+    opts.validate()?;
     let lab = bench_bed(opts.granules)?;
     let mut sim = GpuDemSim::new(ctx, lab.sim().config())?;
     sim.upload(&lab_chunk(&lab))?;

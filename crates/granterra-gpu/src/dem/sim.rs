@@ -269,31 +269,8 @@ impl GpuDemSim {
         budget: &wgpu::Limits,
     ) -> Result<Self, DemError> {
         let config = config.clone();
-        config.material.validate()?;
+        config.validate_numbers()?;
         let s = config.particle_scale_m;
-        if !(s.is_finite() && s > 0.0) {
-            return Err(GranularError::InvalidParameter {
-                field: "particle_scale_m".into(),
-                value: s,
-                reason: "must be positive and finite",
-            }
-            .into());
-        }
-        for (name, v) in [
-            ("origin_m", config.origin_m),
-            ("gravity_m_s2", config.gravity_m_s2),
-            ("bounds_min", config.bounds_min),
-            ("bounds_max", config.bounds_max),
-        ] {
-            if !v.is_finite() {
-                return Err(GranularError::InvalidParameter {
-                    field: name.into(),
-                    value: f32::NAN,
-                    reason: "must be finite",
-                }
-                .into());
-            }
-        }
         for (what, cap, max) in [
             ("particles", config.particle_capacity, MAX_PARTICLES),
             (
