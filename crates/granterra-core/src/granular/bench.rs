@@ -114,13 +114,14 @@ pub fn dem_bench(opts: &DemBenchOptions) -> Result<DemBenchReport, GranularError
     pool.install(|| run(opts, pool.current_num_threads()))
 }
 
-fn run(opts: &DemBenchOptions, threads: usize) -> Result<DemBenchReport, GranularError> {
+/// The benchmark's bed: about `granules` sand granules in a walled square box at particle
+/// scale 5 cm, about 3/2 as wide as the loose lattice is high, as a laboratory sim (not yet
+/// stepped). The GPU benchmark uploads the same bed.
+pub fn bench_bed(granules: usize) -> Result<LabSim, GranularError> {
     let s = 0.05f32;
-    // A square box about 3/2 as wide as the loose lattice is high: side n cells of 2 diameters.
-    let side = ((opts.granules as f32).powf(1.0 / 3.0) * 1.15)
-        .ceil()
-        .max(2.0);
-    let layers = (opts.granules as f32 / (side * side)).ceil().max(1.0);
+    // Side n cells of 2 diameters.
+    let side = ((granules as f32).powf(1.0 / 3.0) * 1.15).ceil().max(2.0);
+    let layers = (granules as f32 / (side * side)).ceil().max(1.0);
     let w = side * 2.0 * s + 1.24 * s;
     let h = layers * 2.0 * s + 1.24 * s;
     let block = BlockSpec::Box {
@@ -130,7 +131,11 @@ fn run(opts: &DemBenchOptions, threads: usize) -> Result<DemBenchReport, Granula
         base_y_m: None,
     };
     let ground = Ground::flat(0.0, [0.0, 0.0], [w, w]).with_walls(true);
-    let mut lab = LabSim::new(&[block], &MaterialSpec::default(), ground, 1)?;
+    LabSim::new(&[block], &MaterialSpec::default(), ground, 1)
+}
+
+fn run(opts: &DemBenchOptions, threads: usize) -> Result<DemBenchReport, GranularError> {
+    let mut lab = bench_bed(opts.granules)?;
     let settle_frames = 75;
     for _ in 0..settle_frames {
         lab.step_frame()?;

@@ -2,13 +2,12 @@
 
 use std::time::Instant;
 
+use granterra_core::granular::FRAME_DT;
 use granterra_core::granular::backend::{BodyInit, UploadChunk};
 use granterra_core::granular::bench::{
     DemBenchOptions, DemBenchReport, peak_rss_bytes, process_cpu_s,
 };
-use granterra_core::granular::lab::{BlockSpec, Ground, LabSim};
-use granterra_core::granular::material::MaterialSpec;
-use granterra_core::granular::{FRAME_DT, GranularError};
+use granterra_core::granular::lab::LabSim;
 use serde::Serialize;
 
 use super::{DemError, GpuDemSim};
@@ -26,23 +25,8 @@ pub struct GpuDemBenchReport {
     pub report: DemBenchReport,
 }
 
-/// The bed of the CPU benchmark (`granterra_core::granular::bench`): about `granules` sand
-/// granules in a walled square box at particle scale 5 cm, as a laboratory sim (not stepped).
-pub fn bench_bed(granules: usize) -> Result<LabSim, GranularError> {
-    let s = 0.05f32;
-    let side = ((granules as f32).powf(1.0 / 3.0) * 1.15).ceil().max(2.0);
-    let layers = (granules as f32 / (side * side)).ceil().max(1.0);
-    let w = side * 2.0 * s + 1.24 * s;
-    let h = layers * 2.0 * s + 1.24 * s;
-    let block = BlockSpec::Box {
-        min: [0.0, 0.0, 0.0],
-        max: [w, h, w],
-        particle_scale_m: s,
-        base_y_m: None,
-    };
-    let ground = Ground::flat(0.0, [0.0, 0.0], [w, w]).with_walls(true);
-    LabSim::new(&[block], &MaterialSpec::default(), ground, 1)
-}
+/// The bed of the CPU benchmark ([`granterra_core::granular::bench::bench_bed`]).
+pub use granterra_core::granular::bench::bench_bed;
 
 /// The bodies of a laboratory sim as one upload chunk (granules only).
 pub fn lab_chunk(lab: &LabSim) -> UploadChunk {
