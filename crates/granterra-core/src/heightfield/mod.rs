@@ -19,7 +19,7 @@
 mod dirty;
 pub mod generate;
 pub mod io;
-mod npy;
+pub(crate) mod npy;
 mod region;
 mod sample;
 
