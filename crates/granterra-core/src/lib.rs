@@ -11,6 +11,8 @@
 //! - [`manager`]: the terrain manager, the lifecycle of patches leased from a fixed pool of
 //!   simulations (staging, settling, fade-in, rest, wake, revert, abort with restore).
 //! - [`scene`]: the scene TOML schema.
+//! - [`world`]: a scene brought to life: objects as rigid bodies on the heightfield, contact
+//!   prediction, objects entering and leaving patches, the manager, per-stage timers.
 //! - [`metrics`]: per-frame metrics, events and run summaries.
 
 pub mod convert;
@@ -20,3 +22,4 @@ pub mod manager;
 pub mod mesh;
 pub mod metrics;
 pub mod scene;
+pub mod world;

@@ -162,6 +162,57 @@ pub struct ManagerSpec {
     pub fade_in_s: f32,
     /// Upload budget for staged patch uploads, bytes per frame. (default: 4 MiB)
     pub upload_budget_bytes: u64,
+    /// How far ahead an object's contact with the terrain is predicted (its ballistic path
+    /// from the current velocity), seconds; a predicted contact requests a patch centred on
+    /// it. (default: 0.5)
+    pub lookahead_s: f32,
+    /// Particle scale by camera distance: `[[distance_m, particle_scale_m], ...]` with strictly
+    /// ascending distances starting at 0; a triggered patch takes the scale of the last band
+    /// whose distance is <= the camera's distance to the patch centre (the paper's scenario 2).
+    /// (default: [[0.0, 0.1], [60.0, 0.2], [150.0, 0.4]])
+    pub scale_bands: Vec<[f32; 2]>,
+    /// Fixes the particle scale of every triggered patch, metres (the bands are then unused).
+    /// (default: none)
+    pub particle_scale_m: Option<f32>,
+}
+
+/// The default `[manager] scale_bands`.
+pub const DEFAULT_SCALE_BANDS: [[f32; 2]; 3] = [[0.0, 0.1], [60.0, 0.2], [150.0, 0.4]];
+
+impl ManagerSpec {
+    /// The particle scale of a triggered patch whose centre is `distance_m` from the camera:
+    /// the fixed `particle_scale_m` if given, else the last band at or below the distance (the
+    /// first band for a distance below every band).
+    pub fn scale_for_distance(&self, distance_m: f32) -> f32 {
+        if let Some(s) = self.particle_scale_m {
+            return s;
+        }
+        scale_for_distance(&self.scale_bands, distance_m)
+    }
+
+    /// The finest particle scale a triggered patch can get, metres.
+    pub fn finest_scale(&self) -> f32 {
+        match self.particle_scale_m {
+            Some(s) => s,
+            None => self
+                .scale_bands
+                .iter()
+                .map(|b| b[1])
+                .fold(f32::INFINITY, f32::min),
+        }
+    }
+}
+
+/// The scale of the last band whose distance is <= `distance_m` (the first band's below
+/// them all; 0.25 m for no bands).
+pub fn scale_for_distance(bands: &[[f32; 2]], distance_m: f32) -> f32 {
+    let mut s = bands.first().map_or(0.25, |b| b[1]);
+    for b in bands {
+        if b[0] <= distance_m {
+            s = b[1];
+        }
+    }
+    s
 }
 
 impl Default for ManagerSpec {
@@ -173,6 +224,9 @@ impl Default for ManagerSpec {
             revert_after_s: 120.0,
             fade_in_s: 1.0,
             upload_budget_bytes: 4 << 20,
+            lookahead_s: 0.5,
+            scale_bands: DEFAULT_SCALE_BANDS.to_vec(),
+            particle_scale_m: None,
         }
     }
 }
@@ -287,6 +341,39 @@ pub struct ObjectSpec {
     pub velocity: [f32; 3],
     /// Time the object appears, seconds. (default: 0.0)
     pub spawn_at_s: f32,
+    /// Time between repetitions of the object, seconds; 0 spawns it once. (default: 0.0)
+    pub repeat_every_s: f32,
+    /// How many times the object is spawned in all (with `repeat_every_s` > 0). (default: 1)
+    pub repeat_count: u32,
+    /// Offset of each repetition's position from the previous one's, metres.
+    /// (default: [0.0, 0.0, 0.0])
+    pub repeat_step_m: [f32; 3],
+}
+
+/// One spawn of an `[[object]]` (its repetitions expanded).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ObjectSpawn {
+    /// Index of the `[[object]]` table.
+    pub object: usize,
+    /// Which repetition (0 for the first).
+    pub repetition: u32,
+    /// Time it appears, seconds.
+    pub time_s: f32,
+    /// Position of the mesh origin, metres.
+    pub position: [f32; 3],
+    /// Velocity, m/s.
+    pub velocity: [f32; 3],
+}
+
+impl ObjectSpec {
+    /// Number of spawns: `repeat_count` when `repeat_every_s` > 0, else 1.
+    pub fn spawn_count(&self) -> u32 {
+        if self.repeat_every_s > 0.0 {
+            self.repeat_count
+        } else {
+            1
+        }
+    }
 }
 
 impl Default for ObjectSpec {
@@ -298,6 +385,9 @@ impl Default for ObjectSpec {
             position: [0.0, 10.0, 0.0],
             velocity: [0.0; 3],
             spawn_at_s: 0.0,
+            repeat_every_s: 0.0,
+            repeat_count: 1,
+            repeat_step_m: [0.0; 3],
         }
     }
 }
@@ -310,8 +400,9 @@ pub struct PatchSpec {
     pub center: [f32; 2],
     /// Side of the square patch, metres. (default: 16.0)
     pub size_m: f32,
-    /// Particle diameter in the world, metres. (default: 0.25)
-    pub particle_scale_m: f32,
+    /// Particle diameter in the world, metres; absent, it comes from the camera distance at
+    /// lease time (`[manager] scale_bands`, or `[manager] particle_scale_m`). (default: none)
+    pub particle_scale_m: Option<f32>,
 }
 
 impl Default for PatchSpec {
@@ -319,7 +410,7 @@ impl Default for PatchSpec {
         Self {
             center: [0.0, 0.0],
             size_m: 16.0,
-            particle_scale_m: 0.25,
+            particle_scale_m: None,
         }
     }
 }
@@ -469,6 +560,57 @@ impl Scene {
         if m.upload_budget_bytes == 0 {
             return Err(self.invalid("manager.upload_budget_bytes", "must be at least 1"));
         }
+        v.non_negative("manager.lookahead_s", m.lookahead_s)?;
+        if m.lookahead_s > 60.0 {
+            return Err(self.invalid(
+                "manager.lookahead_s",
+                format!("{} s is longer than a minute", m.lookahead_s),
+            ));
+        }
+        if m.scale_bands.is_empty() {
+            return Err(self.invalid("manager.scale_bands", "needs at least one band"));
+        }
+        for (i, b) in m.scale_bands.iter().enumerate() {
+            let f = format!("manager.scale_bands[{i}]");
+            v.finite_all(&f, b)?;
+            if b[0] < 0.0 {
+                return Err(self.invalid(f, format!("distance {} is negative", b[0])));
+            }
+            if !(b[1] > 0.0) {
+                return Err(self.invalid(f, format!("scale {} is not positive", b[1])));
+            }
+            if b[1] * 2.0 > m.patch_size_m {
+                return Err(self.invalid(
+                    f,
+                    format!(
+                        "scale {} is more than half of manager.patch_size_m {}",
+                        b[1], m.patch_size_m
+                    ),
+                ));
+            }
+            if i > 0 && b[0] <= m.scale_bands[i - 1][0] {
+                return Err(self.invalid(
+                    f,
+                    format!(
+                        "distance {} does not follow {} (distances must increase)",
+                        b[0],
+                        m.scale_bands[i - 1][0]
+                    ),
+                ));
+            }
+        }
+        if let Some(s) = m.particle_scale_m {
+            v.positive("manager.particle_scale_m", s)?;
+            if s * 2.0 > m.patch_size_m {
+                return Err(self.invalid(
+                    "manager.particle_scale_m",
+                    format!(
+                        "{s} is more than half of manager.patch_size_m {}",
+                        m.patch_size_m
+                    ),
+                ));
+            }
+        }
 
         let c = &self.camera;
         if !(c.fov_deg.is_finite() && c.fov_deg > 1.0 && c.fov_deg < 179.0) {
@@ -532,17 +674,30 @@ impl Scene {
             v.finite_all(&f("position"), &o.position)?;
             v.finite_all(&f("velocity"), &o.velocity)?;
             v.non_negative(&f("spawn_at_s"), o.spawn_at_s)?;
+            v.non_negative(&f("repeat_every_s"), o.repeat_every_s)?;
+            if o.repeat_count == 0 {
+                return Err(self.invalid(f("repeat_count"), "must be at least 1"));
+            }
+            if o.repeat_count > 100_000 {
+                return Err(self.invalid(
+                    f("repeat_count"),
+                    format!("{} repetitions is absurdly many", o.repeat_count),
+                ));
+            }
+            v.finite_all(&f("repeat_step_m"), &o.repeat_step_m)?;
         }
         for (i, p) in self.patches.iter().enumerate() {
             let f = |name: &str| format!("patch[{i}].{name}");
             v.finite_all(&f("center"), &p.center)?;
             v.positive(&f("size_m"), p.size_m)?;
-            v.positive(&f("particle_scale_m"), p.particle_scale_m)?;
-            if p.particle_scale_m > p.size_m {
-                return Err(self.invalid(
-                    f("particle_scale_m"),
-                    format!("{} exceeds the patch size {}", p.particle_scale_m, p.size_m),
-                ));
+            if let Some(s) = p.particle_scale_m {
+                v.positive(&f("particle_scale_m"), s)?;
+                if s * 2.0 > p.size_m {
+                    return Err(self.invalid(
+                        f("particle_scale_m"),
+                        format!("{s} is more than half of the patch size {}", p.size_m),
+                    ));
+                }
             }
         }
 
@@ -590,6 +745,26 @@ impl Scene {
             }
         }
         Ok(())
+    }
+
+    /// Every spawn of every `[[object]]`, repetitions expanded, ordered by time (ties keep the
+    /// table order).
+    pub fn object_spawns(&self) -> Vec<ObjectSpawn> {
+        let mut out = Vec::new();
+        for (i, o) in self.objects.iter().enumerate() {
+            for k in 0..o.spawn_count() {
+                let kf = k as f32;
+                out.push(ObjectSpawn {
+                    object: i,
+                    repetition: k,
+                    time_s: o.spawn_at_s + kf * o.repeat_every_s,
+                    position: [0, 1, 2].map(|a| o.position[a] + kf * o.repeat_step_m[a]),
+                    velocity: o.velocity,
+                });
+            }
+        }
+        out.sort_by(|a, b| a.time_s.total_cmp(&b.time_s));
+        out
     }
 
     /// Maps an error of the granular subsystem (which names its field) to a scene error.

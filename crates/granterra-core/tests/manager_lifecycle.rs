@@ -494,11 +494,15 @@ fn a_full_pool_overlaps_and_merges_are_events_not_panics() {
         }
         other => panic!("{other:?}"),
     }
-    // The scene's [manager] table maps onto the settings with the same defaults.
+    // The scene's [manager] table maps onto the settings with the same defaults, the pool
+    // sized for the finest of the default scale bands.
     let spec = granterra_core::scene::ManagerSpec::default();
     assert_eq!(
         ManagerSettings::from_spec(&spec),
-        ManagerSettings::default()
+        ManagerSettings {
+            particle_scale_m: 0.1,
+            ..ManagerSettings::default()
+        }
     );
     // A patch outside the terrain is aborted at its first update; nothing is written.
     let mut run2 = Run::new(settings(1), vec![CpuBackend::new()], flat());

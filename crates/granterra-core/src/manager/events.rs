@@ -69,6 +69,14 @@ pub enum Reason {
     PoolExhausted,
     /// The request's centre lies inside a live patch, which serves it.
     Merged,
+    /// The request's particle scale is finer than the pool's capacity was sized for (more
+    /// particles than a pooled simulation holds).
+    Capacity,
+    /// A live patch whose idle time is up is still moving: its revert waits for rest (sand
+    /// reverted before it settles stands higher each cycle).
+    AwaitingRest,
+    /// A patch reverted though it never came to rest within `revert_rest_wait_s`.
+    RestTimeout,
 }
 
 /// What kind of event.
@@ -84,6 +92,8 @@ pub enum EventKind {
     Refused,
     /// A request was served by an existing patch (`reason`: `merged`).
     Merged,
+    /// A patch's revert is held back (`reason`: `awaiting_rest`).
+    RevertHeld,
 }
 
 /// One event of the manager.
@@ -113,6 +123,7 @@ impl ManagerEvent {
             EventKind::Woke => "patch_woke",
             EventKind::Refused => "patch_refused",
             EventKind::Merged => "patch_merged",
+            EventKind::RevertHeld => "patch_revert_held",
         };
         let mut e =
             Event::new(self.time_s, self.patch.map(|p| p.0), kind).with("reason", self.reason);

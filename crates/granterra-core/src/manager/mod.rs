@@ -20,10 +20,12 @@
 //! - **FadingIn**: stepped and drawn, alpha `(now - start) / fade_in_s`. A contact wakes the
 //!   backend and the patch keeps fading (and stepping).
 //! - **Active** -> **AtRest** when the backend reports rest; a contact wakes it back.
-//! - After `revert_after_s` without contact an active or resting patch turns **Reverting**;
-//!   at the next update its particles are rendered into the heightfield
+//! - After `revert_after_s` without contact a patch at rest turns **Reverting**; at the next
+//!   update its granules (not the objects in it) are rendered into the heightfield
 //!   ([`crate::convert::to_heightfield`]) and the backend returns to the pool. A contact
-//!   before then cancels the revert.
+//!   before then cancels the revert. A patch still moving when its idle time is up waits for
+//!   rest (an `awaiting_rest` event) up to `revert_rest_wait_s` longer: sand reverted before
+//!   it has settled stands higher each cycle.
 //! - **Abort**: any backend error, a non-finite or runaway kinetic energy, a failed
 //!   conversion: the snapshot is written back (the heightfield is bit-identical to the lease)
 //!   and the backend returns to the pool.
@@ -33,8 +35,16 @@
 //! patch's grown square is *refused*. At conversion the leased rectangles are checked again
 //! and a patch whose lease would touch another's is aborted.
 //!
-//! Memory: every lease allocates its backend with the same capacities and grid (from the
-//! settings, not from the terrain), so memory does not grow with the number of cycles.
+//! Scale: each patch has its own particle scale ([`PatchRequest::particle_scale_m`]); the
+//! pool's capacity is sized for the finest, `ManagerSettings::particle_scale_m`, and a request
+//! that would need more granules than that is refused (`capacity` event).
+//!
+//! Objects: [`TerrainManager::add_object`] adds a body (an object's particle shell) to a live
+//! patch that has settled, [`TerrainManager::read_body`] reads its state back; objects take
+//! the particles reserved by `object_reserve_particles` and are left out of the revert.
+//!
+//! Memory: every lease allocates its backend with the same capacities (from the settings, not
+//! from the terrain), so memory does not grow with the number of cycles.
 //!
 //! Every transition, wake, refusal and merge is a [`ManagerEvent`], collected until
 //! [`TerrainManager::events_drain`]; a full pool is an event and an error, never a panic.
@@ -53,7 +63,9 @@ use crate::convert::{
     GranulePatch, PatchSpec, SpliceReport, ToGranulesOptions, ToHeightfieldOptions, to_granules,
     to_heightfield,
 };
-use crate::granular::{FRAME_DT, GranularBackend, GranularError, SimConfig};
+use crate::granular::{
+    BodyInit, BodyState, FRAME_DT, GranularBackend, GranularError, SimConfig, UploadChunk,
+};
 use crate::heightfield::{Heightfield, Rect};
 
 /// Errors of the terrain manager.
@@ -103,6 +115,82 @@ pub enum ManagerError {
     /// No live patch has this id (never leased, or already back in the pool).
     #[error("no live {0}")]
     NoSuchPatch(PatchId),
+    /// A request's size or scale is NaN, not positive, or larger than the manager allows.
+    #[error("patch request {field} = {value}: {reason}")]
+    InvalidRequest {
+        /// `size_m` or `particle_scale_m`.
+        field: &'static str,
+        /// The offending value.
+        value: f32,
+        /// What is wrong.
+        reason: &'static str,
+    },
+    /// A patch at this scale would hold more granules than a pooled simulation's capacity
+    /// (sized for `particle_scale_m`).
+    #[error(
+        "a patch at particle scale {scale_m} m needs {needed} granules; the pool holds {capacity} (sized for {finest_m} m)"
+    )]
+    ScaleTooFine {
+        /// The scale asked for.
+        scale_m: f32,
+        /// The finest scale the pool is sized for.
+        finest_m: f32,
+        /// Granules the patch would need.
+        needed: usize,
+        /// Granules a pooled simulation holds.
+        capacity: usize,
+    },
+    /// The patch has not settled yet (objects enter once it fades in, is active or rests).
+    #[error("{id} is {state:?}: objects enter once it has settled")]
+    NotReady {
+        /// The patch.
+        id: PatchId,
+        /// Its state.
+        state: PatchState,
+    },
+    /// The patch's backend refused or failed (the message says why).
+    #[error("{id}: {message}")]
+    Backend {
+        /// The patch.
+        id: PatchId,
+        /// The backend's error.
+        message: String,
+    },
+}
+
+/// A patch to lease: where, how big, at what particle scale.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PatchRequest {
+    /// Centre (x, z), metres.
+    pub center_m: [f32; 2],
+    /// Side of the square, metres; at most `ManagerSettings::patch_size_m`. (default: none,
+    /// `patch_size_m`)
+    pub size_m: Option<f32>,
+    /// Particle scale, metres; not finer than `ManagerSettings::particle_scale_m` allows.
+    /// (default: none, `particle_scale_m`)
+    pub particle_scale_m: Option<f32>,
+}
+
+impl PatchRequest {
+    /// A request of the default size and scale centred on `center_m`.
+    pub fn at(center_m: [f32; 2]) -> Self {
+        Self {
+            center_m,
+            size_m: None,
+            particle_scale_m: None,
+        }
+    }
+}
+
+/// An object's body in a patch's simulation.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct PatchObject {
+    /// Its body index in the backend.
+    pub body: u32,
+    /// Its first particle.
+    pub first_particle: usize,
+    /// Its particles.
+    pub particles: usize,
 }
 
 /// What a caller sees of a live patch.
@@ -126,6 +214,10 @@ pub struct PatchInfo {
     pub slot: usize,
     /// Particle positions are `origin_m + particle_scale_m * sim` (once converted).
     pub origin_m: Option<Vec3>,
+    /// Particles of granules (live and frozen); object particles follow them.
+    pub granule_particles: usize,
+    /// The objects added to the patch.
+    pub objects: Vec<PatchObject>,
 }
 
 /// Patches in each state, at the end of an update.
@@ -195,6 +287,10 @@ struct Patch {
     last_contact_s: f64,
     /// A fault found outside `update` (a failed wake), handled at the next update.
     pending_fault: Option<String>,
+    /// Objects added.
+    objects: Vec<PatchObject>,
+    /// Whether the `awaiting_rest` event was logged for the current idle period.
+    awaiting_rest: bool,
 }
 
 /// The terrain manager: a fixed pool of backends and the patches leased from it.
@@ -210,6 +306,7 @@ pub struct TerrainManager<B: GranularBackend> {
     body_capacity: usize,
     particle_capacity: usize,
     scratch: Vec<[f32; 3]>,
+    body_scratch: Vec<BodyState>,
 }
 
 impl<B: GranularBackend> TerrainManager<B> {
@@ -235,6 +332,7 @@ impl<B: GranularBackend> TerrainManager<B> {
             body_capacity: granules + reserve,
             particle_capacity: granules * crate::granular::state::GRANULE_PARTICLES + reserve,
             scratch: Vec::new(),
+            body_scratch: Vec::new(),
             settings,
         })
     }
@@ -283,6 +381,8 @@ impl<B: GranularBackend> TerrainManager<B> {
                 },
                 slot: p.slot,
                 origin_m: p.granules.as_ref().map(|g| g.frame.origin_m),
+                granule_particles: p.granules.as_ref().map_or(0, |g| g.particles()),
+                objects: p.objects.clone(),
             })
             .collect()
     }
@@ -354,13 +454,61 @@ impl<B: GranularBackend> TerrainManager<B> {
         center_xz: [f32; 2],
         now: f64,
     ) -> Result<PatchId, ManagerError> {
-        let [x, z] = center_xz;
+        self.request(PatchRequest::at(center_xz), now)
+    }
+
+    /// [`Self::request_patch`] with a size and particle scale of its own. A scale finer than
+    /// the pool's capacity allows is refused (a `capacity` event and
+    /// [`ManagerError::ScaleTooFine`]).
+    pub fn request(&mut self, req: PatchRequest, now: f64) -> Result<PatchId, ManagerError> {
+        let [x, z] = req.center_m;
+        let center_xz = req.center_m;
         if !(x.is_finite() && z.is_finite()) {
             return Err(ManagerError::InvalidCenter { x, z });
         }
-        let half = 0.5 * self.settings.patch_size_m;
+        let size = req.size_m.unwrap_or(self.settings.patch_size_m);
+        let scale = req
+            .particle_scale_m
+            .unwrap_or(self.settings.particle_scale_m);
+        if !(size.is_finite() && size > 0.0 && size <= self.settings.patch_size_m) {
+            return Err(ManagerError::InvalidRequest {
+                field: "size_m",
+                value: size,
+                reason: "must be positive and at most manager.patch_size_m",
+            });
+        }
+        if !(scale.is_finite() && scale > 0.0 && 2.0 * scale <= size) {
+            return Err(ManagerError::InvalidRequest {
+                field: "particle_scale_m",
+                value: scale,
+                reason: "must be positive and at most half the patch size",
+            });
+        }
+        let granule_capacity = self.body_capacity - self.settings.object_reserve_particles;
+        let needed = self.settings.granule_capacity_at(scale, size);
+        if needed > granule_capacity {
+            self.event(
+                now,
+                None,
+                EventKind::Refused,
+                None,
+                None,
+                Reason::Capacity,
+                Some(format!(
+                    "request at ({x}, {z}) at scale {scale} m needs {needed} granules; the pool holds {granule_capacity}"
+                )),
+            );
+            return Err(ManagerError::ScaleTooFine {
+                scale_m: scale,
+                finest_m: self.settings.particle_scale_m,
+                needed,
+                capacity: granule_capacity,
+            });
+        }
+        let half = 0.5 * size;
         if let Some(p) = self.patches.iter().find(|p| {
-            (x - p.spec.center_m[0]).abs() <= half && (z - p.spec.center_m[1]).abs() <= half
+            let h = 0.5 * p.spec.size_m;
+            (x - p.spec.center_m[0]).abs() <= h && (z - p.spec.center_m[1]).abs() <= h
         }) {
             let id = p.id;
             self.event(
@@ -375,8 +523,9 @@ impl<B: GranularBackend> TerrainManager<B> {
             self.notify_contact(id, now)?;
             return Ok(id);
         }
-        let reach = self.settings.patch_size_m + 2.0 * self.settings.lease_margin_m;
+        let margin = self.settings.lease_margin_m;
         if let Some(p) = self.patches.iter().find(|p| {
+            let reach = half + 0.5 * p.spec.size_m + 2.0 * margin;
             (x - p.spec.center_m[0]).abs() < reach && (z - p.spec.center_m[1]).abs() < reach
         }) {
             let existing = p.id;
@@ -417,8 +566,8 @@ impl<B: GranularBackend> TerrainManager<B> {
             state: PatchState::Free,
             spec: PatchSpec {
                 center_m: center_xz,
-                size_m: self.settings.patch_size_m,
-                particle_scale_m: self.settings.particle_scale_m,
+                size_m: size,
+                particle_scale_m: scale,
                 depth_m: self.settings.patch_depth_m,
             },
             granules: None,
@@ -429,6 +578,8 @@ impl<B: GranularBackend> TerrainManager<B> {
             now_s: now,
             last_contact_s: now,
             pending_fault: None,
+            objects: Vec::new(),
+            awaiting_rest: false,
         });
         let i = self.patches.len() - 1;
         self.transition(i, PatchState::Staging, now, Reason::Requested);
@@ -445,6 +596,7 @@ impl<B: GranularBackend> TerrainManager<B> {
             .position(|p| p.id == id)
             .ok_or(ManagerError::NoSuchPatch(id))?;
         self.patches[i].last_contact_s = now;
+        self.patches[i].awaiting_rest = false;
         let state = self.patches[i].state;
         let uploaded = self.patches[i].granules.is_some();
         if !uploaded || state == PatchState::Staging {
@@ -474,6 +626,97 @@ impl<B: GranularBackend> TerrainManager<B> {
             _ => {}
         }
         Ok(())
+    }
+
+    /// Adds an object's body (an object's particle shell, [`BodyInit::Object`], sim units of
+    /// the patch) to a live patch that has settled (fading in, active or at rest) at time
+    /// `now`; it counts as a contact and wakes the patch. Refused while staging or settling,
+    /// and beyond the backend's capacity (`object_reserve_particles`).
+    pub fn add_object(
+        &mut self,
+        id: PatchId,
+        body: BodyInit,
+        now: f64,
+    ) -> Result<PatchObject, ManagerError> {
+        let i = self.index(id)?;
+        let state = self.patches[i].state;
+        if !matches!(
+            state,
+            PatchState::FadingIn | PatchState::Active | PatchState::AtRest
+        ) {
+            return Err(ManagerError::NotReady { id, state });
+        }
+        let slot = self.patches[i].slot;
+        let before = self.pool[slot].stats();
+        let particles = match &body {
+            BodyInit::Object { offsets, .. } => offsets.len(),
+            BodyInit::Granule { .. } => crate::granular::state::GRANULE_PARTICLES,
+        };
+        self.pool[slot]
+            .upload(&UploadChunk { bodies: vec![body] })
+            .map_err(|e| ManagerError::Backend {
+                id,
+                message: format!("adding an object: {e}"),
+            })?;
+        let object = PatchObject {
+            body: before.bodies as u32,
+            first_particle: before.particles,
+            particles,
+        };
+        self.patches[i].objects.push(object);
+        self.notify_contact(id, now)?;
+        Ok(object)
+    }
+
+    /// The state of body `body` of a live patch, read back (sim units of the patch).
+    pub fn read_body(&mut self, id: PatchId, body: u32) -> Result<BodyState, ManagerError> {
+        let i = self.index(id)?;
+        let slot = self.patches[i].slot;
+        let mut out = std::mem::take(&mut self.body_scratch);
+        let r = self.pool[slot]
+            .read_bodies(&mut out)
+            .map_err(|e| ManagerError::Backend {
+                id,
+                message: format!("reading bodies: {e}"),
+            })
+            .and_then(|()| {
+                out.get(body as usize)
+                    .copied()
+                    .ok_or(ManagerError::Backend {
+                        id,
+                        message: format!("no body {body} (of {})", out.len()),
+                    })
+            });
+        self.body_scratch = out;
+        r
+    }
+
+    /// The particle positions of a live patch (sim units; granules first, then the objects'
+    /// particles), read back into `out` (empty before its conversion).
+    pub fn read_positions(
+        &mut self,
+        id: PatchId,
+        out: &mut Vec<[f32; 3]>,
+    ) -> Result<(), ManagerError> {
+        let i = self.index(id)?;
+        out.clear();
+        if self.patches[i].granules.is_none() {
+            return Ok(());
+        }
+        let slot = self.patches[i].slot;
+        self.pool[slot]
+            .read_positions(out)
+            .map_err(|e| ManagerError::Backend {
+                id,
+                message: format!("reading positions: {e}"),
+            })
+    }
+
+    fn index(&self, id: PatchId) -> Result<usize, ManagerError> {
+        self.patches
+            .iter()
+            .position(|p| p.id == id)
+            .ok_or(ManagerError::NoSuchPatch(id))
     }
 
     /// Does one frame's work at world time `now` (s) after `dt` seconds: reverts the patches
@@ -559,13 +802,36 @@ impl<B: GranularBackend> TerrainManager<B> {
             }
         }
 
-        // Idle patches start reverting.
+        // Idle patches start reverting, once at rest.
         for i in 0..self.patches.len() {
             let p = &self.patches[i];
-            if matches!(p.state, PatchState::Active | PatchState::AtRest)
-                && now - p.last_contact_s >= self.settings.revert_after_s
-            {
-                self.transition(i, PatchState::Reverting, now, Reason::Idle);
+            let idle = now - p.last_contact_s;
+            if idle < self.settings.revert_after_s {
+                continue;
+            }
+            match p.state {
+                PatchState::AtRest => {
+                    self.transition(i, PatchState::Reverting, now, Reason::Idle);
+                }
+                PatchState::Active
+                    if idle >= self.settings.revert_after_s + self.settings.revert_rest_wait_s =>
+                {
+                    self.transition(i, PatchState::Reverting, now, Reason::RestTimeout);
+                }
+                PatchState::Active if !p.awaiting_rest => {
+                    self.patches[i].awaiting_rest = true;
+                    let id = self.patches[i].id;
+                    self.event(
+                        now,
+                        Some(id),
+                        EventKind::RevertHeld,
+                        Some(PatchState::Active),
+                        Some(PatchState::Active),
+                        Reason::AwaitingRest,
+                        Some(format!("idle {idle:.2} s but still moving")),
+                    );
+                }
+                _ => {}
             }
         }
 
@@ -612,7 +878,7 @@ impl<B: GranularBackend> TerrainManager<B> {
         report: &mut FrameReport,
     ) -> Result<(), String> {
         let slot = self.patches[i].slot;
-        let s = self.settings.particle_scale_m;
+        let s = self.patches[i].spec.particle_scale_m;
         let v = self.settings.max_speed_m_s / s;
         // Kinetic energy per particle (mass 1) of a particle at `max_speed_m_s`, sim units.
         let ke_limit = 0.5 * f64::from(v) * f64::from(v);
@@ -739,7 +1005,7 @@ impl<B: GranularBackend> TerrainManager<B> {
         config.body_capacity = self.body_capacity;
         config.particle_capacity = self.particle_capacity;
         // A grid of fixed height: every lease allocates the same.
-        config.bounds_max.y = config.bounds_min.y + set.grid_height_m / set.particle_scale_m;
+        config.bounds_max.y = config.bounds_min.y + set.grid_height_m / spec.particle_scale_m;
         let slot = self.patches[i].slot;
         self.pool[slot]
             .allocate(config)
@@ -759,6 +1025,8 @@ impl<B: GranularBackend> TerrainManager<B> {
                 .map_err(|e: GranularError| format!("read back: {e}"))?;
             let p = &self.patches[i];
             let g = p.granules.as_ref().ok_or("reverting before conversion")?;
+            // Objects' particles follow the granules'; they leave with their objects.
+            pos.truncate(g.particles());
             let world = g.frame.positions_to_world(&pos);
             let opts = ToHeightfieldOptions {
                 resolution: self.settings.revert_resolution,

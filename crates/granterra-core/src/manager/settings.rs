@@ -20,7 +20,9 @@ pub struct ManagerSettings {
     /// Depth of sand a patch turns into particles, metres: the bedrock lies this far below the
     /// heightfield. (default: 2.0)
     pub patch_depth_m: f32,
-    /// Particle scale `s`: the particle diameter in metres. (default: 0.25)
+    /// Particle scale `s`: the particle diameter in metres, of a patch requested without a
+    /// scale of its own, and the finest scale the pool's capacity is sized for (a request at a
+    /// finer scale would exceed it and is refused). (default: 0.25)
     pub particle_scale_m: f32,
     /// Time without contact after which a patch (active or at rest) is converted back into the
     /// heightfield, seconds. (default: 120.0)
@@ -28,6 +30,10 @@ pub struct ManagerSettings {
     /// Time over which a settled patch's particles fade in, seconds (0: at once).
     /// (default: 1.0)
     pub fade_in_s: f64,
+    /// How long past `revert_after_s` a patch that is still moving waits to come to rest before
+    /// it is reverted anyway, seconds (reverting sand before it has settled drifts the terrain
+    /// up). (default: 30.0)
+    pub revert_rest_wait_s: f64,
     /// Frames (20 ms each) a freshly uploaded patch is stepped hidden before it fades in; the
     /// settle ends earlier if the backend reports the patch at rest. (default: 100, 2 s)
     pub settle_frames: u32,
@@ -81,6 +87,7 @@ impl Default for ManagerSettings {
             patch_depth_m: 2.0,
             particle_scale_m: 0.25,
             revert_after_s: 120.0,
+            revert_rest_wait_s: 30.0,
             fade_in_s: 1.0,
             settle_frames: 100,
             upload_budget_bytes_per_frame: 4 << 20,
@@ -105,6 +112,7 @@ impl ManagerSettings {
     /// The settings of a scene's `[manager]` table (the fields it lacks keep their defaults).
     pub fn from_spec(spec: &ManagerSpec) -> Self {
         Self {
+            particle_scale_m: spec.finest_scale(),
             pool_size: spec.pool_size as usize,
             patch_size_m: spec.patch_size_m,
             patch_depth_m: spec.patch_depth_m,
@@ -165,6 +173,7 @@ impl ManagerSettings {
             );
         }
         non_neg("manager.revert_after_s", self.revert_after_s)?;
+        non_neg("manager.revert_rest_wait_s", self.revert_rest_wait_s)?;
         non_neg("manager.fade_in_s", self.fade_in_s)?;
         if self.upload_budget_bytes_per_frame < crate::convert::GRANULE_RECORD_BYTES {
             return bad(
@@ -216,9 +225,15 @@ impl ManagerSettings {
     /// `patch_depth_m` plus two (the carried fractions, the frozen base and the ring's
     /// rounding).
     pub fn granule_capacity(&self) -> usize {
+        self.granule_capacity_at(self.particle_scale_m, self.patch_size_m)
+    }
+
+    /// Granules a patch of side `size_m` at particle scale `particle_scale_m` needs at most
+    /// (see [`Self::granule_capacity`]).
+    pub fn granule_capacity_at(&self, particle_scale_m: f32, size_m: f32) -> usize {
         let cal = &self.calibration;
-        let s = self.particle_scale_m;
-        let n_cols = (self.patch_size_m / s / cal.column_spacing).floor() as usize;
+        let s = particle_scale_m;
+        let n_cols = (size_m / s / cal.column_spacing).floor() as usize;
         let side = n_cols + 2 * crate::convert::ToGranulesOptions::default().ring_columns;
         let per_column = cal.granules_per_column(self.patch_depth_m / s).ceil() as usize + 2;
         side * side * per_column

@@ -1,0 +1,1019 @@
+//! The world: a scene's heightfield, its objects and the terrain manager, advanced together
+//! one 20 ms frame at a time ([`World::step`]).
+//!
+//! Each frame:
+//!
+//! 1. **Spawns** the objects due (every `[[object]]` with its repetitions,
+//!    [`crate::scene::Scene::object_spawns`]); each mesh is loaded once, its mass and inertia
+//!    come from its volume and density ([`crate::mesh::mass_properties`]).
+//! 2. **Objects off any patch** move as rigid bodies colliding with the heightfield
+//!    ([`rigid`]: damped penalty and Coulomb friction at the mesh's vertices, substeps inside
+//!    the 20 ms), and come to rest on it.
+//! 3. **Contact prediction**: an object in the air (or moving along the ground) whose lowest
+//!    point meets the heightfield within `lookahead_s` on its ballistic path asks for a patch
+//!    centred on the predicted contact point, at the particle scale of the camera's distance
+//!    to it (`[manager] scale_bands`, or fixed by `[manager] particle_scale_m`). A full pool
+//!    or a scale too fine for the pool's capacity is an event (`object_on_heightfield`) and
+//!    the object keeps colliding with the heightfield; a request that overlaps a live patch
+//!    is served by that patch when the object lies inside it.
+//! 4. **Entering**: once its patch has settled (fading in, active or at rest) and the object
+//!    lies inside the patch and below the top of its grid, the object becomes its particle
+//!    shell in the patch's simulation ([`crate::mesh::ShellCache`] at the patch's scale,
+//!    [`crate::granular::BodyInit::Object`]; position in sim units, lifted half a particle
+//!    so the shell does not start inside the sand; velocity divided by the scale by the
+//!    backend). Its mass and inertia in sim units take one particle's mass as the mass of a
+//!    sphere of the particle diameter at [`WorldOptions::grain_density_kg_m3`].
+//! 5. The **manager** updates (stages, settles, fades in, steps, rests, reverts).
+//! 6. **On a patch** the object's pose follows its body (read back every frame), and while it
+//!    moves it is a contact of the patch (`notify_contact`), which keeps the patch from
+//!    reverting. When the patch reverts (its granules, not the object, become heightfield) or
+//!    aborts, the object leaves with its final pose and settles onto the new heightfield,
+//!    dent included.
+//!
+//! [`WorldOptions::shrink`] runs a scene at a fraction of its particle count (the way to run
+//! the paper's scenes on the CPU): every patch's particle scale grows by `shrink^(-1/3)`, so a
+//! patch holds about `shrink` times the particles.
+
+pub mod rigid;
+
+use std::collections::HashMap;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::time::Instant;
+
+use glam::{Mat3, Mat4, Quat, Vec3};
+
+use crate::granular::{BodyInit, FRAME_DT, GranularBackend};
+use crate::heightfield::{Heightfield, Rect};
+use crate::manager::{
+    FrameReport, ManagerError, ManagerSettings, PatchId, PatchRequest, PatchState, TerrainManager,
+};
+use crate::mesh::{MeshError, ShellCache, ShellOptions, TriMesh, mass_properties};
+use crate::metrics::Event;
+use crate::scene::{ManagerSpec, ObjectSpawn, Scene, SceneError};
+
+pub use rigid::{PredictedContact, RigidBody, RigidParams, RigidShape, predict_contact};
+
+/// Errors of building a world.
+#[derive(Debug, thiserror::Error)]
+pub enum WorldError {
+    /// The scene's terrain could not be built (or another scene error).
+    #[error(transparent)]
+    Scene(#[from] SceneError),
+    /// An object's mesh could not be loaded, or has no volume, or its shell failed.
+    #[error("object[{object}].mesh {}: {source}", path.display())]
+    Mesh {
+        /// Index of the `[[object]]` table.
+        object: usize,
+        /// The mesh file.
+        path: PathBuf,
+        /// What went wrong.
+        source: MeshError,
+    },
+    /// The manager refused its settings or the pool.
+    #[error("manager: {0}")]
+    Manager(#[from] ManagerError),
+    /// An option of [`WorldOptions`] is out of range.
+    #[error("world option {field} = {value}: {reason}")]
+    InvalidOption {
+        /// The option.
+        field: &'static str,
+        /// Its value.
+        value: f64,
+        /// What is wrong.
+        reason: &'static str,
+    },
+    /// A `[[patch]]` the manager cannot hold.
+    #[error("patch[{index}].{field}: {reason}")]
+    Patch {
+        /// Index of the `[[patch]]` table.
+        index: usize,
+        /// The field.
+        field: &'static str,
+        /// What is wrong.
+        reason: String,
+    },
+}
+
+/// How a world runs a scene (plain fields, defaults given).
+#[derive(Debug, Clone, PartialEq)]
+pub struct WorldOptions {
+    /// Fraction of the scene's particle count to run, `0 < shrink <= 1`: every patch's
+    /// particle scale grows by `shrink^(-1/3)`, so each patch holds about `shrink` times the
+    /// particles (1.0 = full size; e.g. 0.01 runs the paper scenes on the CPU). (default: 1.0)
+    pub shrink: f32,
+    /// Density of the grain material, kg/m^3: one particle of diameter `s` weighs
+    /// `grain_density * pi/6 * s^3`, which sets an object's mass in sim units. (default: 2650,
+    /// quartz)
+    pub grain_density_kg_m3: f32,
+    /// Objects a patch holds at once: the particles reserved per pooled simulation are this
+    /// many of the largest shell at the finest scale. (default: 2)
+    pub objects_per_patch: usize,
+    /// The rigid-body contact with the heightfield.
+    pub rigid: RigidParams,
+    /// Overrides of the manager settings applied after the scene's (`None` keeps the
+    /// scene's): settle frames, the revert's depth image, rest thresholds, etc.
+    pub manager: Option<ManagerSettings>,
+    /// Speed of an object on a patch above which it counts as a contact of the patch, m/s.
+    /// (default: 0.05)
+    pub contact_speed_m_s: f32,
+    /// Seconds between repeated patch requests for an object still moving after a refusal.
+    /// (default: 1.0)
+    pub retry_after_s: f32,
+}
+
+impl Default for WorldOptions {
+    fn default() -> Self {
+        Self {
+            shrink: 1.0,
+            grain_density_kg_m3: 2650.0,
+            objects_per_patch: 2,
+            rigid: RigidParams::default(),
+            manager: None,
+            contact_speed_m_s: 0.05,
+            retry_after_s: 1.0,
+        }
+    }
+}
+
+impl WorldOptions {
+    /// The factor every particle scale is multiplied by: `shrink^(-1/3)`.
+    pub fn scale_factor(&self) -> f32 {
+        self.shrink.powf(-1.0 / 3.0)
+    }
+
+    fn validate(&self) -> Result<(), WorldError> {
+        let bad = |field, value: f32, reason| {
+            Err(WorldError::InvalidOption {
+                field,
+                value: f64::from(value),
+                reason,
+            })
+        };
+        if !(self.shrink.is_finite() && self.shrink > 0.0 && self.shrink <= 1.0) {
+            return bad("shrink", self.shrink, "must be in (0, 1]");
+        }
+        if !(self.grain_density_kg_m3.is_finite() && self.grain_density_kg_m3 > 0.0) {
+            return bad(
+                "grain_density_kg_m3",
+                self.grain_density_kg_m3,
+                "must be positive and finite",
+            );
+        }
+        if self.objects_per_patch == 0 {
+            return bad("objects_per_patch", 0.0, "must be at least 1");
+        }
+        let r = &self.rigid;
+        for (field, v) in [
+            ("rigid.stiffness_hz", r.stiffness_hz),
+            ("rigid.damping_ratio", r.damping_ratio),
+            ("rigid.rest_speed_m_s", r.rest_speed_m_s),
+            ("rigid.rest_time_s", r.rest_time_s),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return bad(field, v, "must be positive and finite");
+            }
+        }
+        if !(r.friction.is_finite() && r.friction >= 0.0) {
+            return bad("rigid.friction", r.friction, "must be finite, not negative");
+        }
+        if r.substeps == 0 {
+            return bad("rigid.substeps", 0.0, "must be at least 1");
+        }
+        if !r.gravity_m_s2.is_finite() {
+            return bad("rigid.gravity_m_s2", f32::NAN, "must be finite");
+        }
+        if !(self.contact_speed_m_s.is_finite() && self.contact_speed_m_s >= 0.0) {
+            return bad(
+                "contact_speed_m_s",
+                self.contact_speed_m_s,
+                "must be finite, not negative",
+            );
+        }
+        if !(self.retry_after_s.is_finite() && self.retry_after_s >= 0.0) {
+            return bad(
+                "retry_after_s",
+                self.retry_after_s,
+                "must be finite, not negative",
+            );
+        }
+        Ok(())
+    }
+}
+
+/// What one [`World::step`] did.
+#[derive(Debug, Clone, Default)]
+pub struct WorldFrame {
+    /// Frame number (1 for the first step).
+    pub frame: u64,
+    /// World time at the end of the frame, seconds.
+    pub time_s: f64,
+    /// The frame's events: the manager's (`patch_*`) and the objects' (`object_*`).
+    pub events: Vec<Event>,
+    /// The manager's report of its update.
+    pub report: FrameReport,
+    /// Wall time of spawning, moving, predicting and handing over objects (shell builds
+    /// excluded), milliseconds.
+    pub objects_ms: f64,
+    /// Wall time of the manager's update, milliseconds (its conversions and uploads included).
+    pub manager_ms: f64,
+    /// Wall time of the conversions: the manager's (to granules and back) and the shells
+    /// built for entering objects, milliseconds.
+    pub convert_ms: f64,
+    /// Wall time of the uploads, milliseconds.
+    pub upload_ms: f64,
+    /// Wall time of the patch stepping, milliseconds.
+    pub step_ms: f64,
+    /// Bytes of granules uploaded this frame.
+    pub upload_bytes: usize,
+    /// Particles of the patches stepped.
+    pub particles_active: usize,
+    /// Particles of the patches drawn.
+    pub particles_drawn: usize,
+    /// Objects in the world.
+    pub objects: usize,
+    /// Objects on a patch.
+    pub objects_on_patches: usize,
+}
+
+/// An object as the renderer sees it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ObjectView {
+    /// Index into [`World::meshes`].
+    pub mesh: usize,
+    /// Mesh to world, metres.
+    pub transform: Mat4,
+    /// The patch it is in, if any.
+    pub on_patch: Option<PatchId>,
+    /// Whether it rests.
+    pub at_rest: bool,
+}
+
+/// A live patch as the renderer sees it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PatchView {
+    /// Its id.
+    pub id: PatchId,
+    /// Its state.
+    pub state: PatchState,
+    /// Opacity (0 while staging and settling, rising over the fade-in, then 1).
+    pub alpha: f32,
+    /// World position of the sim origin: `world = origin_m + particle_scale_m * sim`.
+    pub origin_m: Vec3,
+    /// Particle diameter, metres.
+    pub particle_scale_m: f32,
+    /// Lower corner (x, z) of the patch square, metres.
+    pub rect_min_m: [f32; 2],
+    /// Upper corner (x, z) of the patch square, metres.
+    pub rect_max_m: [f32; 2],
+    /// Particle positions, sim units: granules (live and frozen) first, then objects'.
+    pub positions: Vec<[f32; 3]>,
+    /// Body index of each particle.
+    pub body_ids: Vec<u32>,
+    /// Particles of objects (the last ones of `positions`).
+    pub object_particles: usize,
+}
+
+/// A mesh with its mass properties at one density.
+#[derive(Debug)]
+struct Model {
+    mesh: usize,
+    density_kg_m3: f32,
+    shape: Arc<RigidShape>,
+    /// Whether the mass came from the closed mesh.
+    volume_m3: f32,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Phase {
+    /// Moving or resting on the heightfield.
+    OffPatch,
+    /// A particle shell in a patch's simulation.
+    OnPatch {
+        patch: PatchId,
+        body: u32,
+        scale_m: f32,
+        origin_m: Vec3,
+    },
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Request {
+    /// No patch asked for.
+    None,
+    /// Waiting for this patch to settle.
+    Pending(PatchId),
+    /// Refused at this time (retry after `retry_after_s` while still moving).
+    Refused(f64),
+}
+
+#[derive(Debug)]
+struct Object {
+    /// Running number of the object (spawn order).
+    id: u64,
+    model: usize,
+    body: RigidBody,
+    phase: Phase,
+    request: Request,
+    /// Set after leaving a patch: no new request until the object moves again.
+    settled_out: bool,
+}
+
+/// The world: heightfield, objects and terrain manager of a scene (see the module
+/// documentation).
+pub struct World<B: GranularBackend> {
+    manager: TerrainManager<B>,
+    hf: Heightfield,
+    spec: ManagerSpec,
+    options: WorldOptions,
+    meshes: Vec<TriMesh>,
+    models: Vec<Model>,
+    /// Model of each `[[object]]`.
+    object_model: Vec<usize>,
+    spawns: Vec<ObjectSpawn>,
+    next_spawn: usize,
+    objects: Vec<Object>,
+    next_object: u64,
+    shells: ShellCache,
+    /// `[[patch]]`s not yet requested: (index, centre, size, scale).
+    hand_patches: Vec<(usize, [f32; 2], f32, Option<f32>)>,
+    time_s: f64,
+    frame: u64,
+    events: Vec<Event>,
+    shell_ms: f64,
+}
+
+impl<B: GranularBackend> std::fmt::Debug for World<B> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("World")
+            .field("time_s", &self.time_s)
+            .field("objects", &self.objects.len())
+            .field("patches", &self.manager.patches().len())
+            .finish()
+    }
+}
+
+impl<B: GranularBackend> World<B> {
+    /// A world of `scene` over a pool of backends (as many as `[manager] pool_size`).
+    pub fn from_scene(
+        scene: &Scene,
+        pool: Vec<B>,
+        options: WorldOptions,
+    ) -> Result<World<B>, WorldError> {
+        options.validate()?;
+        let hf = scene.build_heightfield()?;
+        let factor = options.scale_factor();
+        let spec = scene.manager.clone();
+
+        // Meshes, once per (file, scale); mass properties once per (mesh, density).
+        let mut meshes = Vec::new();
+        let mut models: Vec<Model> = Vec::new();
+        let mut mesh_index: HashMap<(PathBuf, u32), usize> = HashMap::new();
+        let mut model_index: HashMap<(usize, u32), usize> = HashMap::new();
+        let mut object_model = Vec::with_capacity(scene.objects.len());
+        for (i, o) in scene.objects.iter().enumerate() {
+            let mesh_err = |source| WorldError::Mesh {
+                object: i,
+                path: o.mesh.clone(),
+                source,
+            };
+            let key = (o.mesh.clone(), o.scale.to_bits());
+            let m = match mesh_index.get(&key) {
+                Some(&m) => m,
+                None => {
+                    let mesh = TriMesh::load(&o.mesh).map_err(mesh_err)?;
+                    meshes.push(mesh.transformed(o.scale, [0.0; 3]));
+                    mesh_index.insert(key, meshes.len() - 1);
+                    meshes.len() - 1
+                }
+            };
+            let mkey = (m, o.density_kg_m3.to_bits());
+            let model = match model_index.get(&mkey) {
+                Some(&k) => k,
+                None => {
+                    let props = mass_properties(&meshes[m], o.density_kg_m3).map_err(mesh_err)?;
+                    models.push(Model {
+                        mesh: m,
+                        density_kg_m3: o.density_kg_m3,
+                        shape: Arc::new(RigidShape::from_mesh(&meshes[m], &props)),
+                        volume_m3: props.volume_m3 as f32,
+                    });
+                    model_index.insert(mkey, models.len() - 1);
+                    models.len() - 1
+                }
+            };
+            object_model.push(model);
+        }
+
+        // Hand-placed patches and the finest scale in use.
+        let mut finest = spec.finest_scale();
+        let mut hand_patches = Vec::new();
+        for (i, p) in scene.patches.iter().enumerate() {
+            if p.size_m > spec.patch_size_m {
+                return Err(WorldError::Patch {
+                    index: i,
+                    field: "size_m",
+                    reason: format!(
+                        "{} m is larger than manager.patch_size_m {} m",
+                        p.size_m, spec.patch_size_m
+                    ),
+                });
+            }
+            if let Some(s) = p.particle_scale_m {
+                finest = finest.min(s);
+            }
+            hand_patches.push((
+                i,
+                p.center,
+                p.size_m,
+                p.particle_scale_m.map(|s| s * factor),
+            ));
+        }
+        let finest = finest * factor;
+        if !(finest.is_finite() && finest > 0.0 && 2.0 * finest <= spec.patch_size_m) {
+            return Err(WorldError::InvalidOption {
+                field: "shrink",
+                value: f64::from(options.shrink),
+                reason: "grows the particle scale beyond half of manager.patch_size_m",
+            });
+        }
+
+        // Settings: the scene's, the caller's overrides, capacity for the finest scale and
+        // room for the objects' shells at it.
+        let mut settings = match &options.manager {
+            Some(m) => m.clone(),
+            None => ManagerSettings::from_spec(&spec),
+        };
+        settings.particle_scale_m = finest;
+        settings.material = scene
+            .material
+            .resolve()
+            .map_err(|e| WorldError::Scene(scene.granular_error(e)))?;
+        let mut shells = ShellCache::new();
+        let mut largest = 0usize;
+        for (k, model) in models.iter().enumerate() {
+            let object = object_model.iter().position(|&m| m == k).unwrap_or(0);
+            let shell = shells
+                .get_or_build(
+                    &meshes[model.mesh],
+                    &ShellOptions::new(finest, model.density_kg_m3),
+                )
+                .map_err(|source| WorldError::Mesh {
+                    object,
+                    path: scene.objects[object].mesh.clone(),
+                    source,
+                })?;
+            largest = largest.max(shell.len());
+        }
+        settings.object_reserve_particles = settings
+            .object_reserve_particles
+            .max(largest * options.objects_per_patch);
+        let manager = TerrainManager::new(settings, pool)?;
+
+        Ok(World {
+            manager,
+            hf,
+            spec,
+            options,
+            meshes,
+            models,
+            object_model,
+            spawns: scene.object_spawns(),
+            next_spawn: 0,
+            objects: Vec::new(),
+            next_object: 0,
+            shells,
+            hand_patches,
+            time_s: 0.0,
+            frame: 0,
+            events: Vec::new(),
+            shell_ms: 0.0,
+        })
+    }
+
+    /// The authoritative heightfield (its dirty rectangles feed the clipmap).
+    pub fn heightfield(&self) -> &Heightfield {
+        &self.hf
+    }
+
+    /// Takes the heightfield's dirty rectangles (for the clipmap's update).
+    pub fn take_dirty(&mut self) -> Vec<Rect> {
+        self.hf.take_dirty()
+    }
+
+    /// World time, seconds.
+    pub fn time_s(&self) -> f64 {
+        self.time_s
+    }
+
+    /// The terrain manager.
+    pub fn manager(&self) -> &TerrainManager<B> {
+        &self.manager
+    }
+
+    /// The options.
+    pub fn options(&self) -> &WorldOptions {
+        &self.options
+    }
+
+    /// Each object's mesh (metres, the object's scale applied), loaded once.
+    pub fn meshes(&self) -> &[TriMesh] {
+        &self.meshes
+    }
+
+    /// The rigid shape (mass, inertia, contact points) of `[[object]]` table `object`.
+    pub fn object_shape(&self, object: usize) -> Option<&RigidShape> {
+        self.object_model
+            .get(object)
+            .map(|&m| &*self.models[m].shape)
+    }
+
+    /// Volume of the solid of `[[object]]` table `object`, cubic metres.
+    pub fn object_volume_m3(&self, object: usize) -> Option<f32> {
+        self.object_model
+            .get(object)
+            .map(|&m| self.models[m].volume_m3)
+    }
+
+    /// The particle scale a triggered patch centred at `point` gets with the camera at `eye`
+    /// (the scene's bands or fixed scale, times the shrink factor).
+    pub fn scale_for(&self, eye: Vec3, point: Vec3) -> f32 {
+        let d = eye.distance(point);
+        let s = self.spec.scale_for_distance(d) * self.options.scale_factor();
+        s.max(self.manager.settings().particle_scale_m)
+    }
+
+    /// The objects spawned so far.
+    pub fn objects(&self) -> Vec<ObjectView> {
+        self.objects
+            .iter()
+            .map(|o| {
+                let model = &self.models[o.model];
+                let com = model.shape.center_of_mass_m;
+                ObjectView {
+                    mesh: model.mesh,
+                    transform: Mat4::from_rotation_translation(o.body.orientation, o.body.position)
+                        * Mat4::from_translation(-com),
+                    on_patch: match o.phase {
+                        Phase::OnPatch { patch, .. } => Some(patch),
+                        Phase::OffPatch => None,
+                    },
+                    at_rest: o.body.at_rest,
+                }
+            })
+            .collect()
+    }
+
+    /// Centre of mass of each object spawned so far, metres.
+    pub fn object_positions(&self) -> Vec<Vec3> {
+        self.objects.iter().map(|o| o.body.position).collect()
+    }
+
+    /// The live patches with their particles read back (see [`PatchView`]).
+    pub fn patch_views(&mut self) -> Vec<PatchView> {
+        let mut out = Vec::new();
+        for info in self.manager.patches() {
+            let Some(origin_m) = info.origin_m else {
+                continue;
+            };
+            let mut positions = Vec::new();
+            if self
+                .manager
+                .read_positions(info.id, &mut positions)
+                .is_err()
+            {
+                continue;
+            }
+            let g = info.granule_particles.min(positions.len());
+            let mut body_ids: Vec<u32> = (0..g)
+                .map(|i| (i / crate::granular::state::GRANULE_PARTICLES) as u32)
+                .collect();
+            let mut object_particles = 0;
+            for o in &info.objects {
+                body_ids.extend(std::iter::repeat_n(o.body, o.particles));
+                object_particles += o.particles;
+            }
+            body_ids.resize(positions.len(), u32::MAX);
+            out.push(PatchView {
+                id: info.id,
+                state: info.state,
+                alpha: info.alpha,
+                origin_m,
+                particle_scale_m: info.spec.particle_scale_m,
+                rect_min_m: info.spec.min_m(),
+                rect_max_m: info.spec.max_m(),
+                positions,
+                body_ids,
+                object_particles,
+            });
+        }
+        out
+    }
+
+    fn object_event(&mut self, o: usize, kind: &str) -> Event {
+        let ob = &self.objects[o];
+        let patch = match ob.phase {
+            Phase::OnPatch { patch, .. } => Some(patch.0),
+            Phase::OffPatch => match ob.request {
+                Request::Pending(p) => Some(p.0),
+                _ => None,
+            },
+        };
+        let p = ob.body.position;
+        Event::new(self.time_s, patch, kind)
+            .with("object", ob.id)
+            .with("position_m", [p.x, p.y, p.z])
+    }
+
+    /// Advances one 20 ms frame with the camera at `camera_eye` (see the module
+    /// documentation).
+    pub fn step(&mut self, camera_eye: Vec3) -> WorldFrame {
+        let dt = FRAME_DT;
+        self.frame += 1;
+        self.time_s = self.frame as f64 * f64::from(dt);
+        let now = self.time_s;
+        self.shell_ms = 0.0;
+        let t_objects = Instant::now();
+
+        // Hand-placed patches, at the first frame.
+        for (index, center, size, scale) in std::mem::take(&mut self.hand_patches) {
+            let scale = scale.unwrap_or_else(|| {
+                let h = self.hf.sample_bilinear(center[0], center[1]);
+                self.scale_for(camera_eye, Vec3::new(center[0], h, center[1]))
+            });
+            let req = PatchRequest {
+                center_m: center,
+                size_m: Some(size),
+                particle_scale_m: Some(scale),
+            };
+            if let Err(e) = self.manager.request(req, now) {
+                self.events.push(
+                    Event::new(now, None, "patch_placement_refused")
+                        .with("patch_index", index)
+                        .with("detail", e.to_string()),
+                );
+            }
+        }
+
+        // Spawns.
+        while let Some(sp) = self.spawns.get(self.next_spawn).copied() {
+            if f64::from(sp.time_s) > now + 1e-9 {
+                break;
+            }
+            self.next_spawn += 1;
+            let model = self.object_model[sp.object];
+            let shape = Arc::clone(&self.models[model].shape);
+            let com = Vec3::from(sp.position) + shape.center_of_mass_m;
+            let body = RigidBody::new(
+                &shape,
+                com,
+                Quat::IDENTITY,
+                Vec3::from(sp.velocity),
+                Vec3::ZERO,
+            );
+            self.objects.push(Object {
+                id: self.next_object,
+                model,
+                body,
+                phase: Phase::OffPatch,
+                request: Request::None,
+                settled_out: false,
+            });
+            self.next_object += 1;
+            let i = self.objects.len() - 1;
+            let e = self
+                .object_event(i, "object_spawned")
+                .with("table", sp.object)
+                .with("repetition", sp.repetition);
+            self.events.push(e);
+        }
+
+        // Off-patch objects: rigid bodies on the heightfield, prediction, entering.
+        for i in 0..self.objects.len() {
+            if self.objects[i].phase != Phase::OffPatch {
+                continue;
+            }
+            let shape = Arc::clone(&self.models[self.objects[i].model].shape);
+            let was_resting = self.objects[i].body.at_rest;
+            self.objects[i]
+                .body
+                .step(&shape, &self.hf, &self.options.rigid, dt);
+            if self.objects[i].body.at_rest && !was_resting {
+                let e = self
+                    .object_event(i, "object_at_rest")
+                    .with("on", "heightfield");
+                self.events.push(e);
+            }
+            self.predict_and_request(i, &shape, camera_eye, now);
+            self.try_enter(i, &shape, now);
+        }
+        let mut objects_ms = t_objects.elapsed().as_secs_f64() * 1e3 - self.shell_ms;
+
+        // The manager.
+        let t_manager = Instant::now();
+        let report = self.manager.update(&mut self.hf, now, f64::from(dt));
+        let manager_ms = t_manager.elapsed().as_secs_f64() * 1e3;
+        let mut events: Vec<Event> = self
+            .manager
+            .events_drain()
+            .iter()
+            .map(|e| e.to_metrics_event())
+            .collect();
+
+        // On-patch objects: follow the body, count contacts, leave on revert or abort.
+        let t_after = Instant::now();
+        let gone: Vec<(PatchId, &'static str)> = report
+            .reverted
+            .iter()
+            .map(|(id, _)| (*id, "reverted"))
+            .chain(report.aborted.iter().map(|id| (*id, "aborted")))
+            .collect();
+        for i in 0..self.objects.len() {
+            match self.objects[i].phase {
+                Phase::OnPatch { patch, .. } => {
+                    if let Some((_, why)) = gone.iter().find(|(id, _)| *id == patch) {
+                        self.leave(i, why);
+                    } else {
+                        self.follow(i, now);
+                    }
+                }
+                Phase::OffPatch => {
+                    if let Request::Pending(p) = self.objects[i].request {
+                        if self.manager.patch(p).is_none() {
+                            self.objects[i].request = Request::None;
+                        }
+                    }
+                }
+            }
+        }
+        objects_ms += t_after.elapsed().as_secs_f64() * 1e3;
+
+        let mut world_events = std::mem::take(&mut self.events);
+        world_events.append(&mut events);
+        let objects_on_patches = self
+            .objects
+            .iter()
+            .filter(|o| matches!(o.phase, Phase::OnPatch { .. }))
+            .count();
+        WorldFrame {
+            frame: self.frame,
+            time_s: now,
+            events: world_events,
+            objects_ms,
+            manager_ms,
+            convert_ms: report.convert_ms + self.shell_ms,
+            upload_ms: report.upload_ms,
+            step_ms: report.step_ms,
+            upload_bytes: report.upload_bytes,
+            particles_active: report.particles_active,
+            particles_drawn: report.particles_drawn,
+            objects: self.objects.len(),
+            objects_on_patches,
+            report,
+        }
+    }
+
+    /// Contact prediction for an off-patch object and the patch request it makes.
+    fn predict_and_request(&mut self, i: usize, shape: &RigidShape, eye: Vec3, now: f64) {
+        let o = &self.objects[i];
+        let speed = o.body.velocity(shape).length();
+        let moving = !o.body.at_rest && (!o.body.in_contact || speed > 0.3);
+        if o.settled_out {
+            if moving && speed > 0.3 {
+                self.objects[i].settled_out = false;
+            } else {
+                return;
+            }
+        }
+        if !moving {
+            return;
+        }
+        let o = &self.objects[i];
+        match o.request {
+            Request::Pending(_) => return,
+            Request::Refused(at) if now - at < f64::from(self.options.retry_after_s) => return,
+            _ => {}
+        }
+        let Some(c) = predict_contact(
+            &o.body,
+            shape,
+            &self.hf,
+            self.options.rigid.gravity_m_s2,
+            self.spec.lookahead_s,
+            FRAME_DT,
+        ) else {
+            return;
+        };
+        let scale = self.scale_for(eye, c.point_m);
+        let req = PatchRequest {
+            center_m: [c.point_m.x, c.point_m.z],
+            size_m: None,
+            particle_scale_m: Some(scale),
+        };
+        let e = self
+            .object_event(i, "object_contact_predicted")
+            .with("in_s", c.in_s)
+            .with("contact_m", [c.point_m.x, c.point_m.y, c.point_m.z])
+            .with("particle_scale_m", scale);
+        self.events.push(e);
+        match self.manager.request(req, now) {
+            Ok(id) => {
+                self.objects[i].request = Request::Pending(id);
+                let e = self
+                    .object_event(i, "object_patch_requested")
+                    .with("particle_scale_m", scale);
+                self.events.push(e);
+            }
+            Err(ManagerError::Overlap { existing }) if self.inside(existing, c.point_m, shape) => {
+                // Served by the live patch it lands in.
+                let _ = self.manager.notify_contact(existing, now);
+                self.objects[i].request = Request::Pending(existing);
+                let e = self
+                    .object_event(i, "object_patch_requested")
+                    .with("served_by", existing.0);
+                self.events.push(e);
+            }
+            Err(err) => {
+                self.objects[i].request = Request::Refused(now);
+                let reason = match &err {
+                    ManagerError::PoolExhausted { .. } => "pool_exhausted",
+                    ManagerError::Overlap { .. } => "overlap",
+                    ManagerError::ScaleTooFine { .. } => "capacity",
+                    _ => "refused",
+                };
+                let e = self
+                    .object_event(i, "object_on_heightfield")
+                    .with("reason", reason)
+                    .with("detail", err.to_string());
+                self.events.push(e);
+            }
+        }
+    }
+
+    /// Whether a point (with the object's horizontal radius around it) lies inside a live
+    /// patch's square.
+    fn inside(&self, id: PatchId, p: Vec3, shape: &RigidShape) -> bool {
+        let Some(info) = self.manager.patch(id) else {
+            return false;
+        };
+        let r = shape.radius_m + info.spec.particle_scale_m;
+        let [x0, z0] = info.spec.min_m();
+        let [x1, z1] = info.spec.max_m();
+        p.x - r >= x0 && p.x + r <= x1 && p.z - r >= z0 && p.z + r <= z1
+    }
+
+    /// Hands an off-patch object into its patch once the patch has settled.
+    fn try_enter(&mut self, i: usize, shape: &RigidShape, now: f64) {
+        let Request::Pending(id) = self.objects[i].request else {
+            return;
+        };
+        let Some(info) = self.manager.patch(id) else {
+            self.objects[i].request = Request::None;
+            return;
+        };
+        if !matches!(
+            info.state,
+            PatchState::FadingIn | PatchState::Active | PatchState::AtRest
+        ) {
+            return;
+        }
+        let Some(origin_m) = info.origin_m else {
+            return;
+        };
+        let body = &self.objects[i].body;
+        if !self.inside(id, body.position, shape) {
+            // It left the patch's square before the patch was ready.
+            if body.in_contact || body.at_rest {
+                self.objects[i].request = Request::None;
+            }
+            return;
+        }
+        let s = info.spec.particle_scale_m;
+        let settings = self.manager.settings();
+        let grid_top = origin_m.y + settings.grid_height_m;
+        let lift = 0.5 * s;
+        if body.top_y(shape) + lift > grid_top {
+            return;
+        }
+        let model = &self.models[self.objects[i].model];
+        let t = Instant::now();
+        let shell = self.shells.get_or_build(
+            &self.meshes[model.mesh],
+            &ShellOptions::new(s, model.density_kg_m3),
+        );
+        self.shell_ms += t.elapsed().as_secs_f64() * 1e3;
+        let shell = match shell {
+            Ok(sh) => sh,
+            Err(e) => {
+                self.objects[i].request = Request::Refused(now);
+                let ev = self
+                    .object_event(i, "object_on_heightfield")
+                    .with("reason", "shell")
+                    .with("detail", e.to_string());
+                self.events.push(ev);
+                return;
+            }
+        };
+        // Sim units: lengths / s, masses / one particle's mass.
+        let m_particle = self.options.grain_density_kg_m3 * std::f32::consts::PI / 6.0 * s * s * s;
+        let mass = shell.mass_kg / m_particle;
+        let inertia =
+            Mat3::from_cols_array_2d(&shell.inertia_kg_m2).transpose() / (m_particle * s * s);
+        // The shell's offsets are about its own centre of mass, the same point as the rigid
+        // shape's (both from the mesh's volume).
+        let offsets: Vec<Vec3> = shell.offsets_m.iter().map(|o| Vec3::from(*o) / s).collect();
+        let body = &self.objects[i].body;
+        let position = (body.position + Vec3::new(0.0, lift, 0.0) - origin_m) / s;
+        let init = BodyInit::Object {
+            offsets,
+            mass,
+            inertia,
+            position,
+            orientation: body.orientation,
+            velocity_m_s: body.velocity(shape),
+            angular_velocity: body.angular_velocity(shape),
+        };
+        match self.manager.add_object(id, init, now) {
+            Ok(po) => {
+                self.objects[i].phase = Phase::OnPatch {
+                    patch: id,
+                    body: po.body,
+                    scale_m: s,
+                    origin_m,
+                };
+                self.objects[i].body.wake();
+                let e = self
+                    .object_event(i, "object_entered_patch")
+                    .with("particles", po.particles)
+                    .with("particle_scale_m", s)
+                    .with("mass_sim", mass);
+                self.events.push(e);
+            }
+            Err(err) => {
+                self.objects[i].request = Request::Refused(now);
+                let e = self
+                    .object_event(i, "object_on_heightfield")
+                    .with("reason", "capacity")
+                    .with("detail", err.to_string());
+                self.events.push(e);
+            }
+        }
+    }
+
+    /// An on-patch object's pose follows its body; while it moves it is a contact.
+    fn follow(&mut self, i: usize, now: f64) {
+        let Phase::OnPatch {
+            patch,
+            body,
+            scale_m,
+            origin_m,
+        } = self.objects[i].phase
+        else {
+            return;
+        };
+        let st = match self.manager.read_body(patch, body) {
+            Ok(st) => st,
+            Err(_) => return,
+        };
+        let shape = Arc::clone(&self.models[self.objects[i].model].shape);
+        let v = Vec3::from(st.velocity) * scale_m;
+        let w = Vec3::from(st.angular_velocity);
+        let q = Quat::from_array(st.orientation).normalize();
+        let position = origin_m + Vec3::from(st.position) * scale_m;
+        if !(position.is_finite() && v.is_finite() && q.is_finite()) {
+            return;
+        }
+        let moving = v.length() > self.options.contact_speed_m_s
+            || w.length() * shape.radius_m > self.options.contact_speed_m_s;
+        let o = &mut self.objects[i];
+        o.body = RigidBody::new(&shape, position, q, v, w);
+        let patch_resting = self
+            .manager
+            .patch(patch)
+            .is_some_and(|p| p.state == PatchState::AtRest);
+        o.body.at_rest = patch_resting || !moving;
+        if moving {
+            let _ = self.manager.notify_contact(patch, now);
+        }
+    }
+
+    /// An object leaves its patch (reverted or aborted) with its last pose, at rest, and
+    /// settles onto the new heightfield.
+    fn leave(&mut self, i: usize, why: &str) {
+        let shape = Arc::clone(&self.models[self.objects[i].model].shape);
+        let o = &mut self.objects[i];
+        o.body = RigidBody::new(
+            &shape,
+            o.body.position,
+            o.body.orientation,
+            Vec3::ZERO,
+            Vec3::ZERO,
+        );
+        let e = self.object_event(i, "object_left_patch").with("why", why);
+        let o = &mut self.objects[i];
+        o.phase = Phase::OffPatch;
+        o.request = Request::None;
+        o.settled_out = true;
+        self.events.push(e);
+    }
+}
