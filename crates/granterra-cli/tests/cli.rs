@@ -172,12 +172,6 @@ fn bad_flag_values_are_one_line() {
         &dir,
     ));
     assert!(line.contains("--seconds"), "{line}");
-    std::fs::write(dir.join("b.toml"), BLOCK_SCENE).unwrap();
-    let line = one_line_error(&run(
-        &["run", "b.toml", "--no-render", "--backend", "gpu"],
-        &dir,
-    ));
-    assert!(line.contains("--backend gpu"), "{line}");
 }
 
 #[test]

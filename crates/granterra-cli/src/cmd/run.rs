@@ -145,7 +145,11 @@ pub fn run_scene(scene: Scene, s: &Settings, inputs: &[PathBuf]) -> Result<()> {
     } else {
         None
     };
-    let adapter = gpu.as_ref().map(|g| g.ctx.adapter_name().to_owned());
+    let adapter = gpu
+        .as_ref()
+        .map(|g| g.ctx.adapter_name())
+        .or(sc.adapter_name())
+        .map(str::to_owned);
     log.log(
         &Event::new(0.0, None, "run_started")
             .with("scene", &name)
@@ -205,6 +209,10 @@ pub fn run_scene(scene: Scene, s: &Settings, inputs: &[PathBuf]) -> Result<()> {
         bar.inc(1);
     }
     bar.finish_and_clear();
+    sc.finish(&mut events);
+    for e in events.drain(..) {
+        log.log(&e)?;
+    }
     let wall_s = wall.elapsed().as_secs_f64();
 
     let mut files = vec![
@@ -214,13 +222,14 @@ pub fn run_scene(scene: Scene, s: &Settings, inputs: &[PathBuf]) -> Result<()> {
         "heightfield.npy".to_owned(),
         "heightfield.json".to_owned(),
     ];
-    if let Some(lab) = &sc.lab {
-        let p = out.file("particles_0.ply");
-        lab.write_ply(&p)
-            .with_context(|| format!("{}: cannot write the particles", p.display()))?;
+    write_heightfield(&out, &sc.hf)?;
+    let p = out.file("particles_0.ply");
+    if sc
+        .write_particles(&p)
+        .with_context(|| format!("{}: cannot write the particles", p.display()))?
+    {
         files.push("particles_0.ply".to_owned());
     }
-    write_heightfield(&out, &sc.hf)?;
     let plot_dir = out.subdir("plots")?;
     for p in plots::write_plots(&rows, &plot_dir)? {
         if let Ok(rel) = p.strip_prefix(out.root()) {
@@ -250,6 +259,12 @@ pub fn run_scene(scene: Scene, s: &Settings, inputs: &[PathBuf]) -> Result<()> {
     summary.events = event_count;
     summary.files = files;
     summary.write(&out.file("summary.json"))?;
+    if let Some(e) = sc.device_error() {
+        bail!(
+            "the GPU simulation stopped: {e} (the other outputs are in {}/, without particles)",
+            out.root().display()
+        );
+    }
 
     println!(
         "{} frames ({:.2} s simulated, {:.1} fps mean{}) written to {}/",

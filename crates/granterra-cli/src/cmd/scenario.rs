@@ -1,14 +1,19 @@
 //! A scene brought to life: its heightfield, its laboratory simulation (when it has blocks) and
 //! its camera over time. The headless run and the window drive the same [`Scenario`].
 
+use std::io::Write;
+use std::path::Path;
 use std::time::Instant;
 
-use anyhow::{Result, bail};
-use granterra_core::granular::{FrameStats, Ground, LabEvent, LabSim};
+use anyhow::{Context, Result};
+use granterra_core::granular::{FrameStats, GranularError, Ground, LabEvent, LabSim, SimConfig};
 use granterra_core::heightfield::Heightfield;
 use granterra_core::metrics::{Event, PatchCounts};
 use granterra_core::scene::{CameraPose, Scene, frame_terrain};
 use granterra_gpu::camera::Camera;
+use granterra_gpu::dem::layout::{STATE_AT_REST, STATE_FAULTED};
+use granterra_gpu::dem::{DemError, GpuDemSim, bench::lab_chunk};
+use granterra_gpu::{ContextOptions, GpuContext};
 
 /// Seconds per frame as an exact decimal (the granular model's `FRAME_DT` is its `f32`).
 pub const FRAME_S: f64 = 0.02;
@@ -36,20 +41,148 @@ pub struct StepOutcome {
     pub patches: PatchCounts,
 }
 
+/// Environment variable naming a frame at whose start the GPU simulation destroys its device
+/// (fault injection for the end-to-end tests of a device lost mid-run; unset in normal use).
+pub const LOSE_DEVICE_ENV: &str = "GRANTERRA_TEST_LOSE_DEVICE_AT_FRAME";
+
 /// A running scene.
 pub struct Scenario {
     /// The scene.
     pub scene: Scene,
     /// The terrain.
     pub hf: Heightfield,
-    /// The laboratory simulation of the scene's blocks.
+    /// The laboratory simulation of the scene's blocks, on the CPU stepper.
     pub lab: Option<LabSim>,
-    /// The backend name recorded in summaries (`cpu`, or `none` when nothing is simulated).
+    /// The same laboratory set-up on the GPU backend (`--backend gpu`, or `auto` with an
+    /// adapter); `lab` is then `None`.
+    gpu: Option<GpuLab>,
+    /// The backend name recorded in summaries (`cpu`, `gpu`, or `none` when nothing is
+    /// simulated).
     pub backend: &'static str,
     /// Frames stepped.
     pub frame: u64,
     framing: CameraPose,
     fault: Option<String>,
+    device_error: Option<String>,
+}
+
+/// A laboratory set-up uploaded to a [`GpuDemSim`]: its statistics arrive a frame or two late
+/// (rest events carry the frame they happened in), and particles are read back only for the
+/// PLY at the end.
+struct GpuLab {
+    ctx: GpuContext,
+    sim: GpuDemSim,
+    config: SimConfig,
+    /// Body of each particle, for the PLY (from the set-up; the upload keeps the order).
+    body_of: Vec<u32>,
+    /// Newest statistics frame looked at, and whether the patch was at rest in it.
+    seen_frame: u64,
+    was_at_rest: bool,
+    events: Vec<LabEvent>,
+    lose_device_at: Option<u64>,
+}
+
+impl GpuLab {
+    /// Uploads the CPU set-up's bodies to a new GPU simulation of the same configuration.
+    fn new(ctx: GpuContext, lab: &LabSim) -> Result<Self, DemError> {
+        let config = lab.sim().config().clone();
+        let mut sim = GpuDemSim::new(&ctx, &config)?;
+        sim.upload(&lab_chunk(lab))?;
+        let body_of = lab.sim().state().particles.body.clone();
+        debug_assert_eq!(body_of.len(), sim.particles());
+        let lose_device_at = std::env::var(LOSE_DEVICE_ENV)
+            .ok()
+            .and_then(|v| v.trim().parse().ok());
+        Ok(Self {
+            ctx,
+            sim,
+            config,
+            body_of,
+            seen_frame: 0,
+            was_at_rest: false,
+            events: Vec::new(),
+            lose_device_at,
+        })
+    }
+
+    /// Records a rest event for each newly arrived statistics frame that finds the patch at rest
+    /// after it was not.
+    fn note_stats(&mut self) {
+        let Some((f, s)) = self.sim.latest_stats() else {
+            return;
+        };
+        if f <= self.seen_frame {
+            return;
+        }
+        self.seen_frame = f;
+        let at_rest = s.state == STATE_AT_REST;
+        if at_rest && !self.was_at_rest {
+            self.events.push(LabEvent {
+                time_s: f as f64 * FRAME_S,
+                frame: f,
+                patch: 0,
+                kind: "rest".into(),
+                detail: String::new(),
+            });
+        }
+        if s.state != STATE_FAULTED {
+            self.was_at_rest = at_rest;
+        }
+    }
+
+    fn fault_event(&mut self, detail: String) {
+        let f = self.sim.frame();
+        self.events.push(LabEvent {
+            time_s: f as f64 * FRAME_S,
+            frame: f,
+            patch: 0,
+            kind: "fault".into(),
+            detail,
+        });
+    }
+
+    fn step_frame(&mut self) -> Result<FrameStats, DemError> {
+        if self.lose_device_at == Some(self.sim.frame() + 1) {
+            self.ctx.device.destroy();
+        }
+        let r = self.sim.step_frame();
+        self.note_stats();
+        r
+    }
+
+    /// Waits for the queue and takes the statistics still in flight (their rest events).
+    fn finish(&mut self) -> Result<(), DemError> {
+        let r = self.sim.sync().map(|_| ());
+        self.note_stats();
+        r
+    }
+
+    /// Reads the particles back (blocking) and writes them as [`LabSim::write_ply`] does.
+    fn write_ply(&self, path: &Path) -> Result<()> {
+        let mut pos = Vec::new();
+        self.sim.read_positions(&mut pos)?;
+        let io = |e: std::io::Error| GranularError::Io {
+            path: path.display().to_string(),
+            message: e.to_string(),
+        };
+        let f = std::fs::File::create(path).map_err(io)?;
+        let mut w = std::io::BufWriter::new(f);
+        write!(
+            w,
+            "ply\nformat ascii 1.0\ncomment granterra particles, world metres, diameter {} m\nelement vertex {}\nproperty float x\nproperty float y\nproperty float z\nproperty uint body\nend_header\n",
+            self.config.particle_scale_m,
+            pos.len()
+        )
+        .map_err(io)?;
+        let (o, s) = (self.config.origin_m, self.config.particle_scale_m);
+        for (i, p) in pos.iter().enumerate() {
+            let x = o + glam::Vec3::from(*p) * s;
+            let body = self.body_of.get(i).copied().unwrap_or(u32::MAX);
+            writeln!(w, "{} {} {} {}", x.x, x.y, x.z, body).map_err(io)?;
+        }
+        w.flush().map_err(io)?;
+        Ok(())
+    }
 }
 
 /// Whether the scene names its terrain (a heightmap or a generator).
@@ -90,16 +223,11 @@ fn lab_bounds(scene: &Scene) -> ([f32; 2], [f32; 2]) {
 }
 
 impl Scenario {
-    /// Builds the terrain and, for a scene with blocks, the simulation. `backend` must be
-    /// available: the GPU granular backend is not built yet, so `gpu` is refused for a scene
-    /// that simulates anything.
+    /// Builds the terrain and, for a scene with blocks, the simulation on `backend`: `cpu` the
+    /// reference stepper, `gpu` the wgpu backend (an error without an adapter), `auto` the GPU
+    /// where an adapter exists and the set-up fits its limits, else the CPU.
     pub fn new(scene: Scene, backend: Backend) -> Result<Self> {
         let simulate = !scene.blocks.is_empty();
-        if simulate && backend == Backend::Gpu {
-            bail!(
-                "--backend gpu: the GPU granular backend is not available yet; use --backend cpu"
-            );
-        }
         let (hf, lab) = if simulate {
             let material = &scene.material;
             let seed = scene.run.seed;
@@ -126,16 +254,48 @@ impl Scenario {
         } else {
             (scene.build_heightfield()?, None)
         };
+        let (lab, gpu) = match (lab, backend) {
+            (None, _) => (None, None),
+            (Some(lab), Backend::Cpu) => (Some(lab), None),
+            (Some(lab), Backend::Gpu) => {
+                let ctx = GpuContext::new(&ContextOptions::default())
+                    .context("--backend gpu: cannot open a GPU adapter")?;
+                let g = GpuLab::new(ctx, &lab).map_err(|e| {
+                    anyhow::anyhow!("--backend gpu: {}: {e}", scene.source.display())
+                })?;
+                (None, Some(g))
+            }
+            (Some(lab), Backend::Auto) => {
+                match GpuContext::new(&ContextOptions::default())
+                    .map_err(DemError::from)
+                    .and_then(|ctx| GpuLab::new(ctx, &lab))
+                {
+                    Ok(g) => (None, Some(g)),
+                    Err(_) => (Some(lab), None),
+                }
+            }
+        };
         let framing = frame_terrain(&hf);
         Ok(Self {
-            backend: if simulate { "cpu" } else { "none" },
+            backend: match (&lab, &gpu) {
+                (Some(_), _) => "cpu",
+                (None, Some(_)) => "gpu",
+                (None, None) => "none",
+            },
             lab,
+            gpu,
             scene,
             hf,
             frame: 0,
             framing,
             fault: None,
+            device_error: None,
         })
+    }
+
+    /// The adapter the simulation runs on (`None` on the CPU stepper).
+    pub fn adapter_name(&self) -> Option<&str> {
+        self.gpu.as_ref().map(|g| g.ctx.adapter_name())
     }
 
     /// Simulated time at the start of the next frame, seconds.
@@ -162,12 +322,15 @@ impl Scenario {
     /// logged as an event and reported once on stderr); the run goes on.
     pub fn step(&mut self, events: &mut Vec<Event>) -> StepOutcome {
         self.frame += 1;
-        let Some(lab) = &mut self.lab else {
-            return StepOutcome::default();
-        };
         if self.fault.is_some() {
             return StepOutcome::default();
         }
+        if self.gpu.is_some() {
+            return self.step_gpu(events);
+        }
+        let Some(lab) = &mut self.lab else {
+            return StepOutcome::default();
+        };
         let t0 = Instant::now();
         let result = lab.step_frame();
         let ms = t0.elapsed().as_secs_f64() * 1e3;
@@ -188,9 +351,96 @@ impl Scenario {
         }
     }
 
+    /// One frame on the GPU: encoded and submitted without waiting; the statistics in the
+    /// outcome are the newest that have arrived.
+    fn step_gpu(&mut self, events: &mut Vec<Event>) -> StepOutcome {
+        let t_s = self.time_s();
+        let Some(g) = &mut self.gpu else {
+            return StepOutcome::default();
+        };
+        let t0 = Instant::now();
+        let result = g.step_frame();
+        let ms = t0.elapsed().as_secs_f64() * 1e3;
+        let out = match result {
+            Ok(st) => outcome(&st, ms),
+            Err(e) => {
+                self.gpu_failed(e, t_s);
+                StepOutcome {
+                    ms,
+                    ..Default::default()
+                }
+            }
+        };
+        if let Some(g) = &mut self.gpu {
+            events.extend(g.events.drain(..).map(lab_event));
+        }
+        out
+    }
+
+    /// Records a GPU simulation error: a fault of the model (as the CPU stepper reports it) or
+    /// a device error, which [`Scenario::device_error`] then returns.
+    fn gpu_failed(&mut self, e: DemError, t_s: f64) {
+        let Some(g) = &mut self.gpu else {
+            return;
+        };
+        let msg = e.to_string();
+        match e {
+            DemError::Granular(GranularError::Faulted(_)) => {}
+            DemError::Granular(_) => g.fault_event(msg.clone()),
+            DemError::Gpu(_) | DemError::Limit { .. } => {
+                g.fault_event(format!("device: {msg}"));
+                self.device_error = Some(msg.clone());
+            }
+        }
+        eprintln!("warning: the simulation stopped at {t_s:.2} s: {msg}");
+        self.fault = Some(msg);
+    }
+
+    /// At the end of a run: waits for the GPU's statistics still in flight and adds the events
+    /// they carry (a rest in the last frames). Nothing to do on the CPU.
+    pub fn finish(&mut self, events: &mut Vec<Event>) {
+        let t_s = self.time_s();
+        let Some(g) = &mut self.gpu else {
+            return;
+        };
+        if self.device_error.is_none() {
+            if let Err(e) = g.finish() {
+                if self.fault.is_none() || matches!(e, DemError::Gpu(_)) {
+                    self.gpu_failed(e, t_s);
+                }
+            }
+        }
+        if let Some(g) = &mut self.gpu {
+            events.extend(g.events.drain(..).map(lab_event));
+        }
+    }
+
+    /// Writes the particles as an ASCII PLY (world metres and body id), reading them back from
+    /// the GPU; returns false when nothing is simulated or the device was lost.
+    pub fn write_particles(&self, path: &Path) -> Result<bool> {
+        let written = match (&self.lab, &self.gpu) {
+            (Some(lab), _) => {
+                lab.write_ply(path)?;
+                true
+            }
+            (None, Some(g)) if self.device_error.is_none() => {
+                g.write_ply(path)?;
+                true
+            }
+            _ => false,
+        };
+        Ok(written)
+    }
+
     /// The fault that stopped the simulation, if any.
     pub fn fault(&self) -> Option<&str> {
         self.fault.as_deref()
+    }
+
+    /// The device error that stopped the GPU simulation, if any (the run then fails after
+    /// writing its other outputs).
+    pub fn device_error(&self) -> Option<&str> {
+        self.device_error.as_deref()
     }
 }
 
