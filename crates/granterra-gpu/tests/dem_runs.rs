@@ -533,13 +533,14 @@ fn gpu_bytes_of_the_default_bench_bed() {
         sim.bytes_per_particle_state_grid(),
         b.total() as f64 / np as f64
     );
-    assert!(b.particle_state >= np * 80 && b.particle_state <= np * 80 + 256);
+    // Static data and positions (16 + 16) and forces (32); no per-particle velocities.
+    assert!(b.particle_state >= np * 64 && b.particle_state <= np * 64 + 256);
     assert_eq!(b.particle_grid, np * 32);
     assert_eq!(b.history, np * 160, "sand uses the spring model");
     assert!(b.cells >= (cells + 1) * 4);
     let per = sim.bytes_per_particle_state_grid();
     assert!(
-        per > 112.0 && per < 112.0 + 4.0 * cells as f64 / np as f64 + 1.0,
+        per > 96.0 && per < 96.0 + 4.0 * cells as f64 / np as f64 + 1.0,
         "{per}"
     );
 }

@@ -209,7 +209,6 @@ fn check_all_stages(ctx: &GpuContext, shear: ShearModel, seed: u64) {
     // particle_update.
     sim.run_stage(Stage::ParticleUpdate).unwrap();
     let gpos: Vec<Vec4> = sim.read_buffer(DemBuffer::Positions).unwrap();
-    let gvel: Vec<Vec4> = sim.read_buffer(DemBuffer::Velocities).unwrap();
     let mut cpos = vec![Vec4::ZERO; np];
     let mut cvel = vec![Vec4::ZERO; np];
     particle_update(
@@ -217,7 +216,6 @@ fn check_all_stages(ctx: &GpuContext, shear: ShearModel, seed: u64) {
     );
     let f4 = |v: &[Vec4]| v.iter().flat_map(|x| x.to_array()).collect::<Vec<f32>>();
     assert_close("particle_update positions", &f4(&gpos), &f4(&cpos));
-    assert_close("particle_update velocities", &f4(&gvel), &f4(&cvel));
 
     // Grid stages on the GPU's positions: identical results.
     let grid = *sim.grid();
@@ -270,6 +268,17 @@ fn check_all_stages(ctx: &GpuContext, shear: ShearModel, seed: u64) {
 
     sim.run_stage(Stage::GridReorder).unwrap();
     let gsorted: Vec<SortedParticle> = sim.read_buffer(DemBuffer::Sorted).unwrap();
+    // No velocity buffer: grid_reorder computes each particle's velocity from its body as
+    // particle_update computes the position; against the CPU's particle_update.
+    let mut gvel = vec![Vec4::ZERO; np];
+    for e in &gsorted {
+        gvel[e.index as usize] = Vec3::from(e.vel).extend(0.0);
+    }
+    assert_close(
+        "grid_reorder velocities (particle_update's)",
+        &f4(&gvel),
+        &f4(&cvel),
+    );
     let pad = np + SORTED_PAD;
     let (mut sx, mut sy, mut sz, mut sb) = (
         vec![0.0; pad],

@@ -34,8 +34,6 @@ pub enum DemBuffer {
     ParticleStatic,
     /// `vec4<f32>` position per particle (`w` body id).
     Positions,
-    /// `vec4<f32>` velocity per particle.
-    Velocities,
     /// `(cell, rank)` per particle.
     CellRank,
     /// Sorted particle index per entry.
@@ -90,9 +88,10 @@ pub enum Stage {
 /// GPU memory of a simulation, bytes, by part.
 #[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
 pub struct GpuBytes {
-    /// Per-particle state: static data, positions, velocities (capacity x 48) and the force
-    /// buffer (capacity x 32 + one alignment), which also holds each particle's cell and rank
-    /// and the sorted index between grid_count and grid_reorder.
+    /// Per-particle state: static data and positions (capacity x 32; velocities are computed
+    /// from the bodies, not stored) and the force buffer (capacity x 32 + one alignment), which
+    /// also holds each particle's cell and rank and the sorted index between grid_count and
+    /// grid_reorder.
     pub particle_state: u64,
     /// Per-particle grid scratch: the cell-ordered copy (capacity x 32).
     pub particle_grid: u64,
@@ -132,7 +131,6 @@ struct Buffers {
     scan_uniform: wgpu::Buffer,
     particle_static: wgpu::Buffer,
     positions: wgpu::Buffer,
-    velocities: wgpu::Buffer,
     sorted: wgpu::Buffer,
     particle_ft: wgpu::Buffer,
     history: wgpu::Buffer,
@@ -157,7 +155,8 @@ struct BindGroups {
     scan_add: Vec<wgpu::BindGroup>,
     scatter: wgpu::BindGroup,
     cell_sort: wgpu::BindGroup,
-    reorder: wgpu::BindGroup,
+    /// Indexed by the current body copy (velocities are computed from it).
+    reorder: [wgpu::BindGroup; 2],
     contact: [wgpu::BindGroup; 2],
     body_reduce: [wgpu::BindGroup; 2],
     body_reduce_object: [wgpu::BindGroup; 2],
@@ -383,10 +382,9 @@ impl GpuDemSim {
         } else {
             16
         };
-        let sizes: [(&str, u64); 15] = [
+        let sizes: [(&str, u64); 14] = [
             ("particle_static", np as u64 * 16),
             ("positions", np as u64 * 16),
-            ("velocities", np as u64 * 16),
             ("sorted", np as u64 * 32),
             // Also holds `cell_rank` (at 0) and `sorted_index` (at `sorted_index_offset`), which
             // live from grid_count to grid_reorder, before contact_forces writes the forces.
@@ -459,7 +457,6 @@ impl GpuDemSim {
             ),
             particle_static: mk("dem particle_static", sz("particle_static"), storage),
             positions: mk("dem positions", sz("positions"), storage),
-            velocities: mk("dem velocities", sz("velocities"), storage),
             sorted: mk("dem sorted", sz("sorted"), storage),
             particle_ft: mk("dem particle_force", sz("particle_force"), storage),
             history: mk("dem history", sz("history"), storage),
@@ -579,7 +576,7 @@ impl GpuDemSim {
         );
         let np64 = np as u64;
         let bytes = GpuBytes {
-            particle_state: np64 * (16 + 16 + 16) + sz("particle_force"),
+            particle_state: np64 * (16 + 16) + sz("particle_force"),
             particle_grid: np64 * 32,
             history: if spring { hist_bytes } else { 0 },
             cells: (cells as u64 + 1) * 4 + scratch_size,
@@ -759,24 +756,27 @@ impl GpuDemSim {
                     ),
                 ],
             ),
-            reorder: make(
-                &p.grid_reorder,
-                "dem grid_reorder",
-                &[
-                    (0, u()),
-                    (
-                        1,
-                        part(
-                            &b.particle_ft,
-                            aliases.sorted_index_offset,
-                            aliases.sorted_index_size,
+            reorder: both(&|c| {
+                make(
+                    &p.grid_reorder,
+                    "dem grid_reorder",
+                    &[
+                        (0, u()),
+                        (
+                            1,
+                            part(
+                                &b.particle_ft,
+                                aliases.sorted_index_offset,
+                                aliases.sorted_index_size,
+                            ),
                         ),
-                    ),
-                    (2, whole(&b.positions)),
-                    (3, whole(&b.velocities)),
-                    (4, whole(&b.sorted)),
-                ],
-            ),
+                        (2, whole(&b.positions)),
+                        (3, whole(&b.particle_static)),
+                        (4, whole(&b.sorted)),
+                        (5, whole(&b.body_dyn[c])),
+                    ],
+                )
+            }),
             contact: both(&|c| {
                 make(
                     &p.contact_forces,
@@ -844,7 +844,6 @@ impl GpuDemSim {
                         (1, whole(&b.particle_static)),
                         (2, whole(&b.body_dyn[c])),
                         (3, whole(&b.positions)),
-                        (4, whole(&b.velocities)),
                     ],
                 )
             }),
@@ -1057,11 +1056,6 @@ impl GpuDemSim {
                 (np0 * 16) as u64,
                 bytemuck::cast_slice(&pos),
             );
-            q.write_buffer(
-                &self.buf.velocities,
-                (np0 * 16) as u64,
-                bytemuck::cast_slice(&p.velocity),
-            );
             if self.contact.spring != 0 {
                 let empty = vec![
                     HistorySlot {
@@ -1230,7 +1224,7 @@ impl GpuDemSim {
                 self.dispatch_slot(pass, &p.grid_cell_sort, &self.bg.cell_sort, SLOT_CELLS);
             }
             Stage::GridReorder => {
-                self.dispatch_slot(pass, &p.grid_reorder, &self.bg.reorder, SLOT_PARTICLES)
+                self.dispatch_slot(pass, &p.grid_reorder, &self.bg.reorder[c], SLOT_PARTICLES)
             }
             Stage::ContactForces => {
                 self.dispatch_slot(pass, &p.contact_forces, &self.bg.contact[c], SLOT_PARTICLES)
@@ -1514,7 +1508,6 @@ impl GpuDemSim {
         match which {
             DemBuffer::ParticleStatic => (&b.particle_static, np * 16),
             DemBuffer::Positions => (&b.positions, np * 16),
-            DemBuffer::Velocities => (&b.velocities, np * 16),
             DemBuffer::CellRank => (&b.particle_ft, np * 8),
             DemBuffer::SortedIndex => (&b.particle_ft, np * 4),
             DemBuffer::Sorted => (&b.sorted, np * 32),

@@ -1,12 +1,11 @@
 // Stage particle_update (CPU twin: granterra_core::granular::kernels::particle_update): world
-// position and velocity of every particle from its body, `x = X + R o`, `v = V + w x (R o)`;
-// `w` of the position is the body id.
+// position of every particle from its body, `x = X + R o`; `w` of the position is the body id.
+// The velocity `V + w x (R o)` is not stored: grid_reorder computes it from the body.
 
 @group(0) @binding(0) var<uniform> params: SimParams;
 @group(0) @binding(1) var<storage, read> particle_static: array<ParticleStatic>;
 @group(0) @binding(2) var<storage, read> bodies: array<BodyDyn>;
 @group(0) @binding(3) var<storage, read_write> positions: array<vec4<f32>>;
-@group(0) @binding(4) var<storage, read_write> velocities: array<vec4<f32>>;
 
 @compute @workgroup_size(256)
 fn particle_update(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
@@ -19,5 +18,4 @@ fn particle_update(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroup
     let body = bodies[ps.body];
     let r = quat_rotate(body.q, ps.offset);
     positions[p] = vec4<f32>(body.pos.xyz + r, f32(ps.body));
-    velocities[p] = vec4<f32>(body.vel.xyz + cross(body.omega.xyz, r), 0.0);
 }
