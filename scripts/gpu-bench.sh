@@ -37,4 +37,15 @@ run dem-gpu-462k bench dem --backend gpu --granules 115502 --steps 1000
 run dem-gpu-2m bench dem --backend gpu --granules 500000 --steps 500
 # The CPU stepper on the same machine, 100k particles, for the ratio.
 run dem-cpu-100k bench dem --backend cpu --granules 25000 --steps 100
+# The laboratory scene end to end on the GPU backend (3 s of a collapsing sand cylinder, no
+# rendering): summary.json (adapter, frame times), metrics.csv, events.jsonl, particles_0.ply.
+LAB="$(dirname "$0")/../scenes/lab-cylinder.toml"
+echo "== lab-cylinder-gpu: run $LAB --backend gpu --no-render" >&2
+if "$BIN" run "$LAB" --backend gpu --no-render --out "$OUT/lab-cylinder-gpu" \
+    >"$OUT/lab-cylinder-gpu.log" 2>&1; then
+  echo "   ok -> $OUT/lab-cylinder-gpu/" >&2
+else
+  echo "   FAILED (see $OUT/lab-cylinder-gpu.log)" >&2
+  failed=1
+fi
 exit $failed
