@@ -110,7 +110,7 @@ height = 32
     assert_eq!(s.objects[0].density_kg_m3, 700.0);
     assert_eq!(s.patches.len(), 2);
     assert_eq!(s.patches[1].size_m, 4.0);
-    assert_eq!(s.patches[0].particle_scale_m, 0.25);
+    assert_eq!(s.patches[0].particle_scale_m, None);
     assert_eq!(s.run.seconds, 2.5);
     assert_eq!((s.run.width, s.run.height, s.run.frames_every), (64, 32, 5));
     let pose = s.camera.pose_at(
@@ -407,4 +407,129 @@ fn blocks_and_material_parse_and_are_checked() {
         "[[block]]\nshape = \"box\"\nmin = [0.0, 0.0, 0.0]\nmax = [1.0, 0.0, 1.0]\nparticle_scale_m = 0.1\n",
     );
     assert!(msg.contains(": block[0].max[1]: "), "{msg}");
+}
+
+#[test]
+fn the_world_fields_default_and_expand_into_spawns() {
+    let dir = temp_dir("world-defaults");
+    let s = Scene::load(&write_scene(&dir, "")).unwrap();
+    assert_eq!(s.manager.lookahead_s, 0.5);
+    assert_eq!(
+        s.manager.scale_bands,
+        vec![[0.0, 0.1], [60.0, 0.2], [150.0, 0.4]]
+    );
+    assert_eq!(s.manager.particle_scale_m, None);
+    assert_eq!(s.manager.finest_scale(), 0.1);
+    assert_eq!(s.manager.scale_for_distance(10.0), 0.1);
+    assert_eq!(s.manager.scale_for_distance(60.0), 0.2);
+    assert_eq!(s.manager.scale_for_distance(1000.0), 0.4);
+
+    std::fs::write(dir.join("m.obj"), "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n").unwrap();
+    let p = write_scene(
+        &dir,
+        "[manager]\nparticle_scale_m = 0.3\nlookahead_s = 1.0\n\
+         [[object]]\nmesh = \"m.obj\"\nspawn_at_s = 2.0\nposition = [1.0, 5.0, 1.0]\n\
+         repeat_every_s = 10.0\nrepeat_count = 3\nrepeat_step_m = [4.0, 0.0, -1.0]\n\
+         [[object]]\nmesh = \"m.obj\"\nspawn_at_s = 5.0\n\
+         [[patch]]\nparticle_scale_m = 0.5\n",
+    );
+    let s = Scene::load(&p).unwrap();
+    assert_eq!(s.manager.scale_for_distance(1000.0), 0.3, "fixed scale");
+    assert_eq!(s.manager.finest_scale(), 0.3);
+    assert_eq!(s.objects[1].repeat_count, 1);
+    assert_eq!(s.objects[1].repeat_step_m, [0.0; 3]);
+    assert_eq!(s.patches[0].particle_scale_m, Some(0.5));
+    let spawns = s.object_spawns();
+    let got: Vec<(usize, f32, [f32; 3])> = spawns
+        .iter()
+        .map(|sp| (sp.object, sp.time_s, sp.position))
+        .collect();
+    assert_eq!(
+        got,
+        vec![
+            (0, 2.0, [1.0, 5.0, 1.0]),
+            (1, 5.0, [0.0, 10.0, 0.0]),
+            (0, 12.0, [5.0, 5.0, 0.0]),
+            (0, 22.0, [9.0, 5.0, -1.0]),
+        ]
+    );
+}
+
+#[test]
+fn bad_world_fields_are_refused_by_name() {
+    let obj = "[[object]]\nmesh = \"m.obj\"\n";
+    for (name, text, field) in [
+        (
+            "lookahead",
+            "[manager]\nlookahead_s = -0.5\n".to_owned(),
+            "manager.lookahead_s",
+        ),
+        (
+            "lookahead-long",
+            "[manager]\nlookahead_s = 600.0\n".to_owned(),
+            "manager.lookahead_s",
+        ),
+        (
+            "bands-empty",
+            "[manager]\nscale_bands = []\n".to_owned(),
+            "manager.scale_bands",
+        ),
+        (
+            "bands-order",
+            "[manager]\nscale_bands = [[0.0, 0.1], [50.0, 0.2], [40.0, 0.4]]\n".to_owned(),
+            "manager.scale_bands[2]",
+        ),
+        (
+            "bands-scale",
+            "[manager]\nscale_bands = [[0.0, 0.0]]\n".to_owned(),
+            "manager.scale_bands[0]",
+        ),
+        (
+            "bands-nan",
+            "[manager]\nscale_bands = [[0.0, 0.1], [nan, 0.2]]\n".to_owned(),
+            "manager.scale_bands[1][0]",
+        ),
+        (
+            "bands-negative",
+            "[manager]\nscale_bands = [[-1.0, 0.1]]\n".to_owned(),
+            "manager.scale_bands[0]",
+        ),
+        (
+            "bands-big",
+            "[manager]\nscale_bands = [[0.0, 9.0]]\n".to_owned(),
+            "manager.scale_bands[0]",
+        ),
+        (
+            "fixed-scale",
+            "[manager]\nparticle_scale_m = -0.1\n".to_owned(),
+            "manager.particle_scale_m",
+        ),
+        (
+            "repeat-count",
+            format!("{obj}repeat_every_s = 1.0\nrepeat_count = 0\n"),
+            "object[0].repeat_count",
+        ),
+        (
+            "repeat-every",
+            format!("{obj}repeat_every_s = -1.0\n"),
+            "object[0].repeat_every_s",
+        ),
+        (
+            "repeat-step",
+            format!("{obj}repeat_step_m = [0.0, inf, 0.0]\n"),
+            "object[0].repeat_step_m[1]",
+        ),
+        (
+            "patch-scale",
+            "[[patch]]\nsize_m = 4.0\nparticle_scale_m = 3.0\n".to_owned(),
+            "patch[0].particle_scale_m",
+        ),
+    ] {
+        let dir = temp_dir(name);
+        std::fs::write(dir.join("m.obj"), "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n").unwrap();
+        let p = write_scene(&dir, &text);
+        let msg = Scene::load(&p).expect_err(name).to_string();
+        assert!(!msg.contains('\n'), "not one line: {msg:?}");
+        assert!(msg.contains(&format!(": {field}: ")), "{name}: {msg}");
+    }
 }

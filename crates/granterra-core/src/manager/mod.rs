@@ -43,6 +43,9 @@
 //! patch that has settled, [`TerrainManager::read_body`] reads its state back; objects take
 //! the particles reserved by `object_reserve_particles` and are left out of the revert.
 //!
+//! Walls close every patch's simulation at the sides of its grid, outside the frozen ring, so
+//! nothing thrown or pushed leaves it.
+//!
 //! Memory: every lease allocates its backend with the same capacities (from the settings, not
 //! from the terrain), so memory does not grow with the number of cycles.
 //!
@@ -1006,6 +1009,12 @@ impl<B: GranularBackend> TerrainManager<B> {
         config.particle_capacity = self.particle_capacity;
         // A grid of fixed height: every lease allocates the same.
         config.bounds_max.y = config.bounds_min.y + set.grid_height_m / spec.particle_scale_m;
+        // Walls at the grid's sides, outside the frozen ring: an object (or a granule thrown
+        // over the ring) cannot leave the patch's simulation.
+        config.walls = Some(crate::granular::Walls {
+            min: [config.bounds_min.x, config.bounds_min.z],
+            max: [config.bounds_max.x, config.bounds_max.z],
+        });
         let slot = self.patches[i].slot;
         self.pool[slot]
             .allocate(config)

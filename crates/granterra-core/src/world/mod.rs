@@ -111,8 +111,10 @@ pub struct WorldOptions {
     pub objects_per_patch: usize,
     /// The rigid-body contact with the heightfield.
     pub rigid: RigidParams,
-    /// Overrides of the manager settings applied after the scene's (`None` keeps the
-    /// scene's): settle frames, the revert's depth image, rest thresholds, etc.
+    /// Manager settings used instead of `ManagerSettings::from_spec(&scene.manager)` (e.g. to
+    /// shorten the settle or coarsen the revert's depth image); the world still sets their
+    /// `particle_scale_m` (the finest scale in use), `material` (the scene's) and
+    /// `object_reserve_particles` (at least the objects' shells). (default: none)
     pub manager: Option<ManagerSettings>,
     /// Speed of an object on a patch above which it counts as a contact of the patch, m/s.
     /// (default: 0.05)
@@ -740,7 +742,9 @@ impl<B: GranularBackend> World<B> {
                 Phase::OffPatch => {
                     if let Request::Pending(p) = self.objects[i].request {
                         if self.manager.patch(p).is_none() {
-                            self.objects[i].request = Request::None;
+                            // Reverted or aborted before the object entered: asked again
+                            // after `retry_after_s` if it still moves.
+                            self.objects[i].request = Request::Refused(now);
                         }
                     }
                 }
@@ -805,8 +809,27 @@ impl<B: GranularBackend> World<B> {
             return;
         };
         let scale = self.scale_for(eye, c.point_m);
+        // A patch must lie on the heightfield.
+        let half = 0.5 * self.manager.settings().patch_size_m;
+        let [ox, oz] = self.hf.origin();
+        let [ex, ez] = self.hf.extent();
+        let fits = c.center_m.x - half >= ox
+            && c.center_m.x + half <= ox + ex
+            && c.center_m.z - half >= oz
+            && c.center_m.z + half <= oz + ez;
+        if !fits {
+            self.objects[i].request = Request::Refused(now);
+            let e = self
+                .object_event(i, "object_on_heightfield")
+                .with("reason", "outside")
+                .with("detail", "a patch there would not lie on the heightfield");
+            self.events.push(e);
+            return;
+        }
+        // Centred under the object's centre at the contact (its lowest point may be any
+        // corner of a flat bottom).
         let req = PatchRequest {
-            center_m: [c.point_m.x, c.point_m.z],
+            center_m: [c.center_m.x, c.center_m.z],
             size_m: None,
             particle_scale_m: Some(scale),
         };
@@ -824,7 +847,7 @@ impl<B: GranularBackend> World<B> {
                     .with("particle_scale_m", scale);
                 self.events.push(e);
             }
-            Err(ManagerError::Overlap { existing }) if self.inside(existing, c.point_m, shape) => {
+            Err(ManagerError::Overlap { existing }) if self.inside(existing, c.center_m, shape) => {
                 // Served by the live patch it lands in.
                 let _ = self.manager.notify_contact(existing, now);
                 self.objects[i].request = Request::Pending(existing);
@@ -890,7 +913,8 @@ impl<B: GranularBackend> World<B> {
         }
         let s = info.spec.particle_scale_m;
         let settings = self.manager.settings();
-        let grid_top = origin_m.y + settings.grid_height_m;
+        // The grid starts one particle below the sim origin (the lowest bedrock).
+        let grid_top = origin_m.y + settings.grid_height_m - s;
         let lift = 0.5 * s;
         if body.top_y(shape) + lift > grid_top {
             return;

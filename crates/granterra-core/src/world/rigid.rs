@@ -287,6 +287,8 @@ pub struct PredictedContact {
     pub in_s: f32,
     /// World point of the contact (the body's lowest point then), metres.
     pub point_m: Vec3,
+    /// The body's centre of mass then, metres (a patch is centred under it).
+    pub center_m: Vec3,
 }
 
 /// The first contact of the body's lowest point with the heightfield along its ballistic path
@@ -305,11 +307,13 @@ pub fn predict_contact(
     let steps = (lookahead_s / step_s.max(1e-3)).ceil().max(0.0) as u32;
     for i in 0..=steps {
         let t = (i as f32 * step_s).min(lookahead_s);
-        let p = body.position + v * t + 0.5 * gravity_m_s2 * t * t + low;
+        let c = body.position + v * t + 0.5 * gravity_m_s2 * t * t;
+        let p = c + low;
         if p.y <= hf.sample_bilinear(p.x, p.z) {
             return Some(PredictedContact {
                 in_s: t,
                 point_m: p,
+                center_m: c,
             });
         }
     }
