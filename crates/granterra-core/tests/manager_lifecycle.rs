@@ -703,18 +703,42 @@ fn memory_stays_flat_over_twenty_cycles() {
         .count();
     assert_eq!(reverted, 20);
     assert_eq!(run.m.free_slots(), 2);
-    // Reverted after 0.6 s of settling (short of rest), a bed stands a little higher each
-    // cycle (about 0.3 m after ten cycles on one site; reverted after 0.1 s it was 2.4 m):
-    // the terrain stays finite and within the patch depth of where it was.
+    // Every revert waited for rest: sand reverted 0.6 s after the request, short of rest,
+    // stood a little higher each cycle (0.3 m after ten cycles on one site; reverted after
+    // 0.1 s, 2.4 m). The revert is held until the patch rests.
+    let from_rest = run
+        .events
+        .iter()
+        .filter(|e| e.to == Some(PatchState::Reverting))
+        .all(|e| e.from == Some(PatchState::AtRest) && e.reason == Reason::Idle);
+    assert!(from_rest, "a revert did not start from rest");
+    let held = run
+        .events
+        .iter()
+        .filter(|e| e.kind == EventKind::RevertHeld)
+        .count();
     let drift = run
         .hf
         .data()
         .iter()
-        .map(|h| (h - SURFACE).abs())
-        .fold(0.0f32, f32::max);
-    println!("largest height change after 10 cycles per site: {drift:.3} m");
+        .map(|h| h - SURFACE)
+        .fold(0.0f32, |a, d| if d.abs() > a.abs() { d } else { a });
+    let mean = run
+        .hf
+        .data()
+        .iter()
+        .map(|h| f64::from(h - SURFACE))
+        .sum::<f64>()
+        / run.hf.data().len() as f64;
+    println!(
+        "after 10 cycles per site: largest height change {drift:+.3} m, mean {mean:+.4} m; {held} reverts held for rest"
+    );
     assert!(run.hf.data().iter().all(|h| h.is_finite()));
-    assert!(drift < 0.5, "drift {drift} m");
+    assert!(held > 0, "the short idle time should have held reverts");
+    // Measured with the revert held for rest: +0.194 m at most, +0.014 m on average over the
+    // whole heightfield (without it, 0.3 m at most); a remaining bias of the round trip.
+    assert!(drift.abs() < 0.25, "drift {drift} m");
+    assert!(mean.abs() < 0.02, "mean drift {mean} m");
 }
 
 #[test]
