@@ -30,12 +30,11 @@ fn body_positions(s: &GranularSim) -> Vec<Vec3> {
     s.state().bodies.position.clone()
 }
 
-/// Target: under 1% of a diameter over 10 s. Open: with sand's viscous-capped rolling
-/// resistance a few granules keep creeping (measured: median 0.0014, largest 0.048 diameters;
-/// without rolling resistance the largest is 0.015); a static (spring) rolling resistance is
-/// the likely fix. Run with `--ignored`.
+/// Under 1% of a diameter over 10 s. The sand preset's static rolling resistance (an
+/// elastic-plastic rolling spring with history) holds the stack; with the earlier
+/// viscous-capped rolling torque a few granules kept creeping (largest drift 0.048 diameters).
+/// Measured: median 0, 99th percentile 0.0005, largest 0.0055 diameters (docs/dem-repose.md).
 #[test]
-#[ignore = "open: largest drift 0.048 diameters over 10 s, target 0.01 (docs/dem-repose.md)"]
 fn settled_stack_stays_put_for_ten_seconds() {
     let roll: Option<f32> = std::env::var("GRANTERRA_ROLL")
         .ok()

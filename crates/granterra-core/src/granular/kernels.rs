@@ -12,7 +12,7 @@ use rayon::prelude::*;
 use super::boundary::{Bedrock, Walls};
 use super::grid::GridParams;
 use super::material::ContactParams;
-use super::state::{HISTORY_SLOTS, NO_PARTNER, PARTNER_BEDROCK, PARTNER_WALL0};
+use super::state::{HISTORY_SLOTS, NO_PARTNER, PARTNER_BEDROCK, PARTNER_WALL0, ROLL_TAG};
 
 /// Particles per parallel work item.
 pub const PARTICLE_CHUNK: usize = 1024;
@@ -134,6 +134,32 @@ fn contact_force(
     fn_ * n + ft
 }
 
+/// Rolling torque on particle 1 of one contact (spring shear model, `mu_roll > 0`): the
+/// relative rotation `w_rel = w1 - w2` (rolling and twisting) is accumulated into the angle
+/// `th` (world frame), `M = -k_s xi^(1/2) r^2 th - k_roll w_rel`, capped at `mu_roll r |f_n|`;
+/// when capped, the stored angle is reset so that the spring alone carries the cap. Returns
+/// the torque and the new angle. (The angle is not rotated with the contact: it only lives
+/// within the small elastic range, `mu_roll |f_n| / (k_s xi^(1/2) r)` radians.)
+#[inline(always)]
+fn rolling_torque(
+    p: &ContactParams,
+    xi: f32,
+    fn_mag: f32,
+    w_rel: Vec3A,
+    th: Vec3A,
+) -> (Vec3A, Vec3A) {
+    let mut a = th + w_rel * p.dt;
+    let kr = p.k_s * xi.sqrt() * p.radius * p.radius;
+    let mut m = -kr * a - p.k_roll * w_rel;
+    let cap = p.mu_roll * p.radius * fn_mag;
+    let m2 = m.length_squared();
+    if m2 > cap * cap {
+        m *= cap / m2.sqrt();
+        a = -m / kr;
+    }
+    (m, a)
+}
+
 /// Finds `partner` in a particle's old history.
 #[inline(always)]
 fn history_find(partners: &[u32], disp: &[Vec3], partner: u32) -> Vec3A {
@@ -230,11 +256,28 @@ pub fn particle_contacts(
             f += fc;
             t += ((r - 0.5 * xi) * n).cross(fc);
             if roll {
-                // Rolling resistance against the relative rotation, capped like Bell's shear.
-                let wl = w_rel.length();
-                if wl > 1e-12 {
-                    let fn_mag = fc.dot(n).abs();
-                    t -= ((p.mu_roll * r * fn_mag).min(p.k_roll * wl) / wl) * w_rel;
+                let fn_mag = fc.dot(n).abs();
+                if spring {
+                    // Elastic-plastic rolling spring with history (static rolling resistance):
+                    // the relative rotation angle, kept in its own history slot, accumulates;
+                    // the torque is spring plus dashpot, capped at `mu_roll r |f_n|` (the
+                    // spring then carries the cap, as in the shear spring).
+                    let th = history_find(hp, hd, partner ^ ROLL_TAG);
+                    let (t_roll, th_new) = rolling_torque(p, xi, fn_mag, w_rel, th);
+                    t += t_roll;
+                    if n_new < HISTORY_SLOTS {
+                        new_p[n_new] = partner ^ ROLL_TAG;
+                        new_d[n_new] = Vec3::from(th_new);
+                        n_new += 1;
+                    } else {
+                        counts.history_overflow += 1;
+                    }
+                } else {
+                    // Rolling resistance against the relative rotation, capped like Bell's shear.
+                    let wl = w_rel.length();
+                    if wl > 1e-12 {
+                        t -= ((p.mu_roll * r * fn_mag).min(p.k_roll * wl) / wl) * w_rel;
+                    }
                 }
             }
         };

@@ -65,13 +65,17 @@ pub struct MaterialSpec {
     /// Tangential spring stiffness `k_s` of the spring model (scaled by `xi^(1/2)`), in
     /// weights per diameter^(3/2) (sand 4e3).
     pub shear_stiffness: Option<f32>,
-    /// Rolling resistance coefficient `mu_r` (dimensionless, 0 turns it off): each contact
-    /// opposes the relative rotation of the two bodies with a torque
-    /// `-min(mu_r r |f_n|, k_roll |w_rel|) w_rel/|w_rel|` (sand 0.3).
+    /// Rolling resistance coefficient `mu_r` (dimensionless, 0 turns it off), sand 0.3. With
+    /// the spring shear model it is static (an elastic-plastic rolling spring with contact
+    /// history): each contact accumulates the rolling part `w_roll` of the two bodies'
+    /// relative rotation into an angle `theta` and opposes it with the torque
+    /// `-(k_s xi^(1/2) r^2 theta + k_roll w_roll)`, capped at `mu_r r |f_n|`. With Bell's shear
+    /// (no history) it is the velocity-capped `-min(mu_r r |f_n|, k_roll |w_rel|) w_rel/|w_rel|`.
     pub rolling_friction: Option<f32>,
-    /// Rolling viscosity `k_roll`, weights x diameters x t0: the cap of the rolling torque at
-    /// small relative rotation (sand 10; explicit stability needs the sum of `k_roll dt` over a
-    /// body's contacts to stay well under its inertia).
+    /// Rolling viscosity `k_roll`, weights x diameters x t0: the dashpot of the rolling spring,
+    /// or the cap of Bell's rolling torque at small relative rotation (sand 10; explicit
+    /// stability needs the sum of `k_roll dt` over a body's contacts to stay well under its
+    /// inertia).
     pub rolling_viscosity: Option<f32>,
     /// Which shear law: `"bell"` or `"spring"` (sand: `spring`, see docs/dem-repose.md).
     pub shear_model: Option<ShearModel>,

@@ -618,13 +618,22 @@ impl GranularSim {
                         continue;
                     }
                     let u = p.hist_disp[i * super::state::HISTORY_SLOTS + k];
-                    let half = if partner >= super::state::PARTNER_WALL0 - 3 {
+                    // A rolling angle (its spring is the shear spring times r^2) or a shear
+                    // displacement.
+                    let roll = super::state::is_roll_key(partner);
+                    let key = if roll {
+                        partner ^ super::state::ROLL_TAG
+                    } else {
+                        partner
+                    };
+                    let half = if key >= super::state::PARTNER_WALL0 - 3 {
                         1.0
                     } else {
                         0.5
                     };
                     // xi^(1/2) of that contact is not stored; bound it by the reference overlap.
-                    let ks = c.k_s * self.config.material.reference_overlap.sqrt();
+                    let arm2 = if roll { c.radius * c.radius } else { 1.0 };
+                    let ks = c.k_s * self.config.material.reference_overlap.sqrt() * arm2;
                     e.elastic += half * 0.5 * (ks * u.length_squared()) as f64;
                 }
             }

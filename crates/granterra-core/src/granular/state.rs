@@ -10,8 +10,9 @@ use super::GranularError;
 
 /// Particles of one granule.
 pub const GRANULE_PARTICLES: usize = 4;
-/// Contact-history slots per particle (spring shear model). A contact beyond them still acts,
-/// with no stored tangential displacement, and is counted.
+/// Contact-history slots per particle (spring shear model): one per contact for its shear
+/// displacement and, with rolling resistance, one more for its rolling angle. A contact beyond
+/// them still acts, with no stored displacement (or angle), and is counted.
 pub const HISTORY_SLOTS: usize = 10;
 /// Marks an empty history slot.
 pub const NO_PARTNER: u32 = u32::MAX;
@@ -19,6 +20,17 @@ pub const NO_PARTNER: u32 = u32::MAX;
 pub const PARTNER_BEDROCK: u32 = u32::MAX - 1;
 /// History partner id of wall `k` (0..4: -x, +x, -z, +z) is `PARTNER_WALL0 - k`.
 pub const PARTNER_WALL0: u32 = u32::MAX - 2;
+/// History key of the rolling-resistance angle of a contact (spring shear model with rolling
+/// resistance): the partner id XOR this tag, stored in the slot after the contact's shear
+/// displacement. Tagged keys never equal a particle index (below 2^24) or a boundary id.
+pub const ROLL_TAG: u32 = 0x8000_0000;
+
+/// Whether a history key is a rolling-resistance angle (see [`ROLL_TAG`]).
+pub fn is_roll_key(partner: u32) -> bool {
+    let k = partner ^ ROLL_TAG;
+    k < (1 << 24) || (PARTNER_WALL0 - 3..=PARTNER_BEDROCK).contains(&k)
+}
+
 /// Largest number of bodies (body ids travel as exact `f32` in the kernels).
 pub const MAX_BODIES: usize = 1 << 24;
 

@@ -13,6 +13,9 @@
 @group(0) @binding(5) var<storage, read_write> history: array<HistorySlot>;
 @group(0) @binding(6) var<storage, read> bedrock: array<f32>;
 
+// History key of a contact's rolling angle: the partner id XOR this (state::ROLL_TAG).
+const ROLL_TAG: u32 = 0x80000000u;
+
 var<private> old_partner: array<u32, HISTORY_SLOTS>;
 var<private> old_disp: array<vec3<f32>, HISTORY_SLOTS>;
 var<private> n_new: u32;
@@ -84,11 +87,33 @@ fn apply_contact(n: vec3<f32>, xi: f32, v: vec3<f32>, w_rel: vec3<f32>, partner:
     f_acc = f_acc + fc;
     t_acc = t_acc + cross((params.radius - 0.5 * xi) * n, fc);
     if params.mu_roll > 0.0 {
-        // Rolling resistance against the relative rotation, capped like Bell's shear.
-        let wl = length(w_rel);
-        if wl > 1e-12 {
-            let fn_mag = abs(dot(fc, n));
-            t_acc = t_acc - (min(params.mu_roll * params.radius * fn_mag, params.k_roll * wl) / wl) * w_rel;
+        let fn_mag = abs(dot(fc, n));
+        if spring {
+            // kernels::rolling_torque: elastic-plastic rolling spring with history (static
+            // rolling resistance), its angle in the slot keyed `partner ^ ROLL_TAG`.
+            let th = history_find(partner ^ ROLL_TAG);
+            var a = th + w_rel * params.dt;
+            let kr = params.k_s * sq * params.radius * params.radius;
+            var m = -kr * a - params.k_roll * w_rel;
+            let cap_r = params.mu_roll * params.radius * fn_mag;
+            let m2 = dot(m, m);
+            if m2 > cap_r * cap_r {
+                m = m * (cap_r / sqrt(m2));
+                a = -m / kr;
+            }
+            t_acc = t_acc + m;
+            if n_new < HISTORY_SLOTS {
+                history[hist_base + n_new] = HistorySlot(a, partner ^ ROLL_TAG);
+                n_new = n_new + 1u;
+            } else {
+                overflow = overflow + 1u;
+            }
+        } else {
+            // Rolling resistance against the relative rotation, capped like Bell's shear.
+            let wl = length(w_rel);
+            if wl > 1e-12 {
+                t_acc = t_acc - (min(params.mu_roll * params.radius * fn_mag, params.k_roll * wl) / wl) * w_rel;
+            }
         }
     }
 }
