@@ -317,7 +317,7 @@ struct Object {
     body: RigidBody,
     phase: Phase,
     request: Request,
-    /// Set after leaving a patch: no new request until the object moves again.
+    /// Set after leaving a patch: it asks for no new patch.
     settled_out: bool,
 }
 
@@ -783,11 +783,9 @@ impl<B: GranularBackend> World<B> {
         let speed = o.body.velocity(shape).length();
         let moving = !o.body.at_rest && (!o.body.in_contact || speed > 0.3);
         if o.settled_out {
-            if moving && speed > 0.3 {
-                self.objects[i].settled_out = false;
-            } else {
-                return;
-            }
+            // Out of its patch, it settles on the heightfield it left (nothing else moves
+            // it): no new patch, or it would lease one for its own settling.
+            return;
         }
         if !moving {
             return;
@@ -1021,9 +1019,10 @@ impl<B: GranularBackend> World<B> {
         }
     }
 
-    /// An object leaves its patch (reverted or aborted) with its last pose, at rest, and
-    /// settles onto the new heightfield.
-    fn leave(&mut self, i: usize, why: &str) {
+    /// An object leaves its patch (reverted or aborted) with its last pose and no velocity,
+    /// set on the new heightfield (lifted out of it where the revert's surface lies above a
+    /// point of it), and settles there as a rigid body; it asks for no new patch.
+    fn leave(&mut self, i: usize, _why: &str) {
         let shape = Arc::clone(&self.models[self.objects[i].model].shape);
         let o = &mut self.objects[i];
         o.body = RigidBody::new(
@@ -1033,6 +1032,9 @@ impl<B: GranularBackend> World<B> {
             Vec3::ZERO,
             Vec3::ZERO,
         );
+        let lift = o.body.penetration(&shape, &self.hf);
+        o.body.position.y += lift;
+        let why = _why;
         let e = self.object_event(i, "object_left_patch").with("why", why);
         let o = &mut self.objects[i];
         o.phase = Phase::OffPatch;
