@@ -7,6 +7,8 @@
 //! - [`dem`]: the wgpu compute backend of the granular model (stages, pool, backend, bench).
 //! - [`depth`]: the depth render of the granules -> heightfield conversion (sphere impostors,
 //!   asynchronous read-back).
+//! - [`render`]: particle patches (sphere impostors) and object meshes with the terrain, in the
+//!   paper's or the masked compositing.
 //!
 //! Errors are [`GpuError`]s.
 
@@ -18,6 +20,7 @@ pub mod depth;
 mod error;
 pub mod offscreen;
 mod readback;
+pub mod render;
 
 pub use camera::Camera;
 pub use context::{ContextOptions, GpuContext};

@@ -12,6 +12,20 @@ use crate::{GpuContext, GpuError, readback};
 /// Most levels a clipmap may have (the size of the per-level uniform array).
 pub const MAX_LEVELS: u32 = 16;
 
+/// Most rectangles [`ClipmapRenderer::set_mask_rects`] accepts per frame (the size of the
+/// mask uniform array in terrain.wgsl).
+pub const MAX_MASK_RECTS: usize = 16;
+
+/// Keep in sync with `TerrainMask` in terrain.wgsl.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct MaskGpu {
+    /// x: number of rectangles in use.
+    count: [u32; 4],
+    /// World (min x, min z, max x, max z) per rectangle.
+    rects: [[f32; 4]; MAX_MASK_RECTS],
+}
+
 /// Options of a [`ClipmapRenderer`]. Every field has a documented default.
 #[derive(Debug, Clone)]
 pub struct ClipmapOptions {
@@ -252,8 +266,11 @@ pub struct ClipmapRenderer {
     index_buffer: wgpu::Buffer,
     instance_buffer: wgpu::Buffer,
     globals_buffer: wgpu::Buffer,
+    mask_buffer: wgpu::Buffer,
     height_texture: wgpu::Texture,
     shadow_view: wgpu::TextureView,
+    layout0: wgpu::BindGroupLayout,
+    layout1: wgpu::BindGroupLayout,
     group0: wgpu::BindGroup,
     group1: wgpu::BindGroup,
     terrain_pipeline: wgpu::RenderPipeline,
@@ -324,6 +341,12 @@ impl ClipmapRenderer {
         let globals_buffer = device.create_buffer(&wgpu::BufferDescriptor {
             label: Some("clipmap globals"),
             size: GLOBALS_SIZE as u64,
+            usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        let mask_buffer = device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("clipmap terrain mask"),
+            size: std::mem::size_of::<MaskGpu>() as u64,
             usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
             mapped_at_creation: false,
         });
@@ -421,6 +444,18 @@ impl ClipmapRenderer {
                     ty: wgpu::BindingType::Sampler(wgpu::SamplerBindingType::Comparison),
                     count: None,
                 },
+                wgpu::BindGroupLayoutEntry {
+                    binding: 2,
+                    visibility: wgpu::ShaderStages::FRAGMENT,
+                    ty: wgpu::BindingType::Buffer {
+                        ty: wgpu::BufferBindingType::Uniform,
+                        has_dynamic_offset: false,
+                        min_binding_size: wgpu::BufferSize::new(
+                            std::mem::size_of::<MaskGpu>() as u64
+                        ),
+                    },
+                    count: None,
+                },
             ],
         });
         let group0 = device.create_bind_group(&wgpu::BindGroupDescriptor {
@@ -448,6 +483,10 @@ impl ClipmapRenderer {
                 wgpu::BindGroupEntry {
                     binding: 1,
                     resource: wgpu::BindingResource::Sampler(&shadow_sampler),
+                },
+                wgpu::BindGroupEntry {
+                    binding: 2,
+                    resource: mask_buffer.as_entire_binding(),
                 },
             ],
         });
@@ -559,6 +598,7 @@ impl ClipmapRenderer {
             + index_buffer.size()
             + instance_buffer.size()
             + globals_buffer.size()
+            + mask_buffer.size()
             + (tex_size as u64 * tex_size as u64 * levels as u64 * 4)
             + (shadow_side as u64 * shadow_side as u64 * 4);
         let renderer = Self {
@@ -572,8 +612,11 @@ impl ClipmapRenderer {
             index_buffer,
             instance_buffer,
             globals_buffer,
+            mask_buffer,
             height_texture,
             shadow_view,
+            layout0,
+            layout1,
             group0,
             group1,
             terrain_pipeline,
@@ -841,24 +884,58 @@ impl ClipmapRenderer {
         color: &wgpu::TextureView,
         depth: &wgpu::TextureView,
     ) {
-        if let Some(pipeline) = &self.shadow_pipeline {
-            let mut pass = encoder.begin_render_pass(&wgpu::RenderPassDescriptor {
-                label: Some("clipmap shadow"),
-                color_attachments: &[],
-                depth_stencil_attachment: Some(wgpu::RenderPassDepthStencilAttachment {
-                    view: &self.shadow_view,
-                    depth_ops: Some(wgpu::Operations {
-                        load: wgpu::LoadOp::Clear(1.0),
-                        store: wgpu::StoreOp::Store,
-                    }),
-                    stencil_ops: None,
+        self.render_shadow(encoder);
+        self.render_terrain(encoder, color, depth, true);
+    }
+
+    /// Records the shadow pass (nothing when shadows are off).
+    pub fn render_shadow(&self, encoder: &mut wgpu::CommandEncoder) {
+        let Some(pipeline) = &self.shadow_pipeline else {
+            return;
+        };
+        let mut pass = encoder.begin_render_pass(&wgpu::RenderPassDescriptor {
+            label: Some("clipmap shadow"),
+            color_attachments: &[],
+            depth_stencil_attachment: Some(wgpu::RenderPassDepthStencilAttachment {
+                view: &self.shadow_view,
+                depth_ops: Some(wgpu::Operations {
+                    load: wgpu::LoadOp::Clear(1.0),
+                    store: wgpu::StoreOp::Store,
                 }),
-                ..Default::default()
-            });
-            pass.set_pipeline(pipeline);
-            self.draw_all(&mut pass);
-        }
+                stencil_ops: None,
+            }),
+            ..Default::default()
+        });
+        pass.set_pipeline(pipeline);
+        self.draw_all(&mut pass);
+    }
+
+    /// Records the terrain pass alone (the shadow map as last rendered). With `clear` the
+    /// targets are cleared first (colour to the sky, depth to 0.0); without, the terrain is
+    /// drawn over what they hold, depth-tested against it (the second terrain pass of the
+    /// paper's compositing, [`crate::render::Compositing::Paper`]). Fragments inside the
+    /// rectangles of [`ClipmapRenderer::set_mask_rects`] are discarded.
+    pub fn render_terrain(
+        &self,
+        encoder: &mut wgpu::CommandEncoder,
+        color: &wgpu::TextureView,
+        depth: &wgpu::TextureView,
+        clear: bool,
+    ) {
         let sky = self.options.sky_color;
+        let (color_load, depth_load) = if clear {
+            (
+                wgpu::LoadOp::Clear(wgpu::Color {
+                    r: f64::from(sky[0]),
+                    g: f64::from(sky[1]),
+                    b: f64::from(sky[2]),
+                    a: 1.0,
+                }),
+                wgpu::LoadOp::Clear(0.0),
+            )
+        } else {
+            (wgpu::LoadOp::Load, wgpu::LoadOp::Load)
+        };
         let mut pass = encoder.begin_render_pass(&wgpu::RenderPassDescriptor {
             label: Some("clipmap terrain"),
             color_attachments: &[Some(wgpu::RenderPassColorAttachment {
@@ -866,19 +943,14 @@ impl ClipmapRenderer {
                 depth_slice: None,
                 resolve_target: None,
                 ops: wgpu::Operations {
-                    load: wgpu::LoadOp::Clear(wgpu::Color {
-                        r: f64::from(sky[0]),
-                        g: f64::from(sky[1]),
-                        b: f64::from(sky[2]),
-                        a: 1.0,
-                    }),
+                    load: color_load,
                     store: wgpu::StoreOp::Store,
                 },
             })],
             depth_stencil_attachment: Some(wgpu::RenderPassDepthStencilAttachment {
                 view: depth,
                 depth_ops: Some(wgpu::Operations {
-                    load: wgpu::LoadOp::Clear(0.0),
+                    load: depth_load,
                     store: wgpu::StoreOp::Store,
                 }),
                 stencil_ops: None,
@@ -888,6 +960,50 @@ impl ClipmapRenderer {
         pass.set_pipeline(&self.terrain_pipeline);
         pass.set_bind_group(1, &self.group1, &[]);
         self.draw_all(&mut pass);
+    }
+
+    /// Sets the world rectangles `(min x, min z, max x, max z)` inside which the terrain pass
+    /// draws nothing (the masked compositing cuts the terrain away under live particle
+    /// patches); an empty slice draws the whole terrain (the default). Takes effect for the
+    /// passes recorded afterwards and submitted after this call. Errors: more than
+    /// [`MAX_MASK_RECTS`] rectangles, a non-finite coordinate, or a min above its max.
+    pub fn set_mask_rects(&self, ctx: &GpuContext, rects: &[[f32; 4]]) -> Result<(), GpuError> {
+        if rects.len() > MAX_MASK_RECTS {
+            return Err(GpuError::InvalidOption {
+                field: "mask rects",
+                value: rects.len().to_string(),
+                reason: "at most MAX_MASK_RECTS (16) rectangles per frame",
+            });
+        }
+        let mut mask = MaskGpu {
+            count: [rects.len() as u32, 0, 0, 0],
+            rects: [[0.0; 4]; MAX_MASK_RECTS],
+        };
+        for (i, r) in rects.iter().enumerate() {
+            if !r.iter().all(|v| v.is_finite()) || r[0] > r[2] || r[1] > r[3] {
+                return Err(GpuError::InvalidOption {
+                    field: "mask rect",
+                    value: format!("{r:?}"),
+                    reason: "must be finite (min x, min z, max x, max z) with min <= max",
+                });
+            }
+            mask.rects[i] = *r;
+        }
+        ctx.queue
+            .write_buffer(&self.mask_buffer, 0, bytemuck::bytes_of(&mask));
+        Ok(())
+    }
+
+    /// Bind group 0 of the terrain shaders (the `Globals` uniform and the level heights) and
+    /// its layout, for passes that share the frame's camera, sun and fog (the particle and
+    /// mesh passes of [`crate::render`]).
+    pub(crate) fn group0(&self) -> (&wgpu::BindGroupLayout, &wgpu::BindGroup) {
+        (&self.layout0, &self.group0)
+    }
+
+    /// Bind group 1 of the terrain shaders (the shadow map, its sampler and the mask).
+    pub(crate) fn group1(&self) -> (&wgpu::BindGroupLayout, &wgpu::BindGroup) {
+        (&self.layout1, &self.group1)
     }
 
     /// Drawing and memory statistics of the last [`ClipmapRenderer::update`].

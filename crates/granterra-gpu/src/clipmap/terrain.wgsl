@@ -1,10 +1,33 @@
 // The clipmap terrain pass: blended heights and normals (common.wgsl), Lambert + ambient
 // lighting, texturing by slope and height with a procedural detail pattern in per-vertex
 // texture coordinates (world xz / repeat, continuous across levels, after Torchelsen et al.),
-// optional PCF shadow lookup, distance fog, and an optional per-level debug tint.
+// optional PCF shadow lookup, distance fog, and an optional per-level debug tint. Fragments
+// inside the mask rectangles (live particle patches under the masked compositing) are
+// discarded. The particle and mesh passes (crate::render) include this file for
+// `terrain_albedo` and `terrain_light`, so sand granules and the terrain share one colour.
 
 @group(1) @binding(0) var shadow_map: texture_depth_2d;
 @group(1) @binding(1) var shadow_sampler: sampler_comparison;
+
+// Keep in sync with `MaskGpu` in renderer.rs.
+struct TerrainMask {
+    // x: rectangles in use
+    count: vec4<u32>,
+    // world min x, min z, max x, max z
+    rects: array<vec4<f32>, 16>,
+};
+
+@group(1) @binding(2) var<uniform> mask: TerrainMask;
+
+fn masked(xz: vec2<f32>) -> bool {
+    for (var i = 0u; i < min(mask.count.x, 16u); i += 1u) {
+        let r = mask.rects[i];
+        if all(xz >= r.xy) && all(xz <= r.zw) {
+            return true;
+        }
+    }
+    return false;
+}
 
 struct VsOut {
     @builtin(position) clip: vec4<f32>,
@@ -92,13 +115,14 @@ fn level_tint(l: u32) -> vec3<f32> {
     return palette[l % 8u];
 }
 
-@fragment
-fn fs_main(in: VsOut) -> @location(0) vec4<f32> {
-    let n = normalize(in.normal);
+// Albedo (linear) of the terrain at `world` with surface normal `n` and texture coordinates
+// `uv` (world xz / repeat): damp sand low, dry sand, pale crests high, rock on steep slopes,
+// modulated by the detail pattern.
+fn terrain_albedo(world: vec3<f32>, n: vec3<f32>, uv: vec2<f32>) -> vec3<f32> {
     let span = max(g.shading.y - g.shading.x, 1e-3);
-    let hn = clamp((in.world.y - g.shading.x) / span, 0.0, 1.0);
+    let hn = clamp((world.y - g.shading.x) / span, 0.0, 1.0);
     let slope = 1.0 - n.y;
-    let dt = detail(in.uv);
+    let dt = detail(uv);
 
     let damp = srgb(vec3<f32>(0.55, 0.46, 0.34));
     let sand = srgb(vec3<f32>(0.86, 0.74, 0.54));
@@ -107,21 +131,34 @@ fn fs_main(in: VsOut) -> @location(0) vec4<f32> {
     var base = mix(damp, sand, smoothstep(0.04, 0.22, hn + (dt - 0.5) * 0.06));
     base = mix(base, crest, smoothstep(0.72, 0.97, hn));
     let rockiness = smoothstep(0.16, 0.32, slope + (dt - 0.5) * 0.12);
-    var albedo = mix(base, rock, rockiness) * (0.82 + 0.36 * dt);
+    return mix(base, rock, rockiness) * (0.82 + 0.36 * dt);
+}
+
+// Sun (Lambert, shadowed) and sky (ambient) light on `albedo` at `world` with normal `n`, then
+// distance fog: the terrain's lighting, shared by the particle and mesh passes.
+fn terrain_light(albedo: vec3<f32>, world: vec3<f32>, n: vec3<f32>) -> vec3<f32> {
+    let sun = g.sun_dir.xyz;
+    let ambient = g.sun_dir.w;
+    let lambert = max(dot(n, sun), 0.0) * shadow_factor(world, n);
+    let sky_fill = 0.5 + 0.5 * n.y;
+    var colour = albedo * (ambient * sky_fill * vec3<f32>(0.85, 0.92, 1.05) + (1.0 - ambient) * lambert * vec3<f32>(1.05, 1.0, 0.92));
+
+    let dist = length(world - g.camera_pos.xyz);
+    let fog = 1.0 - exp(-dist * g.camera_pos.w);
+    return mix(colour, g.sky.xyz, fog);
+}
+
+@fragment
+fn fs_main(in: VsOut) -> @location(0) vec4<f32> {
+    if masked(in.world.xz) {
+        discard;
+    }
+    let n = normalize(in.normal);
+    var albedo = terrain_albedo(in.world, n, in.uv);
 
     if (g.params.w & 2u) != 0u {
         let tint = mix(level_tint(in.level), level_tint(in.level + 1u), in.alpha);
         albedo = mix(albedo, tint, 0.6);
     }
-
-    let sun = g.sun_dir.xyz;
-    let ambient = g.sun_dir.w;
-    let lambert = max(dot(n, sun), 0.0) * shadow_factor(in.world, n);
-    let sky_fill = 0.5 + 0.5 * n.y;
-    var colour = albedo * (ambient * sky_fill * vec3<f32>(0.85, 0.92, 1.05) + (1.0 - ambient) * lambert * vec3<f32>(1.05, 1.0, 0.92));
-
-    let dist = length(in.world - g.camera_pos.xyz);
-    let fog = 1.0 - exp(-dist * g.camera_pos.w);
-    colour = mix(colour, g.sky.xyz, fog);
-    return vec4<f32>(colour, 1.0);
+    return vec4<f32>(terrain_light(albedo, in.world, n), 1.0);
 }
