@@ -1,39 +1,89 @@
-//! Angle of repose of sand: a column collapses onto a flat floor; the settled pile's slope is
-//! fitted and must lie within 30-35 degrees (docs/dem-repose.md). Bell's velocity-capped shear
-//! alone is measured alongside and reported.
+//! Angle of repose of sand: a square column of granules (20 x 20 diameters, filled 16 high)
+//! settles inside walls, the walls are lifted and the column collapses onto the frictional
+//! floor; the slope of the settled pile's flanks is fitted (docs/dem-repose.md). The target is
+//! 30-35 degrees; Bell's velocity-capped shear alone is measured alongside.
 //!
-//! Set `GRANTERRA_REPOSE_PLOT=path.png` to render the side view of the settled pile.
+//! Set `GRANTERRA_REPOSE_PLOT=path.png` to render the side view of the settled pile, and
+//! `GRANTERRA_REPOSE_RUNS="key=value,...;..."` to run the `calibrate` test over set-ups (keys:
+//! `seed`, `w`, `h`, `rough` (a floor of frozen granules), `floor`, `recede` (walls drawn
+//! outwards at this many diameters per second instead of lifted), `friction`, `rolling`,
+//! `kroll`, `shear_stiffness`, `shear_viscosity`, `damping`, `stiffness`, `bell`);
+//! `GRANTERRA_REPOSE_DUMP=dir` writes each run's particle positions there.
 
 use glam::Vec3;
 use granterra_core::granular::lab::{SplitMix64, fill_lattice};
 use granterra_core::granular::{Bedrock, GranularSim, MaterialSpec, ShearModel, SimConfig, Walls};
 
-/// Settles a cylinder of sand and returns the fitted repose angle (degrees) and positions.
-fn repose(shear: ShearModel, seed: u64) -> (f32, Vec<[f32; 3]>, f32) {
-    repose_with(
-        MaterialSpec {
-            shear_model: Some(shear),
-            ..MaterialSpec::default()
-        },
-        seed,
-    )
+/// One repose set-up: a square column of half-width `w` and fill height `h` (diameters) on a
+/// floor of radius `floor` diameters, rough (frozen granules) or flat.
+#[derive(Debug, Clone)]
+struct Setup {
+    material: MaterialSpec,
+    seed: u64,
+    w: f32,
+    h: f32,
+    rough: bool,
+    floor: f32,
+    recede: f32,
 }
 
-fn repose_with(material: MaterialSpec, seed: u64) -> (f32, Vec<[f32; 3]>, f32) {
-    // A square column of granules settles inside walls, then the walls are lifted and the
-    // column collapses from rest onto the floor.
+impl Setup {
+    fn new(material: MaterialSpec) -> Self {
+        Self {
+            material,
+            seed: 11,
+            w: 10.0,
+            h: 16.0,
+            rough: false,
+            floor: 30.0,
+            recede: 0.0,
+        }
+    }
+}
+
+/// A repose result: the fitted angle (degrees), the particle positions of the pile (metres,
+/// frozen floor excluded), the top of the floor (metres) and frames stepped after lifting.
+struct Pile {
+    angle: f32,
+    pos: Vec<[f32; 3]>,
+    base: f32,
+    s: f32,
+    frames: u32,
+}
+
+fn repose(shear: ShearModel, seed: u64) -> Pile {
+    let mut setup = Setup::new(MaterialSpec {
+        shear_model: Some(shear),
+        ..MaterialSpec::default()
+    });
+    setup.seed = seed;
+    repose_with(&setup)
+}
+
+fn repose_with(set: &Setup) -> Pile {
     let s = 0.05f32;
-    let half = 40.0f32; // half-width of the floor, diameters
-    let w = 8.0f32; // half-width of the column, diameters
-    let height = 36.0f32;
-    let mut rng = SplitMix64::new(seed);
+    let half = set.floor + 4.0;
+    let (w, height) = (set.w, set.h);
+    let mut rng = SplitMix64::new(set.seed);
+    // The rough floor: one lattice layer of frozen granules over a disc.
+    let floor_granules = if set.rough {
+        fill_lattice(
+            |c| c.x * c.x + c.z * c.z < set.floor * set.floor,
+            Vec3::new(-set.floor, 0.0, -set.floor),
+            Vec3::new(set.floor, 2.4, set.floor),
+            &mut rng,
+        )
+    } else {
+        Vec::new()
+    };
+    let base = if set.rough { 2.3f32 } else { 0.0 };
     let g = fill_lattice(
         |_| true,
-        Vec3::new(-w, 0.0, -w),
-        Vec3::new(w, height, w),
+        Vec3::new(-w, base, -w),
+        Vec3::new(w, base + height, w),
         &mut rng,
     );
-    let n = g.len();
+    let n = g.len() + floor_granules.len();
     let mut sim = GranularSim::new(SimConfig {
         body_capacity: n,
         particle_capacity: 4 * n,
@@ -41,164 +91,219 @@ fn repose_with(material: MaterialSpec, seed: u64) -> (f32, Vec<[f32; 3]>, f32) {
         origin_m: Vec3::ZERO,
         gravity_m_s2: Vec3::new(0.0, -9.80665, 0.0),
         bounds_min: Vec3::new(-half, -1.0, -half),
-        bounds_max: Vec3::new(half, height + 2.0, half),
+        bounds_max: Vec3::new(half, base + height + 2.0, half),
         bedrock: Bedrock::Flat { height: 0.0 },
         walls: Some(Walls {
             min: [-w, -w],
             max: [w, w],
         }),
-        material: material.resolve().unwrap(),
+        material: set.material.resolve().unwrap(),
     })
     .unwrap();
+    for (p, q) in floor_granules {
+        sim.add_granule(p, q, Vec3::ZERO, true).unwrap();
+    }
     for (p, q) in g {
         sim.add_granule(p, q, Vec3::ZERO, false).unwrap();
     }
     for _ in 0..60 {
         sim.step_frame().unwrap();
     }
+    // The walls open: at once, or drawn outwards at `recede` diameters per second.
+    let mut frames = 0;
+    let mut wall = w;
+    while set.recede > 0.0 && wall < set.floor {
+        wall += set.recede * 0.02;
+        sim.set_walls(Some(Walls {
+            min: [-wall, -wall],
+            max: [wall, wall],
+        }));
+        sim.step_frame().unwrap();
+        frames += 1;
+    }
     sim.set_walls(None);
-    let mut frame = 0;
     for _ in 0..200 {
-        frame += 1;
+        frames += 1;
         if sim.step_frame().unwrap().at_rest {
             break;
         }
     }
-    if std::env::var("GRANTERRA_REPOSE_PROFILE").is_ok() {
-        let b = &sim.state().bodies;
-        let vmax = b.velocity.iter().map(|v| v.length()).fold(0.0f32, f32::max);
-        let rmax = b
-            .position
-            .iter()
-            .map(|v| (v.x * v.x + v.z * v.z).sqrt())
-            .fold(0.0f32, f32::max);
-        println!(
-            "{n} granules, frames after lifting {frame}, vmax {vmax}, rmax {rmax}, at rest {}",
-            sim.at_rest()
-        );
-    }
-    let pos: Vec<[f32; 3]> = sim
-        .state()
+    let st = sim.state();
+    let pos: Vec<[f32; 3]> = st
         .particles
         .position
         .iter()
+        .filter(|p| !st.bodies.frozen[p.w as usize])
         .map(|p| (p.truncate() * s).to_array())
         .collect();
-    (pile_angle(&pos, [0.0, 0.0], s), pos, s)
+    // The floor's top: the highest frozen particle top.
+    let base_m = st
+        .particles
+        .position
+        .iter()
+        .filter(|p| st.bodies.frozen[p.w as usize])
+        .map(|p| (p.y + 0.5) * s)
+        .fold(0.0f32, f32::max);
+    Pile {
+        angle: pile_angle(&pos, [0.0, 0.0], s, base_m),
+        pos,
+        base: base_m,
+        s,
+        frames,
+    }
 }
 
-/// Fits the slope of the pile's surface: the highest particle top in radial bins of one
-/// diameter, a least-squares line over the flank between 15% and 85% of the peak height.
-pub fn pile_angle(pos: &[[f32; 3]], c: [f32; 2], d: f32) -> f32 {
-    let bins = 200;
-    let mut top = vec![f32::NEG_INFINITY; bins];
-    for p in pos {
-        let r = ((p[0] - c[0]).powi(2) + (p[2] - c[1]).powi(2)).sqrt();
-        let k = (r / d) as usize;
-        if k < bins {
-            top[k] = top[k].max(p[1] + 0.5 * d);
+/// Fits the slope of the pile's flanks: the mean of the angles of the four profiles through
+/// the middle of the column's faces (along +x, -x, +z, -z). A profile is the highest
+/// particle top (above the floor top `base`) in bins of one diameter `d` along the direction,
+/// within a strip three diameters either side of the axis; its angle is the least-squares
+/// slope of the flank, from the profile's peak outwards up to the first bin lower than three
+/// diameters (beyond it lie single granules thrown out by the collapse), between 15% and 85%
+/// of the way from three diameters up to the peak. The faces' middles are used because the
+/// square column's corners spread differently.
+pub fn pile_angle(pos: &[[f32; 3]], c: [f32; 2], d: f32, base: f32) -> f32 {
+    let bins = 120;
+    let mut angles = Vec::new();
+    for (ax, sign) in [(0usize, 1.0f32), (0, -1.0), (1, 1.0), (1, -1.0)] {
+        let mut top = vec![f32::NEG_INFINITY; bins];
+        for p in pos {
+            let xz = [p[0] - c[0], p[2] - c[1]];
+            let (along, across) = (sign * xz[ax], xz[1 - ax]);
+            if across.abs() < 3.0 * d && along >= 0.0 {
+                let k = (along / d) as usize;
+                if k < bins {
+                    top[k] = top[k].max(p[1] + 0.5 * d - base);
+                }
+            }
+        }
+        let peak = top.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+        let kpeak = top.iter().position(|&h| h == peak).unwrap();
+        let kend = (kpeak..bins).find(|&k| !(top[k] > 3.0 * d)).unwrap_or(bins);
+        let (lo, hi) = (
+            3.0 * d + 0.15 * (peak - 3.0 * d),
+            3.0 * d + 0.85 * (peak - 3.0 * d),
+        );
+        let (mut sx, mut sy, mut sxx, mut sxy, mut n) = (0.0f64, 0.0f64, 0.0f64, 0.0f64, 0.0f64);
+        for (k, &h) in top.iter().enumerate().take(kend).skip(kpeak) {
+            if h > lo && h < hi {
+                let r = (k as f64 + 0.5) * d as f64;
+                sx += r;
+                sy += h as f64;
+                sxx += r * r;
+                sxy += r * h as f64;
+                n += 1.0;
+            }
+        }
+        if n >= 3.0 {
+            let slope = (n * sxy - sx * sy) / (n * sxx - sx * sx);
+            angles.push((-slope).atan().to_degrees() as f32);
         }
     }
-    let peak = top.iter().copied().fold(f32::NEG_INFINITY, f32::max);
     if std::env::var("GRANTERRA_REPOSE_PROFILE").is_ok() {
-        for (k, h) in top.iter().enumerate().take(40) {
-            println!("r {:.3} m: top {:.3} m", (k as f32 + 0.5) * d, h);
-        }
+        println!("flank angles of the four faces: {angles:?}");
     }
-    // The flank: from the peak outwards up to the first ring whose top is below three
-    // diameters (beyond it lie only the scattered single granules of the splash).
-    let kpeak = top.iter().position(|&h| h == peak).unwrap();
-    let kend = (kpeak..bins).find(|&k| !(top[k] > 3.0 * d)).unwrap_or(bins);
-    let (lo, hi) = (
-        3.0 * d + 0.15 * (peak - 3.0 * d),
-        3.0 * d + 0.85 * (peak - 3.0 * d),
-    );
-    let (mut sx, mut sy, mut sxx, mut sxy, mut n) = (0.0f64, 0.0f64, 0.0f64, 0.0f64, 0.0f64);
-    for (k, &h) in top.iter().enumerate().take(kend).skip(kpeak) {
-        if h > lo && h < hi {
-            let r = (k as f64 + 0.5) * d as f64;
-            sx += r;
-            sy += h as f64;
-            sxx += r * r;
-            sxy += r * h as f64;
-            n += 1.0;
-        }
-    }
-    if std::env::var("GRANTERRA_REPOSE_PROFILE").is_ok() {
-        for (k, h) in top.iter().enumerate().take(30) {
-            println!("r {:.3} m: top {:.3} m", (k as f32 + 0.5) * d, h);
-        }
-    }
-    assert!(n >= 4.0, "too few flank bins to fit ({n})");
-    let slope = (n * sxy - sx * sy) / (n * sxx - sx * sx);
-    (-slope).atan().to_degrees() as f32
+    assert!(angles.len() >= 2, "too few flanks to fit ({angles:?})");
+    angles.iter().sum::<f32>() / angles.len() as f32
 }
 
-/// The target of the issue: 30-35 degrees. Open: the best calibration found so far (spring
-/// shear, friction 1.0, rolling resistance 0.3) reaches about 23 degrees in this set-up, see
-/// docs/dem-repose.md; the test stays as the target and runs with `--ignored`.
+/// Calibration runs: `GRANTERRA_REPOSE_RUNS="key=value,...;..."` (see the module docs).
 #[test]
-#[ignore = "open: calibrated sand reaches about 23 degrees, not yet 30-35 (docs/dem-repose.md)"]
+#[ignore = "calibration; run explicitly"]
+fn calibrate() {
+    let list = std::env::var("GRANTERRA_REPOSE_RUNS").unwrap_or_default();
+    for item in list.split(';').filter(|s| !s.is_empty()) {
+        let mut set = Setup::new(MaterialSpec::default());
+        for kv in item.split(',') {
+            let (k, v) = kv.split_once('=').expect("key=value");
+            let x: f32 = v.parse().unwrap();
+            let m = &mut set.material;
+            match k {
+                "seed" => set.seed = x as u64,
+                "w" => set.w = x,
+                "h" => set.h = x,
+                "floor" => set.floor = x,
+                "recede" => set.recede = x,
+                "rough" => set.rough = x != 0.0,
+                "friction" => m.friction = Some(x),
+                "rolling" => m.rolling_friction = Some(x),
+                "kroll" => m.rolling_viscosity = Some(x),
+                "shear_stiffness" => m.shear_stiffness = Some(x),
+                "shear_viscosity" => m.shear_viscosity = Some(x),
+                "damping" => m.damping = Some(x),
+                "stiffness" => m.stiffness = Some(x),
+                "bell" => {
+                    m.shear_model = Some(if x != 0.0 {
+                        ShearModel::Bell
+                    } else {
+                        ShearModel::Spring
+                    })
+                }
+                _ => panic!("unknown key {k}"),
+            }
+        }
+        let t = std::time::Instant::now();
+        let p = repose_with(&set);
+        if let Ok(dir) = std::env::var("GRANTERRA_REPOSE_DUMP") {
+            // Positions (metres) for measuring the pile offline; first line the floor top.
+            let mut out = format!("{}\n", p.base);
+            for q in &p.pos {
+                out += &format!("{} {} {}\n", q[0], q[1], q[2]);
+            }
+            std::fs::write(format!("{dir}/{}.txt", item.replace([',', '='], "_")), out).unwrap();
+        }
+        println!(
+            "CAL {item}: {:.1} degrees ({} granules, {} frames after lifting, {:.0} s)",
+            p.angle,
+            p.pos.len() / 4,
+            p.frames,
+            t.elapsed().as_secs_f32()
+        );
+    }
+}
+
+/// The target of the issue: 30-35 degrees, as the mean over three seeds. Open: the sand
+/// preset (static rolling resistance 0.3) reaches 25.7 degrees (seeds 11, 12, 13: 23.1, 29.6,
+/// 24.3) in this set-up; docs/dem-repose.md has the runs.
+#[test]
+#[ignore = "open: sand reaches 25.7 degrees (mean of three seeds), not yet 30-35 (docs/dem-repose.md)"]
 fn sand_settles_at_thirty_to_thirty_five_degrees() {
-    let (angle, ..) = repose(ShearModel::Spring, 11);
-    println!("sand (spring shear): repose angle {angle:.1} degrees");
-    assert!((30.0..=35.0).contains(&angle), "repose angle {angle}");
+    let angles: Vec<f32> = [11, 12, 13]
+        .into_iter()
+        .map(|seed| repose(ShearModel::Spring, seed).angle)
+        .collect();
+    let mean = angles.iter().sum::<f32>() / angles.len() as f32;
+    println!("sand (spring shear): repose angles {angles:?}, mean {mean:.1} degrees");
+    assert!((30.0..=35.0).contains(&mean), "repose angle {mean}");
 }
 
 /// What the calibrated sand holds, against Bell's velocity-capped shear alone (no memory):
 /// the history spring and rolling resistance must hold a clearly steeper slope.
 #[test]
 fn sand_holds_a_steeper_slope_than_bell_shear_alone() {
-    let (sand, pos, s) = repose(ShearModel::Spring, 11);
-    let bell = repose_with(
-        MaterialSpec {
-            shear_model: Some(ShearModel::Bell),
-            rolling_friction: Some(0.0),
-            ..MaterialSpec::default()
-        },
-        11,
-    )
-    .0;
+    let sand = repose(ShearModel::Spring, 11);
+    let bell = repose_with(&Setup::new(MaterialSpec {
+        shear_model: Some(ShearModel::Bell),
+        rolling_friction: Some(0.0),
+        ..MaterialSpec::default()
+    }))
+    .angle;
     println!(
-        "repose angle: sand (spring + rolling) {sand:.1} degrees, Bell's shear alone {bell:.1} degrees"
+        "repose angle: sand (spring + rolling) {:.1} degrees, Bell's shear alone {bell:.1} degrees",
+        sand.angle
     );
     if let Ok(path) = std::env::var("GRANTERRA_REPOSE_PLOT") {
-        plot(&path, &pos, s, sand);
+        plot(&path, &sand);
     }
-    assert!(sand >= 18.0, "sand {sand}");
-    assert!(sand > bell + 2.0, "sand {sand} vs Bell {bell}");
+    assert!(sand.angle >= 18.0, "sand {}", sand.angle);
+    assert!(
+        sand.angle > bell + 2.0,
+        "sand {} vs Bell {bell}",
+        sand.angle
+    );
 }
 
-/// Calibration runs: `GRANTERRA_CALIBRATE="friction,damping,rolling;..."`.
-#[test]
-#[ignore = "calibration; run explicitly"]
-fn calibrate() {
-    let list = std::env::var("GRANTERRA_CALIBRATE").unwrap_or_default();
-    for item in list.split(';').filter(|s| !s.is_empty()) {
-        let v: Vec<f32> = item.split(',').map(|x| x.parse().unwrap()).collect();
-        let m = MaterialSpec {
-            friction: Some(v[0]),
-            damping: Some(v[1]),
-            shear_model: Some(if v.get(2) == Some(&0.0) {
-                ShearModel::Bell
-            } else {
-                ShearModel::Spring
-            }),
-            rolling_friction: v.get(3).copied(),
-            ..MaterialSpec::default()
-        };
-        let (a, ..) = repose_with(m, 11);
-        println!(
-            "CAL friction {} damping {} model {:?} rolling {:?}: {a:.1} degrees",
-            v[0],
-            v[1],
-            v.get(2),
-            v.get(3)
-        );
-    }
-}
-
-fn plot(path: &str, pos: &[[f32; 3]], s: f32, angle: f32) {
+fn plot(path: &str, pile: &Pile) {
+    let (pos, s, angle) = (&pile.pos, pile.s, pile.angle);
     let (w, h) = (1200u32, 420u32);
     let mut img = image::RgbImage::from_pixel(w, h, image::Rgb([255, 255, 255]));
     let x0 = -1.5f32;
@@ -214,7 +319,7 @@ fn plot(path: &str, pos: &[[f32; 3]], s: f32, angle: f32) {
             continue;
         }
         let px = ((p[0] - x0) * ppm) as i32;
-        let py = ground as i32 - (p[1] * ppm) as i32;
+        let py = ground as i32 - ((p[1] - pile.base) * ppm) as i32;
         let rad = (0.5 * s * ppm) as i32;
         for dy in -rad..=rad {
             for dx in -rad..=rad {
@@ -232,7 +337,7 @@ fn plot(path: &str, pos: &[[f32; 3]], s: f32, angle: f32) {
     let peak = pos
         .iter()
         .filter(|p| p[0].abs() < 2.0 * s && p[2].abs() < 2.0 * s)
-        .map(|p| p[1] + 0.5 * s)
+        .map(|p| p[1] + 0.5 * s - pile.base)
         .fold(0.0f32, f32::max);
     for x in 0..w {
         let wx = x as f32 / ppm + x0;
