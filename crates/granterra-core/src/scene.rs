@@ -576,7 +576,7 @@ impl Scene {
             if b[0] < 0.0 {
                 return Err(self.invalid(f, format!("distance {} is negative", b[0])));
             }
-            if !(b[1] > 0.0) {
+            if b[1] <= 0.0 {
                 return Err(self.invalid(f, format!("scale {} is not positive", b[1])));
             }
             if b[1] * 2.0 > m.patch_size_m {
