@@ -137,9 +137,14 @@ fn terrain_albedo(world: vec3<f32>, n: vec3<f32>, uv: vec2<f32>) -> vec3<f32> {
 // Sun (Lambert, shadowed) and sky (ambient) light on `albedo` at `world` with normal `n`, then
 // distance fog: the terrain's lighting, shared by the particle and mesh passes.
 fn terrain_light(albedo: vec3<f32>, world: vec3<f32>, n: vec3<f32>) -> vec3<f32> {
+    return terrain_light_with(albedo, world, n, shadow_factor(world, n));
+}
+
+// `terrain_light` with the shadow factor (1: sunlit) given.
+fn terrain_light_with(albedo: vec3<f32>, world: vec3<f32>, n: vec3<f32>, shadow: f32) -> vec3<f32> {
     let sun = g.sun_dir.xyz;
     let ambient = g.sun_dir.w;
-    let lambert = max(dot(n, sun), 0.0) * shadow_factor(world, n);
+    let lambert = max(dot(n, sun), 0.0) * shadow;
     let sky_fill = 0.5 + 0.5 * n.y;
     var colour = albedo * (ambient * sky_fill * vec3<f32>(0.85, 0.92, 1.05) + (1.0 - ambient) * lambert * vec3<f32>(1.05, 1.0, 0.92));
 

@@ -34,7 +34,12 @@
 //! sim units (`world = origin_m + particle_scale_m * sim`, a particle's world diameter is the
 //! scale), either from the CPU ([`ParticleSource::Cpu`]) or a GPU buffer of `vec4<f32>` (xyz
 //! position, w body id), the layout of the DEM backend's `Positions` buffer
-//! ([`ParticleSource::Gpu`]), so that backend need not read back.
+//! ([`ParticleSource::Gpu`]), so that backend need not read back. Objects inside a patch are
+//! drawn as their meshes: pass a world `PatchView`'s granules only (`positions[..len -
+//! object_particles]`, the same range of `body_ids`).
+//!
+//! The screenshots docs/composite-paper.png and docs/composite-masked.png come from
+//! `cargo test -p granterra-gpu --test render_docs -- --ignored`.
 //!
 //! # Compositing
 //!

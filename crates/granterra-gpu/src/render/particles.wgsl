@@ -25,12 +25,29 @@ struct ParticleOut {
     @location(0) offset: vec3<f32>,
     @location(1) @interpolate(flat) centre: vec3<f32>,
     @location(2) @interpolate(flat) tint: f32,
+    // The terrain's normal under the granule (the heights are a vertex-stage binding).
+    @location(3) @interpolate(flat) surface_n: vec3<f32>,
 };
 
 fn hash_u32(x: u32) -> u32 {
     var h = x * 747796405u + 2891336453u;
     h = ((h >> ((h >> 28u) + 4u)) ^ h) * 277803737u;
     return (h >> 22u) ^ h;
+}
+
+// The terrain's normal at world `xz`, from the finest clipmap level whose texture holds it
+// (up where none does), so granules are textured and lit as the surface they came from.
+fn terrain_normal_at(xz: vec2<f32>) -> vec3<f32> {
+    let t = i32(g.params.y);
+    for (var l = 0u; l < g.params.z; l += 1u) {
+        let spacing = g.grid.z * exp2(f32(l));
+        let p = vec2<i32>(round((xz - g.grid.xy) / spacing));
+        let o = g.levels[l].xy;
+        if all(p > o) && all(p < o + vec2<i32>(t - 1)) {
+            return normal_from_gradient(gradient_at(l, p));
+        }
+    }
+    return vec3<f32>(0.0, 1.0, 0.0);
 }
 
 @vertex
@@ -47,6 +64,7 @@ fn vs_particle(@builtin(vertex_index) vi: u32, @builtin(instance_index) ii: u32)
     let d2 = dot(to_c, to_c);
     var out: ParticleOut;
     out.centre = c;
+    out.surface_n = terrain_normal_at(c.xz);
     var body = u32(max(p.w, 0.0));
     if patch_params.params.z > 0.5 {
         body = ii / 4u;
@@ -105,14 +123,17 @@ fn fs_particle(in: ParticleOut) -> ParticleFrag {
     let n = rel / r;
     let clip = g.view_proj * vec4<f32>(hit, 1.0);
 
-    let up = vec3<f32>(0.0, 1.0, 0.0);
-    var albedo = terrain_albedo(hit, up, hit.xz / g.shading.z);
+    let surface_n = in.surface_n;
+    var albedo = terrain_albedo(hit, surface_n, hit.xz / g.shading.z);
     albedo = albedo * (1.0 + 2.0 * patch_params.params.y * in.tint);
-    // Half the sphere's own shading, half the flat surface's: granules read as sand, and the
-    // bed's mean brightness stays that of the terrain it came from.
-    let shade_n = normalize(n + up);
+    // Mostly the surface's shading, partly the sphere's own: granules read as round, and the
+    // bed's mean colour stays that of the terrain it came from.
+    let shade_n = normalize(mix(surface_n, n, 0.25));
     var frag: ParticleFrag;
-    frag.colour = vec4<f32>(terrain_light(albedo, hit, shade_n), patch_params.params.x);
+    // The terrain's shadow map looked up a diameter above the hit: granules just below the
+    // heightfield's surface are not in the terrain's own shadow.
+    let shadow = shadow_factor(hit + surface_n * (2.0 * r), surface_n);
+    frag.colour = vec4<f32>(terrain_light_with(albedo, hit, shade_n, shadow), patch_params.params.x);
     frag.depth = clamp(clip.z / clip.w, 0.0, 1.0);
     return frag;
 }
