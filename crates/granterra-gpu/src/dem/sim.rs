@@ -1593,6 +1593,13 @@ impl GpuDemSim {
         Ok(())
     }
 
+    /// The particle positions buffer, `vec4<f32>` per particle (xyz: sim units, w: body id),
+    /// for drawing in place without a read-back (`render::ParticleSource::Gpu` with
+    /// [`GpuDemSim::particles`] as the count).
+    pub fn positions_buffer(&self) -> &wgpu::Buffer {
+        &self.buf.positions
+    }
+
     /// Particle positions (sim units), blocking.
     pub fn read_positions(&self, out: &mut Vec<[f32; 3]>) -> Result<(), DemError> {
         let p: Vec<[f32; 4]> = self.read_buffer(DemBuffer::Positions)?;
