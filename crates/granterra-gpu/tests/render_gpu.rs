@@ -669,3 +669,61 @@ fn bad_frames_are_refused_with_the_field_named() {
     let e = "sideways".parse::<Compositing>().unwrap_err();
     assert!(e.to_string().contains("compositing"), "{e}");
 }
+
+#[test]
+fn a_gpu_dem_patch_draws_in_place_as_its_read_back() {
+    use granterra_gpu::dem::bench::{bench_bed, lab_chunk};
+    use granterra_gpu::dem::{DemBuffer, GpuDemSim};
+    let Some(ctx) = gpu_test_context("a_gpu_dem_patch_draws_in_place_as_its_read_back") else {
+        return;
+    };
+    let lab = bench_bed(200).unwrap();
+    let mut sim = GpuDemSim::new(&ctx, lab.sim().config()).unwrap();
+    sim.upload(&lab_chunk(&lab)).unwrap();
+    sim.step_frame().unwrap();
+    let raw: Vec<[f32; 4]> = sim.read_buffer(DemBuffer::Positions).unwrap();
+    let positions: Vec<[f32; 3]> = raw.iter().map(|p| [p[0], p[1], p[2]]).collect();
+    let body_ids: Vec<u32> = raw.iter().map(|p| p[3] as u32).collect();
+    assert_eq!(positions.len(), sim.particles());
+    let origin = Vec3::new(32.0, 1.0, 32.0);
+    let camera = Camera::look_at(
+        origin + Vec3::new(-1.0, 0.9, -1.0),
+        origin + Vec3::splat(0.2),
+    );
+    let patch = |particles| PatchDraw {
+        key: 9,
+        origin_m: origin,
+        particle_scale_m: 0.05,
+        alpha: 1.0,
+        rect_min_m: [32.0, 32.0],
+        rect_max_m: [32.5, 32.5],
+        particles,
+    };
+    let mut bed = Bed::new(ctx, terrain(false), Compositing::Masked, [0.4, 0.6, 0.8]);
+    let cpu = bed.frame(
+        &camera,
+        &[patch(ParticleSource::Cpu {
+            positions: &positions,
+            body_ids: &body_ids,
+        })],
+        &[],
+    );
+    let gpu = bed.frame(
+        &camera,
+        &[patch(ParticleSource::Gpu {
+            buffer: sim.positions_buffer(),
+            count: sim.particles() as u32,
+        })],
+        &[],
+    );
+    let bare = bed.frame(&camera, &[], &[]);
+    let covered = cpu
+        .depth
+        .iter()
+        .zip(&bare.depth)
+        .filter(|(a, b)| a > b)
+        .count();
+    assert!(covered > 1000, "the bed covers only {covered} pixels");
+    assert_eq!(cpu.depth, gpu.depth);
+    assert_eq!(cpu.rgba, gpu.rgba);
+}
