@@ -34,7 +34,8 @@
 //! sim units (`world = origin_m + particle_scale_m * sim`, a particle's world diameter is the
 //! scale), either from the CPU ([`ParticleSource::Cpu`]) or a GPU buffer of `vec4<f32>` (xyz
 //! position, w body id), the layout of the DEM backend's `Positions` buffer
-//! ([`ParticleSource::Gpu`]), so that backend need not read back. Objects inside a patch are
+//! ([`ParticleSource::Gpu`] with [`crate::dem::GpuDemSim::positions_buffer`]), so that
+//! backend need not read back. Objects inside a patch are
 //! drawn as their meshes: pass a world `PatchView`'s granules only (`positions[..len -
 //! object_particles]`, the same range of `body_ids`).
 //!
