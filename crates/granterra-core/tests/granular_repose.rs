@@ -178,7 +178,7 @@ pub fn pile_angle(pos: &[[f32; 3]], c: [f32; 2], d: f32, base: f32) -> f32 {
         }
         let peak = top.iter().copied().fold(f32::NEG_INFINITY, f32::max);
         let kpeak = top.iter().position(|&h| h == peak).unwrap();
-        let kend = (kpeak..bins).find(|&k| !(top[k] > 3.0 * d)).unwrap_or(bins);
+        let kend = (kpeak..bins).find(|&k| top[k] <= 3.0 * d).unwrap_or(bins);
         let (lo, hi) = (
             3.0 * d + 0.15 * (peak - 3.0 * d),
             3.0 * d + 0.85 * (peak - 3.0 * d),
