@@ -6,6 +6,7 @@
 //! - `convert/splice_1024`: depth -> height, sampling, Gaussian, splice and border blend;
 //! - `convert/to_heightfield_1024`: the whole granules -> heightfield conversion on the CPU.
 //!
+//! The set-up is `granterra_core::convert::bench` (shared with `granterra bench convert`).
 //! The particles are the unsettled granules of the conversion (the timing does not depend on
 //! settling).
 
@@ -17,49 +18,17 @@
 use std::hint::black_box;
 
 use criterion::{Criterion, criterion_group, criterion_main};
-use glam::Vec3;
+use granterra_core::convert::bench::{bench_terrain, placed_positions};
 use granterra_core::convert::{
-    PatchSpec, ToGranulesOptions, ToHeightfieldOptions, camera_for_patch, depth_render,
-    splice_depth, to_granules, to_heightfield,
+    ToGranulesOptions, ToHeightfieldOptions, camera_for_patch, depth_render, splice_depth,
+    to_granules, to_heightfield,
 };
-use granterra_core::heightfield::Heightfield;
-
-/// A 64 m fBm-like terrain of 1 m cells and a 51 m patch of 0.25 m particles, 2 m deep:
-/// about 100k granules.
-fn setup() -> (Heightfield, PatchSpec) {
-    let n = 65;
-    let mut data = Vec::with_capacity(n * n);
-    for z in 0..n {
-        for x in 0..n {
-            let (x, z) = (x as f32, z as f32);
-            data.push(
-                10.0 + 1.5 * (x / 9.0).sin() * (z / 11.0).cos() + 0.5 * ((x + z) / 5.0).sin(),
-            );
-        }
-    }
-    let hf = Heightfield::from_vec(n, n, 1.0, data).unwrap();
-    let spec = PatchSpec {
-        center_m: [32.0, 32.0],
-        size_m: 51.5,
-        particle_scale_m: 0.25,
-        depth_m: 2.0,
-    };
-    (hf, spec)
-}
 
 fn bench(c: &mut Criterion) {
-    let (hf, spec) = setup();
+    let (hf, spec) = bench_terrain();
     let opts = ToGranulesOptions::default();
     let patch = to_granules(&hf, &spec, &opts).unwrap();
-    let positions: Vec<Vec3> = patch
-        .records()
-        .flat_map(|r| {
-            let q = glam::Quat::from_array(r.orientation);
-            let p = Vec3::from(r.position);
-            granterra_core::granular::state::granule_offsets()
-                .map(|o| patch.frame.to_world(p + q * o))
-        })
-        .collect();
+    let positions = placed_positions(&patch);
     eprintln!(
         "{} granules ({} live), {} particles",
         patch.granules(),

@@ -16,13 +16,16 @@
 //! sim frame it defines: `world = origin_m + s * sim` with `origin_m` at the patch's lower x/z
 //! corner and the lowest bedrock height ([`PatchFrame`]).
 
+pub mod bench;
 pub mod calibration;
 mod depth;
+pub mod particles;
 mod patch;
 mod to_granules;
 mod to_heightfield;
 
 pub use depth::{DepthImage, OrthoCamera, depth_render, height_from_depth};
+pub use particles::{ParticleFileError, ParticleSet, read_particles, write_particles};
 pub use patch::{PatchFrame, PatchSpec};
 pub use to_granules::{
     GRANULE_RECORD_BYTES, GranuleChunk, GranulePatch, GranuleRecord, ToGranulesOptions, to_granules,

@@ -175,6 +175,23 @@ impl GranulePatch {
             material,
         }
     }
+    /// A sim of this patch ([`Self::sim_config`]) with every chunk uploaded, at rest, ready
+    /// to settle.
+    pub fn build_sim(
+        &self,
+        material: Material,
+    ) -> Result<crate::granular::GranularSim, ConvertError> {
+        let mut sim = crate::granular::GranularSim::new(self.sim_config(material))?;
+        for r in self.records() {
+            sim.add_granule(
+                Vec3::from(r.position),
+                Quat::from_array(r.orientation),
+                Vec3::ZERO,
+                r.frozen != 0,
+            )?;
+        }
+        Ok(sim)
+    }
     /// Every granule of every chunk, in upload order.
     pub fn records(&self) -> impl Iterator<Item = &GranuleRecord> {
         self.chunks.iter().flat_map(|c| c.granules.iter())
