@@ -6,9 +6,22 @@
 //! settling frames (a 40 x 40 diameter patch, 4 diameters deep, 1 m cells, 0.25 m particles):
 //! flat 0.042 d / +0.14%, 20 degrees 0.078 d / -0.31%, 30 degrees 0.132 d / +0.12%, rough
 //! 0.152 d / -0.35%. The volume holds everywhere; at 30 degrees and on the rough terrain the
-//! settling bed still creeps (the error follows the slopes), so those two tests are ignored
-//! known failures of the height target until that is fixed. On the rough terrain the paper's
-//! two 3x3 Gaussians alone, applied to the terrain itself, give 0.080 d of the 0.152 d.
+//! settling bed moves sand downhill, so those two tests are ignored known failures of the
+//! height target until that is fixed. On the rough terrain the paper's two 3x3 Gaussians
+//! alone, applied to the terrain itself, give 0.080 d of the 0.152 d.
+//!
+//! Diagnosis (error maps after 100 frames): the error is not a bias (means +0.015 d at 30
+//! degrees, +0.001 d rough) but a pattern. At 30 degrees the uphill edge of the patch comes
+//! out 0.15-0.25 d low and the interior 0.1-0.2 d high; on the rough terrain what is left
+//! after the Gaussians' share correlates with the terrain's height (-0.81) and its Laplacian
+//! (+0.81): hills come out low, hollows high. Both are sand moving downhill while the bed
+//! settles. The placed bed stands 1.0 d above its settled surface (lattice rounding of the
+//! middle granules and the top granule's clearance) and drops through a quarter of its
+//! 4 d depth, and the sand preset's measured angle of repose (22.9 degrees, docs/STATUS.md) is
+//! below 30. Placing the granules snug (per column, lifted in 0.05 d steps only where they
+//! would touch) halved the drop to 0.54 d and gave 0.105 d at 30 degrees, 0.091 d at 20 and
+//! 0.150 d rough with the old packing constants (means +0.04 d: the snug bed packs looser, so
+//! the constants need re-measuring); not adopted yet.
 
 mod convert_support;
 
