@@ -37,8 +37,17 @@ fn rms(xs: impl Iterator<Item = f32>) -> f32 {
 
 /// Asserts two float series agree to `REL` relative, with a floor of `REL` x RMS.
 fn assert_close(what: &str, gpu: &[f32], cpu: &[f32]) {
+    assert_close_floor(what, gpu, cpu, rms(cpu.iter().copied()));
+}
+
+/// Asserts two float series agree to `REL` relative, with a floor of `REL` x `scale`.
+///
+/// A particle's torque is a sum of contact-point lever arms (at most a radius, 0.5) times contact
+/// forces that largely cancel, so f32 rounding in it is relative to the forces, not to the
+/// small sum: torques are compared with `scale` = 0.5 x RMS of the forces.
+fn assert_close_floor(what: &str, gpu: &[f32], cpu: &[f32], scale: f32) {
     assert_eq!(gpu.len(), cpu.len(), "{what}: lengths");
-    let floor = REL * rms(cpu.iter().copied()).max(1e-30);
+    let floor = REL * scale.max(1e-30);
     let mut worst = (0.0f32, 0usize);
     for (k, (a, b)) in gpu.iter().zip(cpu).enumerate() {
         assert!(
@@ -361,10 +370,12 @@ fn check_all_stages(ctx: &GpuContext, shear: ShearModel, seed: u64) {
             &gf,
             &flat3(cforce.iter().map(|f| f.truncate())),
         );
-        assert_close(
+        let cpu_force = flat3(cforce.iter().map(|f| f.truncate()));
+        assert_close_floor(
             &what("torque"),
             &gt,
             &flat3(ctorque.iter().map(|f| f.truncate())),
+            0.5 * rms(cpu_force.iter().copied()),
         );
         for k in 0..np {
             assert_eq!(
