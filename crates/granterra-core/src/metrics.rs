@@ -31,9 +31,12 @@ pub enum MetricsError {
     },
 }
 
-/// Number of patches in each lifecycle state (DESIGN.md: settle, fade in, step, rest, revert).
+/// Number of patches in each lifecycle state (DESIGN.md: stage, settle, fade in, step, rest,
+/// revert).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
 pub struct PatchCounts {
+    /// Converted, its chunks being uploaded within the byte budget.
+    pub staging: u32,
     /// Settling hidden after upload.
     pub settling: u32,
     /// Fading in over the terrain.
@@ -44,6 +47,13 @@ pub struct PatchCounts {
     pub resting: u32,
     /// Being converted back into the heightfield.
     pub reverting: u32,
+}
+
+impl PatchCounts {
+    /// Live patches (every state).
+    pub fn live(&self) -> u32 {
+        self.staging + self.settling + self.fading + self.active + self.resting + self.reverting
+    }
 }
 
 /// One frame of a run: one row of `metrics.csv`.
@@ -69,16 +79,21 @@ pub struct FrameRow {
     pub particles_active: u64,
     /// Particles drawn.
     pub particles_drawn: u64,
+    /// Dynamic objects in the world (on the heightfield or in a patch).
+    pub objects: u64,
+    /// Bytes the pooled simulations hold at capacity (host memory on the CPU backend, GPU
+    /// memory on the GPU backend).
+    pub sim_bytes: u64,
     /// Resident set size of the process, bytes (0 where unknown).
     pub rss_bytes: u64,
-    /// GPU memory allocated by the renderer and simulations, bytes.
+    /// GPU memory allocated by the renderer and, on the GPU backend, the simulations, bytes.
     pub gpu_bytes: u64,
     /// Terrain triangles drawn (0 without rendering).
     pub triangles: u64,
 }
 
 /// The columns of `metrics.csv`, in order.
-pub const CSV_COLUMNS: [&str; 17] = [
+pub const CSV_COLUMNS: [&str; 20] = [
     "frame",
     "sim_time_s",
     "frame_ms",
@@ -86,6 +101,7 @@ pub const CSV_COLUMNS: [&str; 17] = [
     "render_ms",
     "convert_ms",
     "upload_bytes",
+    "patches_staging",
     "patches_settling",
     "patches_fading",
     "patches_active",
@@ -93,6 +109,8 @@ pub const CSV_COLUMNS: [&str; 17] = [
     "patches_reverting",
     "particles_active",
     "particles_drawn",
+    "objects",
+    "sim_bytes",
     "rss_bytes",
     "gpu_bytes",
     "triangles",
@@ -124,7 +142,7 @@ impl MetricsCsv {
         let p = &r.patches;
         writeln!(
             self.out,
-            "{},{:.4},{:.4},{:.4},{:.4},{:.4},{},{},{},{},{},{},{},{},{},{},{}",
+            "{},{:.4},{:.4},{:.4},{:.4},{:.4},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
             r.frame,
             r.sim_time_s,
             r.frame_ms,
@@ -132,6 +150,7 @@ impl MetricsCsv {
             r.render_ms,
             r.convert_ms,
             r.upload_bytes,
+            p.staging,
             p.settling,
             p.fading,
             p.active,
@@ -139,6 +158,8 @@ impl MetricsCsv {
             p.reverting,
             r.particles_active,
             r.particles_drawn,
+            r.objects,
+            r.sim_bytes,
             r.rss_bytes,
             r.gpu_bytes,
             r.triangles
@@ -309,16 +330,36 @@ pub struct RunSummary {
     pub update_ms: MsStats,
     /// Render times.
     pub render_ms: MsStats,
+    /// Conversion times (heightfield to granules and back, shells) of the frames with one.
+    pub convert_ms: MsStats,
+    /// Frame times of the frames in which a conversion ran.
+    pub frame_ms_converting: MsStats,
     /// Mean frames per second over the run (1000 / mean frame ms).
     pub mean_fps: f64,
-    /// Worst frame during a conversion over the median frame; none when no conversion happened.
+    /// Frames per second of the median frame (1000 / median frame ms).
+    pub median_fps: f64,
+    /// Worst frame during a conversion over the median frame (the paper's downward spike
+    /// after a particle insertion, as a ratio; target 1.25 or less); none when no conversion
+    /// happened.
     pub stutter_ratio: Option<f64>,
     /// Frames in which a conversion ran.
     pub conversion_frames: u64,
+    /// The `--shrink` the run used (1 = full size; none for runs without patches).
+    pub shrink: Option<f32>,
+    /// The compositing of rendered world runs (`paper` or `masked`).
+    pub compositing: Option<String>,
     /// Bytes uploaded to the GPU in total.
     pub upload_bytes_total: u64,
     /// Largest number of simulated particles in a frame.
     pub particles_peak: u64,
+    /// Largest number of particles drawn in a frame.
+    pub particles_drawn_peak: u64,
+    /// Largest number of live patches in a frame.
+    pub patches_peak: u32,
+    /// Objects at the end of the run.
+    pub objects: u64,
+    /// Largest memory of the pooled simulations, bytes.
+    pub sim_peak_bytes: u64,
     /// Largest resident set size seen, bytes.
     pub rss_peak_bytes: u64,
     /// Largest GPU memory seen, bytes.
@@ -351,15 +392,28 @@ impl RunSummary {
             frame_ms,
             update_ms: MsStats::of(rows.iter().map(|r| r.update_ms)),
             render_ms: MsStats::of(rows.iter().map(|r| r.render_ms)),
+            convert_ms: MsStats::of(converting.iter().map(|r| r.convert_ms)),
+            frame_ms_converting: MsStats::of(converting.iter().map(|r| r.frame_ms)),
             mean_fps: if frame_ms.mean > 0.0 {
                 1000.0 / frame_ms.mean
             } else {
                 0.0
             },
+            median_fps: if frame_ms.median > 0.0 {
+                1000.0 / frame_ms.median
+            } else {
+                0.0
+            },
             stutter_ratio,
             conversion_frames: converting.len() as u64,
+            shrink: None,
+            compositing: None,
             upload_bytes_total: rows.iter().map(|r| r.upload_bytes).sum(),
             particles_peak: rows.iter().map(|r| r.particles_active).max().unwrap_or(0),
+            particles_drawn_peak: rows.iter().map(|r| r.particles_drawn).max().unwrap_or(0),
+            patches_peak: rows.iter().map(|r| r.patches.live()).max().unwrap_or(0),
+            objects: rows.last().map_or(0, |r| r.objects),
+            sim_peak_bytes: rows.iter().map(|r| r.sim_bytes).max().unwrap_or(0),
             rss_peak_bytes: rows.iter().map(|r| r.rss_bytes).max().unwrap_or(0),
             gpu_peak_bytes: rows.iter().map(|r| r.gpu_bytes).max().unwrap_or(0),
             events: 0,
@@ -436,6 +490,43 @@ mod tests {
         assert_eq!(s.conversion_frames, 1);
         assert_eq!(s.frame_ms.max, 80.0);
         assert_eq!(s.frame_ms.median, 10.0);
+        assert_eq!(s.frame_ms_converting.max, 40.0);
+        assert_eq!(s.convert_ms.max, 25.0);
+        assert_eq!(s.median_fps, 100.0);
+    }
+
+    #[test]
+    fn csv_rows_have_one_value_per_column() {
+        let dir = std::env::temp_dir().join(format!("granterra-metrics-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("metrics.csv");
+        let mut csv = MetricsCsv::create(&path).unwrap();
+        let row = FrameRow {
+            frame: 3,
+            patches: PatchCounts {
+                staging: 1,
+                resting: 2,
+                ..Default::default()
+            },
+            objects: 4,
+            sim_bytes: 5,
+            ..Default::default()
+        };
+        csv.write_row(&row).unwrap();
+        csv.finish().unwrap();
+        let text = std::fs::read_to_string(&path).unwrap();
+        let lines: Vec<&str> = text.lines().collect();
+        assert_eq!(lines[0], CSV_COLUMNS.join(","));
+        let values: Vec<&str> = lines[1].split(',').collect();
+        assert_eq!(values.len(), CSV_COLUMNS.len());
+        let col = |name: &str| values[CSV_COLUMNS.iter().position(|c| *c == name).unwrap()];
+        assert_eq!(col("frame"), "3");
+        assert_eq!(col("patches_staging"), "1");
+        assert_eq!(col("patches_resting"), "2");
+        assert_eq!(col("objects"), "4");
+        assert_eq!(col("sim_bytes"), "5");
+        assert_eq!(row.patches.live(), 3);
+        std::fs::remove_dir_all(&dir).ok();
     }
 
     #[test]
