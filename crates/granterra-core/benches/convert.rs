@@ -1,6 +1,6 @@
 //! Conversion benchmarks, `cargo bench -p granterra-core --bench convert`, on a 51.5 m patch of
-//! 0.25 m particles, 2 m deep, over a rolling 64 m terrain of 1 m cells (103,329 granules of
-//! which 79,000 live; 413,316 particles):
+//! 0.25 m particles, 2 m deep, over a rolling 64 m terrain of 1 m cells (102,744 granules of
+//! which 78,415 live; 410,976 particles; figures in docs/convert-bench.md):
 //! - `convert/to_granules_100k`: heightfield -> granules, chunks included;
 //! - `convert/depth_render_1024`: the CPU sphere-impostor depth render at 1024 x 1024;
 //! - `convert/splice_1024`: depth -> height, sampling, Gaussian, splice and border blend;
