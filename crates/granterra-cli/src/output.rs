@@ -127,3 +127,47 @@ pub fn write_heightfield(out: &OutputDir, hf: &Heightfield) -> Result<()> {
         .with_context(|| format!("{}: cannot write", json.display()))?;
     Ok(())
 }
+
+/// Writes a binary little-endian PLY of particle centres (world metres) with one body id each:
+/// one `vertex` element with `float x, y, z` and `uint body`, and `comment` lines for the
+/// particle diameter and whatever `comments` add. Returns the number of particles written.
+pub fn write_particles_ply(
+    path: &Path,
+    positions_m: &[[f32; 3]],
+    body_ids: &[u32],
+    diameter_m: f32,
+    comments: &[String],
+) -> Result<usize> {
+    use std::io::Write;
+    if body_ids.len() != positions_m.len() {
+        bail!(
+            "{}: {} body ids for {} particles",
+            path.display(),
+            body_ids.len(),
+            positions_m.len()
+        );
+    }
+    let write = || -> std::io::Result<()> {
+        let mut w = std::io::BufWriter::new(std::fs::File::create(path)?);
+        writeln!(w, "ply\nformat binary_little_endian 1.0")?;
+        writeln!(w, "comment written by granterra")?;
+        writeln!(w, "comment particle_diameter_m {diameter_m}")?;
+        for c in comments {
+            writeln!(w, "comment {}", c.replace('\n', " "))?;
+        }
+        writeln!(w, "element vertex {}", positions_m.len())?;
+        writeln!(
+            w,
+            "property float x\nproperty float y\nproperty float z\nproperty uint body\nend_header"
+        )?;
+        for (p, b) in positions_m.iter().zip(body_ids) {
+            for v in p {
+                w.write_all(&v.to_le_bytes())?;
+            }
+            w.write_all(&b.to_le_bytes())?;
+        }
+        w.flush()
+    };
+    write().with_context(|| format!("{}: cannot write the particles", path.display()))?;
+    Ok(positions_m.len())
+}

@@ -1,11 +1,16 @@
-//! `plots/*.png` of a run, drawn with plotters on a bitmap: frame rate over time, and update
-//! against render time per frame. Text uses the DejaVu Sans font embedded in the binary.
+//! `plots/*.png` of a run, drawn with plotters on a bitmap, after the paper's figures: frame
+//! rate over time (its Figures 10, 12 and 14), update against render time per frame (Figure 8),
+//! host and GPU memory over time, and patches and particles over time. Frames in which a
+//! conversion ran (heightfield to particles or back) are marked on the time plots, so the
+//! spike after a particle insertion shows. Text uses the DejaVu Sans font embedded in the
+//! binary.
 
 use std::path::{Path, PathBuf};
 use std::sync::Once;
 
 use anyhow::{Result, anyhow};
 use granterra_core::metrics::FrameRow;
+use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 use plotters::style::FontStyle;
 
@@ -48,15 +53,56 @@ fn y_top(values: impl Iterator<Item = f64>, floor: f64) -> f64 {
     (max * 1.1).max(floor)
 }
 
-/// Writes `frame_rate.png` and `update_vs_render.png` into `dir`; returns their paths.
+/// Writes `frame_rate.png`, `update_vs_render.png` and `memory.png` into `dir`, and
+/// `patches.png` when any patch lived; returns their paths.
 pub fn write_plots(rows: &[FrameRow], dir: &Path) -> Result<Vec<PathBuf>> {
     register_font()?;
-    let a = dir.join("frame_rate.png");
-    frame_rate(rows, &a).map_err(|e| anyhow!("{}: cannot draw the plot: {e}", a.display()))?;
-    let b = dir.join("update_vs_render.png");
-    update_vs_render(rows, &b)
-        .map_err(|e| anyhow!("{}: cannot draw the plot: {e}", b.display()))?;
-    Ok(vec![a, b])
+    let mut plots: Vec<(&str, fn(&[FrameRow], &Path) -> PlotResult)> = vec![
+        ("frame_rate.png", frame_rate),
+        ("update_vs_render.png", update_vs_render),
+        ("memory.png", memory),
+    ];
+    if rows.iter().any(|r| r.patches.live() > 0) {
+        plots.push(("patches.png", patches));
+    }
+    let mut out = Vec::new();
+    for (name, draw) in plots {
+        let p = dir.join(name);
+        draw(rows, &p).map_err(|e| anyhow!("{}: cannot draw the plot: {e}", p.display()))?;
+        out.push(p);
+    }
+    Ok(out)
+}
+
+/// Colour of the marks of frames in which a conversion ran.
+const CONVERSION: RGBColor = RGBColor(235, 150, 150);
+
+/// Times (x values from `x`) of the frames in which a conversion ran.
+fn conversion_marks(rows: &[FrameRow], x: fn(&FrameRow) -> f64) -> Vec<f64> {
+    rows.iter().filter(|r| r.convert_ms > 0.0).map(x).collect()
+}
+
+/// Draws a thin vertical line from 0 to `top` at each mark, with a legend entry.
+fn draw_marks<DB: DrawingBackend>(
+    chart: &mut ChartContext<'_, DB, Cartesian2d<RangedCoordf64, RangedCoordf64>>,
+    marks: &[f64],
+    top: f64,
+) -> PlotResult
+where
+    DB::ErrorType: 'static,
+{
+    if marks.is_empty() {
+        return Ok(());
+    }
+    chart
+        .draw_series(
+            marks
+                .iter()
+                .map(|&x| PathElement::new(vec![(x, 0.0), (x, top)], CONVERSION)),
+        )?
+        .label("frame with a conversion")
+        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], CONVERSION.stroke_width(2)));
+    Ok(())
 }
 
 /// A plotted column: its legend, colour and how to read it from a row.
@@ -78,6 +124,7 @@ fn frame_rate(rows: &[FrameRow], path: &Path) -> PlotResult {
     let avg = moving_average(&fps, 25);
     let t: Vec<f64> = rows.iter().map(|r| r.sim_time_s).collect();
     let x_max = t.last().copied().unwrap_or(1.0).max(0.02);
+    let top = y_top(fps.iter().copied(), 1.0);
     let root = BitMapBackend::new(path, SIZE).into_drawing_area();
     root.fill(&WHITE)?;
     let mut chart = ChartBuilder::on(&root)
@@ -85,13 +132,14 @@ fn frame_rate(rows: &[FrameRow], path: &Path) -> PlotResult {
         .margin(16)
         .x_label_area_size(44)
         .y_label_area_size(64)
-        .build_cartesian_2d(0.0..x_max, 0.0..y_top(fps.iter().copied(), 1.0))?;
+        .build_cartesian_2d(0.0..x_max, 0.0..top)?;
     chart
         .configure_mesh()
         .x_desc("simulated time (s)")
         .y_desc("frames per second")
         .label_style(("sans-serif", 14))
         .draw()?;
+    draw_marks(&mut chart, &conversion_marks(rows, |r| r.sim_time_s), top)?;
     let light = RGBColor(120, 150, 220);
     chart
         .draw_series(LineSeries::new(
@@ -139,6 +187,7 @@ fn update_vs_render(rows: &[FrameRow], path: &Path) -> PlotResult {
         .y_desc("milliseconds")
         .label_style(("sans-serif", 14))
         .draw()?;
+    draw_marks(&mut chart, &conversion_marks(rows, |r| r.frame as f64), top)?;
     let series: [Series; 3] = [
         ("update", RGBColor(30, 120, 40), |r| r.update_ms),
         ("render", RGBColor(200, 60, 40), |r| r.render_ms),
@@ -169,6 +218,150 @@ fn update_vs_render(rows: &[FrameRow], path: &Path) -> PlotResult {
     Ok(())
 }
 
+/// Host memory (resident set), GPU memory and the pooled simulations' memory over time, MiB.
+fn memory(rows: &[FrameRow], path: &Path) -> PlotResult {
+    const MIB: f64 = 1024.0 * 1024.0;
+    let x_max = rows.last().map_or(1.0, |r| r.sim_time_s).max(0.02);
+    let series: [Series; 3] = [
+        ("host (resident set)", RGBColor(30, 90, 180), |r| {
+            r.rss_bytes as f64 / MIB
+        }),
+        (
+            "GPU (renderer and GPU simulations)",
+            RGBColor(200, 60, 40),
+            |r| r.gpu_bytes as f64 / MIB,
+        ),
+        (
+            "pooled simulations at capacity",
+            RGBColor(30, 140, 60),
+            |r| r.sim_bytes as f64 / MIB,
+        ),
+    ];
+    let top = y_top(
+        rows.iter()
+            .flat_map(|r| series.iter().map(move |s| (s.2)(r))),
+        1.0,
+    );
+    let root = BitMapBackend::new(path, SIZE).into_drawing_area();
+    root.fill(&WHITE)?;
+    let mut chart = ChartBuilder::on(&root)
+        .caption("Memory", ("sans-serif", 24))
+        .margin(16)
+        .x_label_area_size(44)
+        .y_label_area_size(64)
+        .build_cartesian_2d(0.0..x_max, 0.0..top)?;
+    chart
+        .configure_mesh()
+        .x_desc("simulated time (s)")
+        .y_desc("MiB")
+        .label_style(("sans-serif", 14))
+        .draw()?;
+    draw_marks(&mut chart, &conversion_marks(rows, |r| r.sim_time_s), top)?;
+    for (name, color, get) in series {
+        if rows.iter().all(|r| get(r) == 0.0) {
+            continue;
+        }
+        chart
+            .draw_series(LineSeries::new(
+                rows.iter().map(|r| (r.sim_time_s, get(r))),
+                color.stroke_width(2),
+            ))?
+            .label(name)
+            .legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
+            });
+    }
+    chart
+        .configure_series_labels()
+        .label_font(("sans-serif", 14))
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .position(SeriesLabelPosition::LowerRight)
+        .draw()?;
+    root.present()?;
+    Ok(())
+}
+
+/// Patches by state (left axis) and particles simulated and drawn (right axis) over time.
+fn patches(rows: &[FrameRow], path: &Path) -> PlotResult {
+    let x_max = rows.last().map_or(1.0, |r| r.sim_time_s).max(0.02);
+    let top = y_top(rows.iter().map(|r| f64::from(r.patches.live())), 1.0).ceil();
+    let ptop = y_top(
+        rows.iter()
+            .flat_map(|r| [r.particles_active as f64, r.particles_drawn as f64]),
+        1.0,
+    );
+    let root = BitMapBackend::new(path, SIZE).into_drawing_area();
+    root.fill(&WHITE)?;
+    let mut chart = ChartBuilder::on(&root)
+        .caption("Patches and particles", ("sans-serif", 24))
+        .margin(16)
+        .x_label_area_size(44)
+        .y_label_area_size(64)
+        .right_y_label_area_size(80)
+        .build_cartesian_2d(0.0..x_max, 0.0..top)?
+        .set_secondary_coord(0.0..x_max, 0.0..ptop);
+    chart
+        .configure_mesh()
+        .x_desc("simulated time (s)")
+        .y_desc("patches")
+        .label_style(("sans-serif", 14))
+        .draw()?;
+    chart
+        .configure_secondary_axes()
+        .y_desc("particles")
+        .label_style(("sans-serif", 14))
+        .draw()?;
+    let states: [(&str, RGBColor, fn(&FrameRow) -> u32); 6] = [
+        ("staging", RGBColor(150, 150, 150), |r| r.patches.staging),
+        ("settling", RGBColor(230, 160, 30), |r| r.patches.settling),
+        ("fading in", RGBColor(200, 200, 40), |r| r.patches.fading),
+        ("active", RGBColor(30, 150, 50), |r| r.patches.active),
+        ("at rest", RGBColor(200, 50, 50), |r| r.patches.resting),
+        ("reverting", RGBColor(120, 60, 160), |r| r.patches.reverting),
+    ];
+    for (name, color, get) in states {
+        if rows.iter().all(|r| get(r) == 0) {
+            continue;
+        }
+        chart
+            .draw_series(LineSeries::new(
+                rows.iter().map(|r| (r.sim_time_s, f64::from(get(r)))),
+                color.stroke_width(2),
+            ))?
+            .label(name)
+            .legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
+            });
+    }
+    let particle_series: [Series; 2] = [
+        ("particles simulated", RGBColor(40, 40, 40), |r| {
+            r.particles_active as f64
+        }),
+        ("particles drawn", RGBColor(90, 140, 230), |r| {
+            r.particles_drawn as f64
+        }),
+    ];
+    for (name, color, get) in particle_series {
+        chart
+            .draw_secondary_series(LineSeries::new(
+                rows.iter().map(|r| (r.sim_time_s, get(r))),
+                color,
+            ))?
+            .label(name)
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color));
+    }
+    chart
+        .configure_series_labels()
+        .label_font(("sans-serif", 14))
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .position(SeriesLabelPosition::UpperLeft)
+        .draw()?;
+    root.present()?;
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -177,5 +370,52 @@ mod tests {
     fn moving_average_warms_up_then_slides() {
         let m = moving_average(&[2.0, 4.0, 6.0, 8.0], 2);
         assert_eq!(m, vec![2.0, 3.0, 5.0, 7.0]);
+    }
+
+    #[test]
+    fn plots_of_a_run_with_patches_and_conversions() {
+        use granterra_core::metrics::PatchCounts;
+        let rows: Vec<FrameRow> = (0..200u64)
+            .map(|i| FrameRow {
+                frame: i,
+                sim_time_s: (i + 1) as f64 * 0.02,
+                frame_ms: if i == 50 { 40.0 } else { 16.0 },
+                update_ms: 8.0,
+                render_ms: 6.0,
+                convert_ms: if i == 50 { 20.0 } else { 0.0 },
+                patches: PatchCounts {
+                    active: u32::from(i >= 50),
+                    ..Default::default()
+                },
+                particles_active: if i >= 50 { 4000 } else { 0 },
+                particles_drawn: if i >= 50 { 4000 } else { 0 },
+                rss_bytes: 100 << 20,
+                gpu_bytes: 50 << 20,
+                sim_bytes: 10 << 20,
+                ..Default::default()
+            })
+            .collect();
+        let dir = std::env::temp_dir().join(format!("granterra-plots-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let paths = write_plots(&rows, &dir).unwrap();
+        let names: Vec<String> = paths
+            .iter()
+            .map(|p| p.file_name().unwrap().to_string_lossy().into_owned())
+            .collect();
+        assert_eq!(
+            names,
+            [
+                "frame_rate.png",
+                "update_vs_render.png",
+                "memory.png",
+                "patches.png"
+            ]
+        );
+        for p in &paths {
+            let img = image::open(p).unwrap();
+            assert_eq!((img.width(), img.height()), SIZE);
+        }
+        assert_eq!(conversion_marks(&rows, |r| r.frame as f64), vec![50.0]);
+        std::fs::remove_dir_all(&dir).ok();
     }
 }

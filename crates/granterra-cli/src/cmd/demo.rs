@@ -1,9 +1,10 @@
-//! `granterra demo`: the embedded default scene (a dune field with a camera path), in a window
+//! `granterra demo`: the embedded default scene (objects dropping onto a dune field, their
+//! patches going through the whole cycle, reverts included, within two minutes), in a window
 //! where a display exists, else headless under out/demo/.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
-use anyhow::Result;
+use anyhow::{Context, Result};
 use granterra_core::scene::Scene;
 
 use super::run::RunFlags;
@@ -19,12 +20,45 @@ pub struct DemoArgs {
     pub flags: RunFlags,
 }
 
+/// The meshes the default scene names, embedded so the binary runs from anywhere.
+const MODELS: [(&str, &str); 2] = [
+    (
+        "barrel.obj",
+        include_str!("../../../../assets/models/barrel.obj"),
+    ),
+    (
+        "bunny.obj",
+        include_str!("../../../../assets/models/bunny.obj"),
+    ),
+];
+
+/// The folder the default scene's meshes are read from: the repository's assets/models when
+/// the binary runs where it was built, else a copy of the embedded meshes in the temporary
+/// folder.
+fn models_dir() -> Result<PathBuf> {
+    let repo = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/models");
+    if MODELS.iter().all(|(name, _)| repo.join(name).is_file()) {
+        return Ok(repo);
+    }
+    let dir = std::env::temp_dir().join("granterra-demo-models");
+    std::fs::create_dir_all(&dir)
+        .with_context(|| format!("{}: cannot create the folder", dir.display()))?;
+    for (name, text) in MODELS {
+        let p = dir.join(name);
+        if std::fs::read_to_string(&p).ok().as_deref() != Some(text) {
+            std::fs::write(&p, text)
+                .with_context(|| format!("{}: cannot write the demo mesh", p.display()))?;
+        }
+    }
+    Ok(dir)
+}
+
 /// The embedded default scene, parsed (named `demo`).
 pub fn default_scene() -> Result<Scene> {
     Ok(Scene::parse(
         DEFAULT_SCENE,
         Path::new("demo.toml"),
-        Path::new("."),
+        &models_dir()?,
     )?)
 }
 
@@ -38,11 +72,21 @@ mod tests {
     use super::*;
 
     #[test]
-    fn the_default_scene_parses_with_a_camera_path() {
+    fn the_default_scene_is_lively_and_reverts_within_two_minutes() {
         let s = default_scene().unwrap();
         assert_eq!(s.name(), "demo");
         assert!(s.camera.path.len() >= 2);
         assert!(s.terrain.generate.is_some());
         assert!(s.run.seconds <= s.camera.path_duration() as f64 + 1e-6);
+        assert!(s.run.seconds <= 120.0);
+        // Objects keep dropping all along the run.
+        let mut times: Vec<f32> = s.object_spawns().iter().map(|o| o.time_s).collect();
+        times.sort_by(f32::total_cmp);
+        assert!(times.len() >= 20);
+        assert!(times.windows(2).all(|w| w[1] - w[0] <= 5.0));
+        assert!(f64::from(*times.last().unwrap()) > s.run.seconds - 10.0);
+        // The first patch can revert well within the run (settle, fade, rest, revert).
+        assert!(f64::from(times[0] + 3.0 + s.manager.fade_in_s + s.manager.revert_after_s) < 60.0);
+        assert!(s.objects.iter().all(|o| o.mesh.is_file()));
     }
 }

@@ -5,3 +5,4 @@ pub mod demo;
 pub mod run;
 pub mod scenario;
 pub mod view;
+pub mod world_run;

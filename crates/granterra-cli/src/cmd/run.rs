@@ -11,6 +11,7 @@ use granterra_core::metrics::{
 };
 use granterra_core::scene::{MAX_IMAGE_SIDE, Scene};
 use granterra_gpu::clipmap::{ClipmapOptions, ClipmapRenderer};
+use granterra_gpu::render::Compositing;
 use granterra_gpu::{ContextOptions, GpuContext, OffscreenTarget};
 
 use super::scenario::{Backend, FRAME_S, Scenario};
@@ -48,6 +49,19 @@ pub struct RunFlags {
     /// Render with shadow mapping.
     #[arg(long)]
     pub shadows: bool,
+    /// Run the scene's patches at about this fraction of their particles, 0 < F <= 1 (every
+    /// particle scale grows by F^(-1/3)); e.g. 0.01 runs the paper's scenes on the CPU.
+    #[arg(long, value_name = "F")]
+    pub shrink: Option<f32>,
+    /// How terrain and particles are composited: `paper` (terrain, clear depth, particles,
+    /// terrain again, with the fade-in) or `masked` (terrain cut away under live patches).
+    #[arg(long, value_name = "MODE", value_parser = parse_compositing, default_value = "masked")]
+    pub compositing: Compositing,
+}
+
+fn parse_compositing(s: &str) -> Result<Compositing, String> {
+    s.parse::<Compositing>()
+        .map_err(|_| format!("`{s}` is not a compositing; use `paper` or `masked`"))
 }
 
 /// `granterra run SCENE [flags]`.
@@ -78,6 +92,10 @@ pub struct Settings {
     pub render: bool,
     /// Shadow mapping.
     pub shadows: bool,
+    /// Fraction of the particles of every patch (`--shrink`, 1 = full size).
+    pub shrink: f32,
+    /// Compositing of terrain and particles.
+    pub compositing: Compositing,
 }
 
 impl Settings {
@@ -96,7 +114,13 @@ impl Settings {
                 bail!("{name}: {v} is not between 1 and {MAX_IMAGE_SIDE} pixels");
             }
         }
+        let shrink = flags.shrink.unwrap_or(1.0);
+        if !(shrink.is_finite() && shrink > 0.0 && shrink <= 1.0) {
+            bail!("--shrink: {shrink} is not a fraction in (0, 1]");
+        }
         Ok(Self {
+            shrink,
+            compositing: flags.compositing,
             seconds,
             frames_every: flags.frames_every.unwrap_or(scene.run.frames_every),
             width,
@@ -106,6 +130,11 @@ impl Settings {
             render: !flags.no_render,
             shadows: flags.shadows,
         })
+    }
+
+    /// The compositing as the command line spells it.
+    pub fn compositing_name(&self) -> &'static str {
+        super::world_run::compositing_name(self.compositing)
     }
 
     /// Number of 20 ms frames in the run.
@@ -134,6 +163,9 @@ pub fn main(args: RunArgs) -> Result<()> {
 
 /// Runs a scene to the end and writes every output file; prints where they went.
 pub fn run_scene(scene: Scene, s: &Settings, inputs: &[PathBuf]) -> Result<()> {
+    if super::world_run::is_world_scene(&scene) {
+        return super::world_run::run_world(scene, s, inputs);
+    }
     let input_refs: Vec<&Path> = inputs.iter().map(PathBuf::as_path).collect();
     let name = scene.name();
     let mut sc = Scenario::new(scene, s.backend)?;

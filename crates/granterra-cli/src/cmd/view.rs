@@ -13,6 +13,7 @@ use std::time::Instant;
 
 use anyhow::{Context, Result};
 use glam::Vec3;
+use granterra_core::heightfield::Heightfield;
 use granterra_core::scene::Scene;
 use granterra_gpu::camera::Camera;
 use granterra_gpu::clipmap::{ClipmapOptions, ClipmapRenderer};
@@ -26,6 +27,8 @@ use winit::window::{CursorGrabMode, Window, WindowId};
 
 use super::run::{RunFlags, Settings, inputs_of, run_scene};
 use super::scenario::{FRAME_S, Scenario};
+use super::world_run::{AnyWorld, WorldLayer};
+use granterra_gpu::render::Compositing;
 
 /// `granterra view SCENE [flags]`.
 #[derive(Debug, clap::Args)]
@@ -95,9 +98,25 @@ pub fn view_or_headless(scene: Scene, flags: &RunFlags, verb: &str) -> Result<()
 pub fn run_window(scene: Scene, flags: &RunFlags) -> Result<(), WindowError> {
     let event_loop = EventLoop::new().map_err(|e| WindowError::Unavailable(e.to_string()))?;
     event_loop.set_control_flow(ControlFlow::Poll);
+    if let Some(s) = flags.shrink {
+        if !(s.is_finite() && s > 0.0 && s <= 1.0) {
+            return Err(WindowError::Failed(anyhow::anyhow!(
+                "--shrink: {s} is not a fraction in (0, 1]"
+            )));
+        }
+    }
+    let world = super::world_run::is_world_scene(&scene).then(|| WorldSetup {
+        scene: scene.clone(),
+        backend: flags.backend,
+        shrink: flags.shrink.unwrap_or(1.0),
+        compositing: flags.compositing,
+    });
+    // The scenario gives the terrain, the camera and (for `[[block]]` set-ups) the simulation;
+    // a scene with objects or patches is driven by its world instead.
     let scenario = Scenario::new(scene, flags.backend).map_err(WindowError::Failed)?;
     let mut app = App {
         scenario: Some(scenario),
+        world,
         shadows: flags.shadows,
         close_after_s: flags.seconds,
         size: match (flags.width, flags.height) {
@@ -116,8 +135,17 @@ pub fn run_window(scene: Scene, flags: &RunFlags) -> Result<(), WindowError> {
     }
 }
 
+/// What the window needs to build a scene's world once it has its device.
+struct WorldSetup {
+    scene: Scene,
+    backend: super::scenario::Backend,
+    shrink: f32,
+    compositing: Compositing,
+}
+
 struct App {
     scenario: Option<Scenario>,
+    world: Option<WorldSetup>,
     shadows: bool,
     close_after_s: Option<f64>,
     size: (u32, u32),
@@ -133,7 +161,13 @@ impl ApplicationHandler for App {
         let Some(scenario) = self.scenario.take() else {
             return;
         };
-        match Viewer::new(event_loop, scenario, self.shadows, self.size) {
+        match Viewer::new(
+            event_loop,
+            scenario,
+            self.world.take(),
+            self.shadows,
+            self.size,
+        ) {
             Ok(v) => self.state = Some(v),
             Err(e) => {
                 self.error = Some(e);
@@ -294,6 +328,9 @@ struct Viewer {
     egui_state: egui_winit::State,
     egui_renderer: egui_wgpu::Renderer,
     scenario: Scenario,
+    /// The world of a scene with objects or patches, and what draws it.
+    world: Option<(AnyWorld, WorldLayer)>,
+    compositing: Compositing,
     fly: FlyCamera,
     follow_path: bool,
     keys: HashSet<KeyCode>,
@@ -309,6 +346,7 @@ impl Viewer {
     fn new(
         event_loop: &ActiveEventLoop,
         scenario: Scenario,
+        world: Option<WorldSetup>,
         shadows: bool,
         size: (u32, u32),
     ) -> Result<Self, WindowError> {
@@ -369,7 +407,7 @@ impl Viewer {
         surface.configure(&ctx.device, &config);
         let depth_view = make_depth(&ctx, config.width, config.height);
         let renderer =
-            make_renderer(&ctx, &scenario, srgb_format, shadows).map_err(WindowError::Failed)?;
+            make_renderer(&ctx, &scenario.hf, srgb_format, shadows).map_err(WindowError::Failed)?;
         let egui_ctx = egui::Context::default();
         egui_ctx.set_fonts(overlay_fonts());
         let egui_state = egui_winit::State::new(
@@ -382,6 +420,19 @@ impl Viewer {
         );
         let egui_renderer =
             egui_wgpu::Renderer::new(&ctx.device, plain, egui_wgpu::RendererOptions::default());
+        let compositing = world
+            .as_ref()
+            .map_or(Compositing::default(), |w| w.compositing);
+        let world = match world {
+            Some(w) => {
+                let aw = AnyWorld::new(&w.scene, w.backend, w.shrink, Some(&ctx))
+                    .map_err(WindowError::Failed)?;
+                let layer = WorldLayer::new(&ctx, &renderer, &aw, w.compositing)
+                    .map_err(WindowError::Failed)?;
+                Some((aw, layer))
+            }
+            None => None,
+        };
         let cam0 = scenario.camera_at(0.0);
         let span = {
             let e = scenario.hf.extent();
@@ -403,6 +454,8 @@ impl Viewer {
             egui_state,
             egui_renderer,
             scenario,
+            world,
+            compositing,
             fly,
             follow_path,
             keys: HashSet::new(),
@@ -469,7 +522,14 @@ impl Viewer {
         let mut events = Vec::new();
         let mut steps = 0;
         while self.sim_debt_s >= FRAME_S && steps < 4 {
-            self.scenario.step(&mut events);
+            match &mut self.world {
+                Some((w, _)) => {
+                    w.step(self.fly.eye);
+                }
+                None => {
+                    self.scenario.step(&mut events);
+                }
+            }
             self.sim_debt_s -= FRAME_S;
             steps += 1;
         }
@@ -478,17 +538,32 @@ impl Viewer {
         if self.fly.step(&self.keys, dt as f32) {
             self.follow_path = false;
         }
-        let template = self.scenario.camera_at(self.scenario.time_s());
+        let sim_t = match &self.world {
+            Some((w, _)) => w.time_s(),
+            None => self.scenario.time_s(),
+        };
+        let template = self.scenario.camera_at(sim_t);
         if self.follow_path {
             let speed = self.fly.speed;
             self.fly = FlyCamera::from_camera(&template, speed);
         }
         let camera = self.fly.camera(&template);
         let aspect = self.config.width as f32 / self.config.height.max(1) as f32;
-        let up = self
-            .renderer
-            .update(&self.ctx, &mut self.scenario.hf, &camera, aspect);
+        let up = match &mut self.world {
+            Some((w, layer)) => {
+                layer.sync_terrain(w)?;
+                self.renderer
+                    .update(&self.ctx, &mut layer.mirror, &camera, aspect)
+            }
+            None => self
+                .renderer
+                .update(&self.ctx, &mut self.scenario.hf, &camera, aspect),
+        };
         self.upload_bytes = up.bytes_uploaded;
+        let world_stats = match &mut self.world {
+            Some((w, layer)) => Some(layer.prepare(&self.ctx, &self.renderer, w)?.1),
+            None => None,
+        };
 
         let frame = match self.surface.get_current_texture() {
             wgpu::CurrentSurfaceTexture::Success(t)
@@ -510,7 +585,14 @@ impl Viewer {
             .create_command_encoder(&wgpu::CommandEncoderDescriptor {
                 label: Some("view frame"),
             });
-        self.renderer.render(&mut enc, &srgb_view, &self.depth_view);
+        match &self.world {
+            Some((_, layer)) => {
+                layer
+                    .scene
+                    .render(&mut enc, &self.renderer, &srgb_view, &self.depth_view)
+            }
+            None => self.renderer.render(&mut enc, &srgb_view, &self.depth_view),
+        }
 
         // The overlay.
         let raw = self.egui_state.take_egui_input(&self.window);
@@ -523,7 +605,12 @@ impl Viewer {
             .lab
             .as_ref()
             .map(|l| l.sim().state().particles.len());
-        let sim_t = self.scenario.time_s();
+        let world_line = world_stats.map(|st| {
+            format!(
+                "patches drawn: {}   particles drawn: {}   objects: {}",
+                st.patches_drawn, st.particles_drawn, st.objects_drawn
+            )
+        });
         let has_path = !self.scenario.scene.camera.path.is_empty();
         let adapter = self.ctx.adapter_name().to_owned();
         let eye = camera.eye;
@@ -550,6 +637,9 @@ impl Viewer {
                     ui.label(format!("simulated time: {sim_t:.2} s"));
                     if let Some(n) = particles {
                         ui.label(format!("particles: {n}"));
+                    }
+                    if let Some(l) = &world_line {
+                        ui.label(l.as_str());
                     }
                     ui.label(format!("uploaded this frame: {upload} B"));
                     ui.label(format!("adapter: {adapter}"));
@@ -615,7 +705,15 @@ impl Viewer {
 
         if shadows != self.shadows {
             self.shadows = shadows;
-            self.renderer = make_renderer(&self.ctx, &self.scenario, self.srgb_format, shadows)?;
+            let hf = match &self.world {
+                Some((_, layer)) => &layer.mirror,
+                None => &self.scenario.hf,
+            };
+            self.renderer = make_renderer(&self.ctx, hf, self.srgb_format, shadows)?;
+            // The particles and objects share the clipmap's bindings: rebuild them with it.
+            if let Some((w, layer)) = &mut self.world {
+                *layer = WorldLayer::new(&self.ctx, &self.renderer, w, self.compositing)?;
+            }
         }
         Ok(())
     }
@@ -636,7 +734,7 @@ fn overlay_fonts() -> egui::FontDefinitions {
 
 fn make_renderer(
     ctx: &GpuContext,
-    sc: &Scenario,
+    hf: &Heightfield,
     color_format: wgpu::TextureFormat,
     shadows: bool,
 ) -> Result<ClipmapRenderer> {
@@ -646,7 +744,7 @@ fn make_renderer(
         depth_format: wgpu::TextureFormat::Depth32Float,
         ..Default::default()
     };
-    ClipmapRenderer::new(ctx, &sc.hf, &options).context("the clipmap renderer")
+    ClipmapRenderer::new(ctx, hf, &options).context("the clipmap renderer")
 }
 
 fn make_depth(ctx: &GpuContext, w: u32, h: u32) -> wgpu::TextureView {
