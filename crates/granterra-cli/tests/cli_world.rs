@@ -1,0 +1,485 @@
+//! World runs through the binary: a shrunk scene with an object on the CPU backend goes through
+//! a patch's whole life (every transition in events.jsonl, the stutter ratio in summary.json,
+//! the columns in metrics.csv, the object's dent in heightfield.npy); bad world fields end in
+//! one line; a tiny headless render on whatever adapter there is; and the paper's three scenes
+//! at full size hold the paper's particle counts.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+use granterra_core::convert::{PatchSpec, ToGranulesOptions, to_granules};
+use granterra_core::heightfield::io;
+use granterra_core::mesh::{ShellOptions, TriMesh, build_shell};
+use granterra_core::metrics::CSV_COLUMNS;
+use granterra_core::scene::{CameraPose, Scene, frame_terrain};
+
+fn bin() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_granterra"))
+}
+
+fn repo() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
+}
+
+/// A fresh folder for one test.
+fn temp_dir(name: &str) -> PathBuf {
+    let dir =
+        std::env::temp_dir().join(format!("granterra-cli-world-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+fn run(args: &[&str], dir: &Path) -> Output {
+    bin()
+        .args(args)
+        .current_dir(dir)
+        .env_remove("DISPLAY")
+        .env_remove("WAYLAND_DISPLAY")
+        .output()
+        .expect("the binary runs")
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+/// Exit code 1 and exactly one line on stderr, `error: …`, without a panic; returns the line.
+fn one_line_error(o: &Output) -> String {
+    let err = stderr(o);
+    assert_eq!(o.status.code(), Some(1), "exit code; stderr: {err}");
+    let lines: Vec<&str> = err
+        .lines()
+        .filter(|l| !l.trim().is_empty() && !l.contains("XDG_RUNTIME_DIR"))
+        .collect();
+    assert_eq!(lines.len(), 1, "not one line on stderr: {err:?}");
+    let line = lines[0];
+    assert!(line.starts_with("error: "), "{line}");
+    assert!(
+        !line.contains("panicked") && !line.contains("internal error"),
+        "{line}"
+    );
+    line.to_owned()
+}
+
+/// A small world: flat sand, one barrel dropped onto it, a patch that reverts one second after
+/// the barrel comes to rest.
+fn small_scene(extra: &str) -> String {
+    let barrel = repo().join("assets/models/barrel.obj");
+    format!(
+        r#"
+[terrain.generate]
+kind = "flat"
+size = [65, 65]
+cell_size_m = 0.25
+base_m = 2.0
+
+[manager]
+pool_size = 2
+patch_size_m = 3.0
+patch_depth_m = 0.5
+particle_scale_m = 0.1
+revert_after_s = 1.0
+fade_in_s = 0.5
+
+[[object]]
+mesh = "{}"
+scale = 1.0
+density_kg_m3 = 1500.0
+position = [8.0, 3.0, 8.0]
+spawn_at_s = 0.1
+
+[camera]
+position = [4.0, 6.0, 4.0]
+look_at = [8.0, 2.0, 8.0]
+
+[run]
+seconds = 12.0
+frames_every = 0
+{extra}
+"#,
+        barrel.display()
+    )
+}
+
+fn read_json(path: &Path) -> serde_json::Value {
+    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    serde_json::from_str(&text).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+}
+
+fn events(path: &Path) -> Vec<serde_json::Value> {
+    std::fs::read_to_string(path)
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect()
+}
+
+#[test]
+fn a_shrunk_world_goes_through_a_whole_cycle_and_keeps_the_dent() {
+    let dir = temp_dir("cycle");
+    let scene = dir.join("small.toml");
+    std::fs::write(&scene, small_scene("")).unwrap();
+    let out = dir.join("out");
+    let o = run(
+        &[
+            "run",
+            scene.to_str().unwrap(),
+            "--backend",
+            "cpu",
+            "--no-render",
+            "--shrink",
+            "0.5",
+            "--out",
+            out.to_str().unwrap(),
+        ],
+        &dir,
+    );
+    assert!(o.status.success(), "stderr: {}", stderr(&o));
+
+    // Every transition of the lifecycle, in order for the patch.
+    let ev = events(&out.join("events.jsonl"));
+    assert_eq!(ev[0]["kind"], "run_started");
+    assert_eq!(ev.last().unwrap()["kind"], "run_finished");
+    let transitions: Vec<(String, String)> = ev
+        .iter()
+        .filter(|e| e["kind"] == "patch_transition")
+        .map(|e| {
+            (
+                e["from"].as_str().unwrap().to_owned(),
+                e["to"].as_str().unwrap().to_owned(),
+            )
+        })
+        .collect();
+    for (from, to) in [
+        ("free", "staging"),
+        ("staging", "settling"),
+        ("settling", "fading_in"),
+        ("fading_in", "active"),
+        ("active", "at_rest"),
+        ("reverting", "free"),
+    ] {
+        assert!(
+            transitions.iter().any(|(f, t)| f == from && t == to),
+            "no {from} -> {to} in {transitions:?}"
+        );
+    }
+    assert!(
+        transitions.iter().any(|(_, t)| t == "reverting"),
+        "no revert in {transitions:?}"
+    );
+    assert!(
+        ev.iter().any(|e| e["kind"] == "object_spawned"),
+        "no object_spawned event"
+    );
+    let times: Vec<f64> = ev.iter().map(|e| e["time_s"].as_f64().unwrap()).collect();
+    assert!(
+        times.windows(2).all(|w| w[0] <= w[1]),
+        "events out of order"
+    );
+
+    // metrics.csv: the header, one row per frame with every column.
+    let csv = std::fs::read_to_string(out.join("metrics.csv")).unwrap();
+    let mut lines = csv.lines();
+    assert_eq!(lines.next().unwrap(), CSV_COLUMNS.join(","));
+    let rows: Vec<Vec<f64>> = lines
+        .map(|l| l.split(',').map(|v| v.parse().unwrap()).collect())
+        .collect();
+    assert_eq!(rows.len(), 600);
+    assert!(rows.iter().all(|r| r.len() == CSV_COLUMNS.len()));
+    let col = |name: &str| CSV_COLUMNS.iter().position(|c| *c == name).unwrap();
+    assert!(rows.iter().any(|r| r[col("particles_active")] > 0.0));
+    assert!(rows.iter().any(|r| r[col("patches_settling")] > 0.0));
+    assert!(rows.iter().any(|r| r[col("patches_active")] > 0.0));
+    assert!(rows.iter().any(|r| r[col("convert_ms")] > 0.0));
+    assert!(rows.iter().all(|r| r[col("objects")] <= 1.0));
+    assert!(rows.iter().any(|r| r[col("sim_bytes")] > 0.0));
+
+    // summary.json: the stutter ratio of the conversions, the backend, the shrink.
+    let summary = read_json(&out.join("summary.json"));
+    assert_eq!(summary["backend"], "cpu");
+    assert!(summary["adapter"].is_null());
+    assert_eq!(summary["shrink"], 0.5);
+    let stutter = summary["stutter_ratio"].as_f64().expect("a stutter ratio");
+    assert!(
+        stutter >= 1.0,
+        "worst converting frame below the median: {stutter}"
+    );
+    assert!(summary["conversion_frames"].as_u64().unwrap() >= 2);
+    assert!(summary["particles_peak"].as_u64().unwrap() > 100);
+    for f in [
+        "plots/frame_rate.png",
+        "plots/memory.png",
+        "plots/patches.png",
+    ] {
+        assert!(out.join(f).is_file(), "{f} missing");
+    }
+
+    // The dent: the barrel's shell displaced sand that the revert wrote into the heightfield.
+    let meta = read_json(&out.join("heightfield.json"));
+    assert_eq!(meta["width"], 65);
+    let opts = io::LoadOptions {
+        cell_size_m: 0.25,
+        ..Default::default()
+    };
+    let hf = io::load(&out.join("heightfield.npy"), &opts).unwrap();
+    let mut lowest = f32::INFINITY;
+    let mut highest = f32::NEG_INFINITY;
+    for z in 0..hf.depth() {
+        for x in 0..hf.width() {
+            let (wx, wz) = (x as f32 * 0.25, z as f32 * 0.25);
+            let h = hf.get(x, z);
+            if (wx - 8.0).abs() <= 0.5 && (wz - 8.0).abs() <= 0.5 {
+                lowest = lowest.min(h);
+            }
+            highest = highest.max(h);
+        }
+    }
+    assert!(
+        lowest < 2.0 - 0.02,
+        "no dent under the barrel: lowest height {lowest} (flat at 2.0)"
+    );
+    assert!(highest < 3.0, "terrain grew to {highest}");
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn bad_world_fields_and_flags_give_one_line_errors() {
+    let dir = temp_dir("bad");
+    let p = dir.join("count.toml");
+    std::fs::write(&p, small_scene("")).unwrap();
+    for (flag, expect) in [("0", "--shrink: 0 is not a fraction"), ("2", "--shrink: 2")] {
+        let line = one_line_error(&run(
+            &[
+                "run",
+                p.to_str().unwrap(),
+                "--backend",
+                "cpu",
+                "--no-render",
+                "--shrink",
+                flag,
+            ],
+            &dir,
+        ));
+        assert!(line.contains(expect), "{line}");
+    }
+    // Scene fields: each error names the file and the field.
+    let edits: [(&str, &str, &str, &str); 3] = [
+        (
+            "bands.toml",
+            "particle_scale_m = 0.1\n",
+            "scale_bands = [[0.0, 0.1], [0.0, 0.2]]\n",
+            "manager.scale_bands[1]",
+        ),
+        (
+            "repeat.toml",
+            "spawn_at_s = 0.1\n",
+            "spawn_at_s = 0.1\nrepeat_every_s = 1.0\nrepeat_count = 0\n",
+            "object[0].repeat_count",
+        ),
+        (
+            "block.toml",
+            "[camera]",
+            "[[block]]\nshape = \"box\"\nmin = [7.0, 2.0, 7.0]\nmax = [7.5, 2.5, 7.5]\n\
+             particle_scale_m = 0.1\n\n[camera]",
+            "block",
+        ),
+    ];
+    for (file, from, to, field) in edits {
+        let p = dir.join(file);
+        let text = small_scene("").replacen(from, to, 1);
+        assert_ne!(text, small_scene(""), "{file}: the edit did not apply");
+        std::fs::write(&p, text).unwrap();
+        let line = one_line_error(&run(
+            &[
+                "run",
+                p.to_str().unwrap(),
+                "--backend",
+                "cpu",
+                "--no-render",
+            ],
+            &dir,
+        ));
+        assert!(line.contains(file), "{line}");
+        assert!(line.contains(field), "{line}");
+    }
+    // A compositing clap does not know: a usage error (exit 2), not a panic.
+    let p = dir.join("count.toml");
+    let o = run(
+        &["run", p.to_str().unwrap(), "--compositing", "blend"],
+        &dir,
+    );
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(stderr(&o).contains("paper"), "{}", stderr(&o));
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+/// True (after printing a notice) when a GPU run failed for want of an adapter and GPU tests
+/// are not required.
+fn no_adapter(o: &Output, test: &str) -> bool {
+    let err = stderr(o);
+    if !o.status.success() && err.contains("no GPU adapter found") {
+        if std::env::var("GRANTERRA_REQUIRE_GPU").as_deref() == Ok("1") {
+            panic!("{test}: GRANTERRA_REQUIRE_GPU=1 but no adapter: {err}");
+        }
+        eprintln!("skipping {test}: no GPU adapter (install mesa-vulkan-drivers)");
+        return true;
+    }
+    false
+}
+
+#[test]
+fn a_tiny_headless_world_render_writes_frames_in_both_compositings() {
+    let dir = temp_dir("render");
+    let scene = dir.join("small.toml");
+    std::fs::write(&scene, small_scene("")).unwrap();
+    for mode in ["paper", "masked"] {
+        let out = dir.join(mode);
+        let o = run(
+            &[
+                "run",
+                scene.to_str().unwrap(),
+                "--backend",
+                "cpu",
+                "--shrink",
+                "0.3",
+                "--seconds",
+                "4",
+                "--width",
+                "96",
+                "--height",
+                "64",
+                "--frames-every",
+                "50",
+                "--compositing",
+                mode,
+                "--out",
+                out.to_str().unwrap(),
+            ],
+            &dir,
+        );
+        if no_adapter(
+            &o,
+            "a_tiny_headless_world_render_writes_frames_in_both_compositings",
+        ) {
+            return;
+        }
+        assert!(o.status.success(), "{mode}: {}", stderr(&o));
+        let summary = read_json(&out.join("summary.json"));
+        assert_eq!(summary["rendered"], true);
+        assert_eq!(summary["compositing"], mode);
+        assert!(summary["adapter"].is_string());
+        assert!(summary["gpu_peak_bytes"].as_u64().unwrap() > 0);
+        let frames: Vec<_> = std::fs::read_dir(out.join("frames"))
+            .unwrap()
+            .flatten()
+            .collect();
+        assert_eq!(frames.len(), 4, "{mode}: frames 0, 50, 100, 150");
+        // Late frames show particles: drawn particles are counted once the patch fades in.
+        let csv = std::fs::read_to_string(out.join("metrics.csv")).unwrap();
+        let drawn = CSV_COLUMNS
+            .iter()
+            .position(|c| *c == "particles_drawn")
+            .unwrap();
+        assert!(
+            csv.lines()
+                .skip(1)
+                .any(|l| l.split(',').nth(drawn).unwrap() != "0"),
+            "{mode}: no particles drawn"
+        );
+    }
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+/// Granules (live and frozen) of a patch of the scene's `[manager]` size and depth centred on
+/// `(x, z)` at scale `s`, as the manager converts it.
+fn patch_granules(scene: &Scene, x: f32, z: f32, s: f32) -> usize {
+    let hf = scene.build_heightfield().unwrap();
+    let spec = PatchSpec {
+        center_m: [x, z],
+        size_m: scene.manager.patch_size_m,
+        particle_scale_m: s,
+        depth_m: scene.manager.patch_depth_m,
+    };
+    to_granules(&hf, &spec, &ToGranulesOptions::default())
+        .unwrap()
+        .granules()
+}
+
+/// The scale a triggered patch at `(x, z)` gets from the scene's camera at time `t`.
+fn scale_at(scene: &Scene, x: f32, z: f32, t: f32) -> f32 {
+    let hf = scene.build_heightfield().unwrap();
+    let frame: CameraPose = frame_terrain(&hf);
+    let eye = scene.camera.pose_at(t, frame).eye;
+    let p = glam::Vec3::new(x, hf.sample_bilinear(x, z), z);
+    scene.manager.scale_for_distance(eye.distance(p))
+}
+
+fn shell_particles(scene: &Scene, object: usize, s: f32) -> usize {
+    let o = &scene.objects[object];
+    let mesh = TriMesh::load(&o.mesh)
+        .unwrap()
+        .transformed(o.scale, [0.0; 3]);
+    build_shell(&mesh, &ShellOptions::new(s, o.density_kg_m3))
+        .unwrap()
+        .len()
+}
+
+fn within(got: usize, want: usize, tol: f64) -> bool {
+    (got as f64 - want as f64).abs() <= tol * want as f64
+}
+
+#[test]
+fn paper_scenes_have_the_papers_counts() {
+    let load = |name: &str| Scene::load(&repo().join("scenes").join(name)).unwrap();
+
+    // Scenario 1: 115,502 granules and a barrel of 6,261 particles.
+    let s1 = load("paper-1-stress.toml");
+    let o = &s1.objects[0];
+    let sc = scale_at(&s1, o.position[0], o.position[2], o.spawn_at_s);
+    let g = patch_granules(&s1, o.position[0], o.position[2], sc);
+    let barrel = shell_particles(&s1, 0, sc);
+    println!("paper-1: scale {sc} m, {g} granules, barrel {barrel} particles");
+    assert!(within(g, 115_502, 0.03), "paper-1: {g} granules");
+    assert!(
+        within(barrel, 6_261, 0.08),
+        "paper-1: barrel {barrel} particles"
+    );
+
+    // Scenario 2: 202,352 / 54,876 / 25,776 particles, near to far.
+    let s2 = load("paper-2-three-scales.toml");
+    let want = [202_352, 54_876, 25_776];
+    let mut scales = Vec::new();
+    for (o, want) in s2.objects.iter().zip(want) {
+        let sc = scale_at(&s2, o.position[0], o.position[2], o.spawn_at_s);
+        let p = 4 * patch_granules(&s2, o.position[0], o.position[2], sc);
+        println!("paper-2: scale {sc} m, {p} particles (paper {want})");
+        assert!(
+            within(p, want, 0.05),
+            "paper-2: {p} particles, paper {want}"
+        );
+        scales.push(sc);
+    }
+    assert!(scales[0] < scales[1] && scales[1] < scales[2], "{scales:?}");
+
+    // Scenario 3: ten sims of 55,000 to 75,000 granules at scale 0.33.
+    let s3 = load("paper-3-ten-sims.toml");
+    let spawns = s3.object_spawns();
+    assert_eq!(spawns.len(), 10);
+    let mut times: Vec<f32> = spawns.iter().map(|s| s.time_s).collect();
+    times.sort_by(f32::total_cmp);
+    assert!(
+        times.windows(2).all(|w| (w[1] - w[0] - 10.0).abs() < 1e-3),
+        "{times:?}"
+    );
+    for sp in &spawns {
+        let sc = scale_at(&s3, sp.position[0], sp.position[2], sp.time_s);
+        assert_eq!(sc, 0.33);
+        let g = patch_granules(&s3, sp.position[0], sp.position[2], sc);
+        println!(
+            "paper-3: object {} at {:?}: {g} granules",
+            sp.object, sp.position
+        );
+        assert!((55_000..=75_000).contains(&g), "paper-3: {g} granules");
+    }
+}
