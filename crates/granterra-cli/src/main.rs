@@ -31,6 +31,8 @@ enum Command {
     Demo(cmd::demo::DemoArgs),
     /// Benchmarks: the clipmap renderer (the paper's Table 1) and the DEM stepper.
     Bench(cmd::bench::BenchArgs),
+    /// Conversions alone: heightmap to particles, particles to heightmap, mesh to particles.
+    Convert(cmd::convert::ConvertArgs),
 }
 
 fn main() -> ExitCode {
@@ -41,6 +43,7 @@ fn main() -> ExitCode {
         Command::View(args) => cmd::view::main(args),
         Command::Demo(args) => cmd::demo::main(args),
         Command::Bench(args) => cmd::bench::main(args),
+        Command::Convert(args) => cmd::convert::main(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

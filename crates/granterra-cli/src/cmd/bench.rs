@@ -1,8 +1,11 @@
-//! `granterra bench clipmap` (the paper's Table 1 protocol) and `granterra bench dem` (the CPU
-//! stepper on a settled bed): a readable table, or JSON with `--json`.
+//! `granterra bench clipmap` (the paper's Table 1 protocol), `granterra bench dem` (the CPU
+//! stepper on a settled bed) and `granterra bench convert` (the three conversions): a readable
+//! table, or JSON with `--json`.
 
 use anyhow::{Result, bail};
+use granterra_core::convert::bench::{ConvertBenchReport, Timing};
 use granterra_core::granular::bench::{DemBenchOptions, DemBenchReport, dem_bench};
+use granterra_core::mesh::TriMesh;
 use granterra_gpu::clipmap::bench::{ClipmapBenchOptions, ClipmapBenchReport, ShadowSetting};
 use granterra_gpu::{ContextOptions, GpuContext};
 
@@ -24,6 +27,30 @@ pub enum BenchWhat {
     /// The DEM stepper on a settled bed of granules: particle-steps per second, substeps per
     /// frame, real-time factor, memory per particle.
     Dem(DemArgs),
+    /// The conversions: heightfield -> granules (100k granules), granules -> heightfield at
+    /// 1024 x 1024 (CPU and GPU), mesh -> particle shell for the bunny at the paper's Figure 1
+    /// densities 0.25 and 0.5. Medians of --runs runs.
+    Convert(ConvertArgs),
+}
+
+/// `granterra bench convert`.
+#[derive(Debug, clap::Args)]
+pub struct ConvertArgs {
+    /// Timed runs per measurement (after one untimed warm-up).
+    #[arg(long, default_value_t = 5, value_name = "N")]
+    pub runs: usize,
+    /// Side of the depth image, pixels.
+    #[arg(long, default_value_t = 1024, value_name = "PX")]
+    pub resolution: u32,
+    /// The mesh converted to shells (.obj/.gltf/.glb).
+    #[arg(long, default_value = "assets/models/bunny.obj", value_name = "FILE")]
+    pub mesh: std::path::PathBuf,
+    /// Skip the GPU part.
+    #[arg(long)]
+    pub no_gpu: bool,
+    /// Print the report as JSON.
+    #[arg(long)]
+    pub json: bool,
 }
 
 /// Shadow settings of the clipmap benchmark.
@@ -88,6 +115,7 @@ pub fn main(args: BenchArgs) -> Result<()> {
     match args.what {
         BenchWhat::Clipmap(a) => clipmap(a),
         BenchWhat::Dem(a) => dem(a),
+        BenchWhat::Convert(a) => convert(a),
     }
 }
 
@@ -268,4 +296,179 @@ pub fn dem_table(r: &DemBenchReport, backend: &str) -> String {
     rows.iter()
         .map(|(k, v)| format!("{k:<w$}  {v}\n"))
         .collect()
+}
+
+/// The GPU part of `bench convert`: the depth pass at the same resolution on the same
+/// particles, then the CPU splice.
+#[derive(Debug, serde::Serialize)]
+pub struct GpuConvertBench {
+    /// Adapter name.
+    pub adapter: String,
+    /// Graphics API backend.
+    pub backend: String,
+    /// Depth image side, pixels.
+    pub resolution: u32,
+    /// Particles rendered.
+    pub particles: usize,
+    /// Upload, draw and read-back of the depth image (waited for).
+    pub render: Timing,
+    /// Render, read-back and the CPU splice.
+    pub total: Timing,
+    /// RMS difference of the spliced heights from the CPU path's, particle diameters.
+    pub rms_vs_cpu_d: f64,
+}
+
+/// `bench convert`'s whole report.
+#[derive(Debug, serde::Serialize)]
+pub struct ConvertReport {
+    /// The CPU measurements.
+    #[serde(flatten)]
+    pub cpu: ConvertBenchReport,
+    /// The GPU depth pass; `null` when skipped.
+    pub to_heightfield_gpu: Option<GpuConvertBench>,
+    /// Why the GPU part was skipped, if it was.
+    pub gpu_note: Option<String>,
+}
+
+fn convert(a: ConvertArgs) -> Result<()> {
+    if a.runs == 0 {
+        bail!("--runs: must be at least 1");
+    }
+    if a.resolution == 0 || a.resolution > 16_384 {
+        bail!("--resolution: {} is not between 1 and 16384", a.resolution);
+    }
+    let mesh = TriMesh::load(&a.mesh)?;
+    let name = a.mesh.display().to_string();
+    eprintln!(
+        "bench convert: {} runs each, {}^2 depth image, shells of {name}",
+        a.runs, a.resolution
+    );
+    let cpu =
+        granterra_core::convert::bench::run_cpu(a.runs, a.resolution, &mesh, &name, &[0.25, 0.5])?;
+    let (gpu, gpu_note) = if a.no_gpu {
+        (None, Some("skipped (--no-gpu)".to_owned()))
+    } else {
+        match GpuContext::new(&ContextOptions::default()) {
+            Ok(ctx) => (Some(convert_gpu(&ctx, a.runs, a.resolution)?), None),
+            Err(e) => (None, Some(format!("skipped: {e}"))),
+        }
+    };
+    let report = ConvertReport {
+        cpu,
+        to_heightfield_gpu: gpu,
+        gpu_note,
+    };
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+    } else {
+        print!("{}", convert_table(&report));
+    }
+    Ok(())
+}
+
+fn convert_gpu(ctx: &GpuContext, runs: usize, resolution: u32) -> Result<GpuConvertBench> {
+    use granterra_core::convert::bench::{bench_terrain, placed_positions, time_runs};
+    use granterra_core::convert::{
+        ToGranulesOptions, ToHeightfieldOptions, camera_for_patch, depth_render, splice_depth,
+        to_granules,
+    };
+    let (hf, spec) = bench_terrain();
+    let patch = to_granules(&hf, &spec, &ToGranulesOptions::default())?;
+    let positions = placed_positions(&patch);
+    let r = 0.5 * spec.particle_scale_m;
+    let cam = camera_for_patch(&hf, &spec, &positions, r)?;
+    let renderer = granterra_gpu::depth::GpuDepthRenderer::new(ctx);
+    let opts = ToHeightfieldOptions {
+        resolution: [resolution, resolution],
+        ..Default::default()
+    };
+    let (render, _) = time_runs(runs, || {
+        renderer
+            .render(ctx, &positions, r, &cam, resolution, resolution)?
+            .wait(ctx)
+    })?;
+    let (total, gpu_hf) = time_runs(runs, || -> Result<_> {
+        let img = renderer
+            .render(ctx, &positions, r, &cam, resolution, resolution)?
+            .wait(ctx)?;
+        let mut h = hf.clone();
+        splice_depth(&mut h, &spec, &img, &opts)?;
+        Ok(h)
+    })?;
+    let mut cpu_hf = hf.clone();
+    let img = depth_render(&positions, r, &cam, resolution, resolution)?;
+    let rep = splice_depth(&mut cpu_hf, &spec, &img, &opts)?;
+    let (mut s2, mut n) = (0.0f64, 0usize);
+    for z in rep.blended.z0..rep.blended.z1() {
+        for x in rep.blended.x0..rep.blended.x1() {
+            let d = f64::from(gpu_hf.get(x, z) - cpu_hf.get(x, z));
+            s2 += d * d;
+            n += 1;
+        }
+    }
+    Ok(GpuConvertBench {
+        adapter: ctx.adapter_name().to_owned(),
+        backend: format!("{:?}", ctx.adapter_info.backend),
+        resolution,
+        particles: positions.len(),
+        render,
+        total,
+        rms_vs_cpu_d: (s2 / n.max(1) as f64).sqrt() / f64::from(spec.particle_scale_m),
+    })
+}
+
+/// The convert report as a text table.
+pub fn convert_table(r: &ConvertReport) -> String {
+    let ms = |t: &Timing| format!("{:>10.2} ms", 1e3 * t.median_s);
+    let c = &r.cpu;
+    let mut s = format!(
+        "convert benchmark: medians of {} runs, {} threads\n",
+        c.runs, c.threads
+    );
+    let g = &c.to_granules;
+    s += &format!(
+        "heightfield -> granules          {}  {} granules ({} live), {} particles, {} chunks\n",
+        ms(&g.timing),
+        g.granules,
+        g.live,
+        g.particles,
+        g.chunks
+    );
+    let h = &c.to_heightfield_cpu;
+    s += &format!(
+        "granules -> heightfield, CPU     {}  {}^2, {} particles (render {:.2} ms, splice {:.2} ms)\n",
+        ms(&h.total),
+        h.resolution,
+        h.particles,
+        1e3 * h.render.median_s,
+        1e3 * h.splice.median_s
+    );
+    match (&r.to_heightfield_gpu, &r.gpu_note) {
+        (Some(gp), _) => {
+            s += &format!(
+                "granules -> heightfield, GPU     {}  {}^2 on {} ({}), render + read-back {:.2} ms, \
+                 {:.4} d RMS from the CPU\n",
+                ms(&gp.total),
+                gp.resolution,
+                gp.adapter,
+                gp.backend,
+                1e3 * gp.render.median_s,
+                gp.rms_vs_cpu_d
+            );
+        }
+        (None, Some(note)) => s += &format!("granules -> heightfield, GPU     {note}\n"),
+        (None, None) => {}
+    }
+    for sh in &c.shells {
+        s += &format!(
+            "mesh -> shell, density {:<5}    {}  {} particles ({} by the paper's rule) at {:.4} m, {}\n",
+            sh.density,
+            ms(&sh.timing),
+            sh.particles,
+            sh.boundary_particles,
+            sh.particle_scale_m,
+            c.mesh
+        );
+    }
+    s
 }

@@ -1,6 +1,7 @@
 //! One module per verb of the `granterra` binary.
 
 pub mod bench;
+pub mod convert;
 pub mod demo;
 pub mod run;
 pub mod scenario;
