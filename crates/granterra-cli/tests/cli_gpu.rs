@@ -261,8 +261,8 @@ fn gpu_run_writes_the_cpu_runs_files_and_agrees_with_its_final_pile() {
 }
 
 #[test]
-fn gpu_run_with_rendering_and_auto_choosing_the_gpu() {
-    if !have_gpu("gpu_run_with_rendering_and_auto_choosing_the_gpu") {
+fn gpu_run_with_rendering_and_auto_choosing_by_adapter() {
+    if !have_gpu("gpu_run_with_rendering_and_auto_choosing_by_adapter") {
         return;
     }
     let dir = temp_dir("render");
@@ -307,11 +307,11 @@ fn gpu_run_with_rendering_and_auto_choosing_the_gpu() {
     );
     assert!(o.status.success(), "{}", stderr(&o));
     let s = summary(&dir.join("a"));
-    assert_eq!(s["backend"], "gpu", "auto takes the adapter that exists");
-    assert!(
-        s["adapter"].is_string(),
-        "the simulation's adapter without rendering"
-    );
+    // `auto` steps on the GPU only where the adapter is hardware; a software rasteriser
+    // (lavapipe here) is slower than the CPU stepper.
+    let ctx = gpu_test_context("auto").expect("the adapter opened above");
+    let expected = if ctx.is_software() { "cpu" } else { "gpu" };
+    assert_eq!(s["backend"], expected, "auto on {}", ctx.adapter_name());
 }
 
 #[test]

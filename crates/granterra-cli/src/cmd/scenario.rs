@@ -21,7 +21,8 @@ pub const FRAME_S: f64 = 0.02;
 /// Which backend steps the granular simulation.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, clap::ValueEnum)]
 pub enum Backend {
-    /// The GPU backend where one is available, else the CPU stepper.
+    /// The GPU backend where a hardware adapter is available, else the CPU stepper (a
+    /// software rasteriser such as lavapipe is slower than the CPU stepper).
     #[default]
     Auto,
     /// The deterministic CPU reference stepper.
@@ -266,12 +267,14 @@ impl Scenario {
                 (None, Some(g))
             }
             (Some(lab), Backend::Auto) => {
-                match GpuContext::new(&ContextOptions::default())
-                    .map_err(DemError::from)
-                    .and_then(|ctx| GpuLab::new(ctx, &lab))
-                {
-                    Ok(g) => (None, Some(g)),
-                    Err(_) => (Some(lab), None),
+                // A software rasteriser (lavapipe) steps the granules far slower than the CPU
+                // stepper: `auto` takes the GPU only where the adapter is hardware.
+                let hardware = GpuContext::new(&ContextOptions::default())
+                    .ok()
+                    .filter(|ctx| !ctx.is_software());
+                match hardware.map(|ctx| GpuLab::new(ctx, &lab)) {
+                    Some(Ok(g)) => (None, Some(g)),
+                    _ => (Some(lab), None),
                 }
             }
         };
