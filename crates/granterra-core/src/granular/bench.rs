@@ -80,6 +80,8 @@ pub struct DemBenchReport {
     /// CPU seconds used during the timed substeps (all threads; compare with `wall_s` x
     /// `threads` to see whether the machine was shared).
     pub cpu_s: Option<f64>,
+    /// Neighbour-list builds during the timed substeps.
+    pub neighbour_builds: u64,
 }
 
 /// CPU seconds (user + system, all threads) this process has used, from /proc/self/stat.
@@ -144,6 +146,7 @@ fn run(opts: &DemBenchOptions, threads: usize) -> Result<DemBenchReport, Granula
     let particles = sim.state().particles.len();
     let granules = sim.state().bodies.len();
     let cpu0 = process_cpu_s();
+    let builds0 = sim.neighbours().builds();
     let t0 = Instant::now();
     let mut contacts = 0;
     for _ in 0..opts.steps {
@@ -151,6 +154,7 @@ fn run(opts: &DemBenchOptions, threads: usize) -> Result<DemBenchReport, Granula
     }
     let wall_s = t0.elapsed().as_secs_f64();
     let cpu_s = process_cpu_s().zip(cpu0).map(|(a, b)| a - b);
+    let neighbour_builds = sim.neighbours().builds() - builds0;
     let sub = sim.substeps_per_frame();
     let sim_s = opts.steps as f64 * (FRAME_DT as f64 / sub as f64);
     let bytes = sim.bytes();
@@ -169,5 +173,6 @@ fn run(opts: &DemBenchOptions, threads: usize) -> Result<DemBenchReport, Granula
         peak_rss_bytes: peak_rss_bytes(),
         contacts,
         cpu_s,
+        neighbour_builds,
     })
 }

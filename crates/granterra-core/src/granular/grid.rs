@@ -43,6 +43,21 @@ impl GridParams {
             _pad: 0,
         }
     }
+    /// A grid of cells `cell` wide covering `[min, max]` (sim units), at least one cell per
+    /// axis (the neighbour lists' build grid, cells one diameter plus the skin wide).
+    pub fn covering_cells(min: Vec3, max: Vec3, cell: f32) -> Self {
+        let ext = ((max - min) / cell).max(Vec3::ZERO);
+        Self {
+            origin: min.to_array(),
+            cell_size: cell,
+            dims: [
+                (ext.x.ceil() as u32).max(1),
+                (ext.y.ceil() as u32).max(1),
+                (ext.z.ceil() as u32).max(1),
+            ],
+            _pad: 0,
+        }
+    }
     /// Number of cells.
     pub fn cell_count(&self) -> usize {
         self.dims[0] as usize * self.dims[1] as usize * self.dims[2] as usize

@@ -12,6 +12,7 @@ use rayon::prelude::*;
 use super::boundary::{Bedrock, Walls};
 use super::grid::GridParams;
 use super::material::ContactParams;
+use super::neighbors::NeighbourList;
 use super::state::{HISTORY_SLOTS, NO_PARTNER, PARTNER_BEDROCK, PARTNER_WALL0, ROLL_TAG};
 
 /// Particles per parallel work item.
@@ -217,15 +218,259 @@ pub fn particle_contacts(
     hp: &mut [u32],
     hd: &mut [Vec3],
 ) -> (Vec4, Vec4, ContactCounts) {
-    let p = inp.params;
+    let law = LawInputs {
+        params: inp.params,
+        positions: inp.positions,
+        velocities: inp.velocities,
+        body_omega: inp.body_omega,
+        bedrock: inp.bedrock,
+        walls: inp.walls,
+    };
+    particle_contacts_from(&law, &GridCandidates(inp), i, hp, hd)
+}
+
+/// What the contact law of one particle reads besides its candidates: shared by the grid
+/// search of [`contact_forces`] and the neighbour lists of [`contact_forces_listed`].
+#[derive(Debug, Clone, Copy)]
+pub struct LawInputs<'a> {
+    /// Contact constants.
+    pub params: &'a ContactParams,
+    /// Positions in particle order (`w` = body id).
+    pub positions: &'a [Vec4],
+    /// Velocities in particle order.
+    pub velocities: &'a [Vec4],
+    /// Angular velocity of each body (world).
+    pub body_omega: &'a [Vec3],
+    /// Bedrock surface.
+    pub bedrock: &'a Bedrock,
+    /// Optional walls.
+    pub walls: Option<&'a Walls>,
+}
+
+/// A source of contact candidates for one particle: calls `hit(position, velocity, body,
+/// partner id)` for every particle of another body closer than a diameter, in a fixed order.
+trait Candidates {
+    fn visit(
+        &self,
+        i: usize,
+        pi: Vec3A,
+        bi: f32,
+        d: f32,
+        hit: impl FnMut(Vec3A, Vec3A, usize, u32),
+    );
+}
+
+/// The 27 grid cells around the particle, scanned in sorted order.
+struct GridCandidates<'i, 'a>(&'i ContactInputs<'a>);
+
+impl Candidates for GridCandidates<'_, '_> {
+    #[inline(always)]
+    fn visit(
+        &self,
+        i: usize,
+        pi: Vec3A,
+        bi: f32,
+        d: f32,
+        mut hit: impl FnMut(Vec3A, Vec3A, usize, u32),
+    ) {
+        let inp = self.0;
+        let g = inp.grid;
+        let c = inp.particle_cell[i];
+        let nx = g.dims[0];
+        let ny = g.dims[1];
+        let nz = g.dims[2];
+        let cx = c % nx;
+        let cy = (c / nx) % ny;
+        let cz = c / (nx * ny);
+        let x0 = cx.saturating_sub(1);
+        let x1 = (cx + 1).min(nx - 1);
+        // The 9 contiguous ranges (3 cells along x each) of the 27-cell neighbourhood.
+        let mut ranges = [(0usize, 0usize); 9];
+        let mut nr = 0;
+        for z in cz.saturating_sub(1)..=(cz + 1).min(nz - 1) {
+            for y in cy.saturating_sub(1)..=(cy + 1).min(ny - 1) {
+                let row = (z * ny + y) * nx;
+                ranges[nr] = (
+                    inp.cell_start[(row + x0) as usize] as usize,
+                    inp.cell_start[(row + x1 + 1) as usize] as usize,
+                );
+                nr += 1;
+            }
+        }
+        let so = inp.sorted;
+        // Four candidates at a time: lanes closer than a diameter and of another body become
+        // hits (in sorted order), then the contact law runs on the few hits.
+        let mut hits = [0u32; MAX_HITS];
+        let mut nh = 0usize;
+        let d2 = Vec4::splat(d * d);
+        let (px, py, pz, pb) = (
+            Vec4::splat(pi.x),
+            Vec4::splat(pi.y),
+            Vec4::splat(pi.z),
+            Vec4::splat(bi),
+        );
+        for &(start, end) in &ranges[..nr] {
+            let mut k = start;
+            while k < end {
+                let dx = Vec4::from_slice(&so.x[k..k + 4]) - px;
+                let dy = Vec4::from_slice(&so.y[k..k + 4]) - py;
+                let dz = Vec4::from_slice(&so.z[k..k + 4]) - pz;
+                let dd = dx * dx + dy * dy + dz * dz;
+                let other = Vec4::from_slice(&so.b[k..k + 4]).cmpne(pb).bitmask();
+                let left = end - k;
+                let valid = if left >= 4 { 0xF } else { (1u32 << left) - 1 };
+                let mut m = dd.cmplt(d2).bitmask() & other & valid;
+                while m != 0 {
+                    let lane = m.trailing_zeros() as usize;
+                    if nh < MAX_HITS {
+                        hits[nh] = (k + lane) as u32;
+                    }
+                    nh += 1;
+                    m &= m - 1;
+                }
+                k += 4;
+            }
+        }
+        let mut handle = |k: usize| {
+            hit(
+                Vec3A::new(so.x[k], so.y[k], so.z[k]),
+                Vec3A::from(inp.sorted_vel[k].truncate()),
+                so.b[k] as usize,
+                inp.sorted_index[k],
+            );
+        };
+        for &k in &hits[..nh.min(MAX_HITS)] {
+            handle(k as usize);
+        }
+        if nh > MAX_HITS {
+            // More touching neighbours than MAX_HITS (only possible with deep overlaps): scan
+            // again in the same order and handle the ones beyond the first MAX_HITS, so that
+            // nothing is dropped.
+            let mut seen = 0usize;
+            for &(start, end) in &ranges[..nr] {
+                for k in start..end {
+                    let dv = Vec3A::new(so.x[k], so.y[k], so.z[k]) - pi;
+                    if dv.length_squared() < d * d && so.b[k] != bi {
+                        seen += 1;
+                        if seen > MAX_HITS {
+                            handle(k);
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// Hits of one particle gathered before sorting; more take the slow path (selection).
+const LIST_HITS: usize = 32;
+
+/// A particle's Verlet neighbour list (particles of other bodies within a diameter plus the
+/// skin when the list was built). The hits are visited in the order of the fine grid's sorted
+/// list now (by current cell, then particle id), the order the grid search of
+/// [`contact_forces`] visits them, so both sum the same contacts in the same order and give
+/// bit-identical results.
+struct ListCandidates<'a> {
+    list: &'a [u32],
+    positions: &'a [Vec4],
+    velocities: &'a [Vec4],
+    /// Current fine-grid cell of every particle.
+    cell: &'a [u32],
+}
+
+impl ListCandidates<'_> {
+    #[inline(always)]
+    fn touching(&self, pi: Vec3A, d2: f32, j: u32) -> bool {
+        let pj4 = self.positions[j as usize];
+        // The same expression as the grid search's 4-wide test, so both find the same hits.
+        let dx = pj4.x - pi.x;
+        let dy = pj4.y - pi.y;
+        let dz = pj4.z - pi.z;
+        dx * dx + dy * dy + dz * dz < d2
+    }
+}
+
+impl Candidates for ListCandidates<'_> {
+    #[inline(always)]
+    fn visit(
+        &self,
+        _i: usize,
+        pi: Vec3A,
+        _bi: f32,
+        d: f32,
+        mut hit: impl FnMut(Vec3A, Vec3A, usize, u32),
+    ) {
+        let d2 = d * d;
+        let key = |j: u32| ((self.cell[j as usize] as u64) << 32) | j as u64;
+        let mut call = |k: u64| {
+            let j = k as u32 as usize;
+            let pj4 = self.positions[j];
+            hit(
+                Vec3A::from(pj4.truncate()),
+                Vec3A::from(self.velocities[j].truncate()),
+                pj4.w as usize,
+                j as u32,
+            );
+        };
+        let mut hits = [0u64; LIST_HITS];
+        let mut nh = 0usize;
+        for &j in self.list {
+            if self.touching(pi, d2, j) {
+                if nh < LIST_HITS {
+                    // Insertion into the sorted prefix (a few hits per particle).
+                    let k = key(j);
+                    let mut s = nh;
+                    while s > 0 && hits[s - 1] > k {
+                        hits[s] = hits[s - 1];
+                        s -= 1;
+                    }
+                    hits[s] = k;
+                }
+                nh += 1;
+            }
+        }
+        if nh <= LIST_HITS {
+            for &k in &hits[..nh] {
+                call(k);
+            }
+        } else {
+            // Deep overlaps only: visit in key order by repeated selection of the next key.
+            let mut last: Option<u64> = None;
+            for _ in 0..nh {
+                let mut next = u64::MAX;
+                for &j in self.list {
+                    let k = key(j);
+                    if k < next && last.is_none_or(|l| k > l) && self.touching(pi, d2, j) {
+                        next = k;
+                    }
+                }
+                call(next);
+                last = Some(next);
+            }
+        }
+    }
+}
+
+/// The contact law of one particle over the candidates of `cands`, then the bedrock and the
+/// walls; returns its force (`w` = contact count), torque and counters, and rewrites its
+/// history slots (spring model).
+#[inline(always)]
+fn particle_contacts_from(
+    law: &LawInputs<'_>,
+    cands: &impl Candidates,
+    i: usize,
+    hp: &mut [u32],
+    hd: &mut [Vec3],
+) -> (Vec4, Vec4, ContactCounts) {
+    let p = law.params;
     let spring = p.spring != 0;
     let r = p.radius;
     let d = 2.0 * r;
-    let pi4 = inp.positions[i];
+    let pi4 = law.positions[i];
     let pi = Vec3A::from(pi4.truncate());
     let bi = pi4.w;
-    let vi = Vec3A::from(inp.velocities[i].truncate());
-    let wi = Vec3A::from(inp.body_omega[bi as usize]);
+    let vi = Vec3A::from(law.velocities[i].truncate());
+    let wi = Vec3A::from(law.body_omega[bi as usize]);
 
     let mut new_p = [NO_PARTNER; HISTORY_SLOTS];
     let mut new_d = [Vec3::ZERO; HISTORY_SLOTS];
@@ -282,99 +527,18 @@ pub fn particle_contacts(
             }
         };
 
-    let g = inp.grid;
-    let c = inp.particle_cell[i];
-    let nx = g.dims[0];
-    let ny = g.dims[1];
-    let nz = g.dims[2];
-    let cx = c % nx;
-    let cy = (c / nx) % ny;
-    let cz = c / (nx * ny);
-    let x0 = cx.saturating_sub(1);
-    let x1 = (cx + 1).min(nx - 1);
-    // The 9 contiguous ranges (3 cells along x each) of the 27-cell neighbourhood.
-    let mut ranges = [(0usize, 0usize); 9];
-    let mut nr = 0;
-    for z in cz.saturating_sub(1)..=(cz + 1).min(nz - 1) {
-        for y in cy.saturating_sub(1)..=(cy + 1).min(ny - 1) {
-            let row = (z * ny + y) * nx;
-            ranges[nr] = (
-                inp.cell_start[(row + x0) as usize] as usize,
-                inp.cell_start[(row + x1 + 1) as usize] as usize,
-            );
-            nr += 1;
-        }
-    }
-    let so = inp.sorted;
-    {
-        // Four candidates at a time: lanes closer than a diameter and of another body become
-        // hits (in sorted order), then the contact law runs on the few hits.
-        let mut hits = [0u32; MAX_HITS];
-        let mut nh = 0usize;
-        let d2 = Vec4::splat(d * d);
-        let (px, py, pz, pb) = (
-            Vec4::splat(pi.x),
-            Vec4::splat(pi.y),
-            Vec4::splat(pi.z),
-            Vec4::splat(bi),
-        );
-        for &(start, end) in &ranges[..nr] {
-            let mut k = start;
-            while k < end {
-                let dx = Vec4::from_slice(&so.x[k..k + 4]) - px;
-                let dy = Vec4::from_slice(&so.y[k..k + 4]) - py;
-                let dz = Vec4::from_slice(&so.z[k..k + 4]) - pz;
-                let dd = dx * dx + dy * dy + dz * dz;
-                let other = Vec4::from_slice(&so.b[k..k + 4]).cmpne(pb).bitmask();
-                let left = end - k;
-                let valid = if left >= 4 { 0xF } else { (1u32 << left) - 1 };
-                let mut m = dd.cmplt(d2).bitmask() & other & valid;
-                while m != 0 {
-                    let lane = m.trailing_zeros() as usize;
-                    if nh < MAX_HITS {
-                        hits[nh] = (k + lane) as u32;
-                    }
-                    nh += 1;
-                    m &= m - 1;
-                }
-                k += 4;
-            }
-        }
-        let mut handle = |k: usize, counts: &mut ContactCounts| {
-            let pj = Vec3A::new(so.x[k], so.y[k], so.z[k]);
-            let dv = pj - pi;
-            let dist = dv.length();
-            let n = if dist > 1e-6 { dv / dist } else { Vec3A::Y };
-            let xi = d - dist;
-            let vj = Vec3A::from(inp.sorted_vel[k].truncate());
-            let wj = Vec3A::from(inp.body_omega[so.b[k] as usize]);
-            let v = vi - vj + (wi + wj).cross(r * n);
-            apply(n, xi, v, wi - wj, inp.sorted_index[k], counts);
-        };
-        for &k in &hits[..nh.min(MAX_HITS)] {
-            handle(k as usize, &mut counts);
-        }
-        if nh > MAX_HITS {
-            // More touching neighbours than MAX_HITS (only possible with deep overlaps): scan
-            // again in the same order and handle the ones beyond the first MAX_HITS, so that
-            // nothing is dropped.
-            let mut seen = 0usize;
-            for &(start, end) in &ranges[..nr] {
-                for k in start..end {
-                    let dv = Vec3A::new(so.x[k], so.y[k], so.z[k]) - pi;
-                    if dv.length_squared() < d * d && so.b[k] != bi {
-                        seen += 1;
-                        if seen > MAX_HITS {
-                            handle(k, &mut counts);
-                        }
-                    }
-                }
-            }
-        }
-    }
+    cands.visit(i, pi, bi, d, |pj, vj, bj, partner| {
+        let dv = pj - pi;
+        let dist = dv.length();
+        let n = if dist > 1e-6 { dv / dist } else { Vec3A::Y };
+        let xi = d - dist;
+        let wj = Vec3A::from(law.body_omega[bj]);
+        let v = vi - vj + (wi + wj).cross(r * n);
+        apply(n, xi, v, wi - wj, partner, &mut counts);
+    });
 
     // Bedrock: contact with the tangent plane below the particle.
-    if let Some((h, hx, hz)) = inp.bedrock.sample(pi.x, pi.z) {
+    if let Some((h, hx, hz)) = law.bedrock.sample(pi.x, pi.z) {
         let up = Vec3A::new(-hx, 1.0, -hz).normalize();
         let dist = (pi.y - h) * up.y;
         let xi = r - dist;
@@ -384,7 +548,7 @@ pub fn particle_contacts(
             apply(n, xi, v, wi, PARTNER_BEDROCK, &mut counts);
         }
     }
-    if let Some(w) = inp.walls {
+    if let Some(w) = law.walls {
         let planes = [
             (pi.x - w.min[0], Vec3A::NEG_X),
             (w.max[0] - pi.x, Vec3A::X),
@@ -408,6 +572,53 @@ pub fn particle_contacts(
         Vec3::from(t).extend(0.0),
         counts,
     )
+}
+
+/// [`contact_forces`] with the candidates of each particle taken from its Verlet neighbour
+/// list (`lists`, see [`super::neighbors::NeighbourList`]) instead of a grid search: the same
+/// contact law and history, each particle summing its own contacts in the grid search's order
+/// (current fine cell, then particle id, from [`NeighbourList::cells`]), so results are
+/// bit-identical to [`contact_forces`] and whatever the number of threads. The lists must be
+/// up to date ([`NeighbourList::update`] on these positions).
+pub fn contact_forces_listed(
+    law: &LawInputs<'_>,
+    lists: &NeighbourList,
+    force: &mut [Vec4],
+    torque: &mut [Vec4],
+    hist_partner: &mut [u32],
+    hist_disp: &mut [Vec3],
+) -> ContactCounts {
+    let chunk = lists.chunk();
+    force
+        .par_chunks_mut(chunk)
+        .zip(torque.par_chunks_mut(chunk))
+        .zip(hist_partner.par_chunks_mut(chunk * HISTORY_SLOTS))
+        .zip(hist_disp.par_chunks_mut(chunk * HISTORY_SLOTS))
+        .enumerate()
+        .map(|(c, (((f, t), hp), hd))| {
+            let base = c * chunk;
+            let mut counts = ContactCounts::default();
+            for k in 0..f.len() {
+                let cands = ListCandidates {
+                    list: lists.neighbours(base + k),
+                    positions: law.positions,
+                    velocities: law.velocities,
+                    cell: lists.cells(),
+                };
+                let (fo, to, cc) = particle_contacts_from(
+                    law,
+                    &cands,
+                    base + k,
+                    &mut hp[k * HISTORY_SLOTS..(k + 1) * HISTORY_SLOTS],
+                    &mut hd[k * HISTORY_SLOTS..(k + 1) * HISTORY_SLOTS],
+                );
+                f[k] = fo;
+                t[k] = to;
+                counts = counts + cc;
+            }
+            counts
+        })
+        .reduce(ContactCounts::default, |a, b| a + b)
 }
 
 /// Body reduce: each body sums the forces and torques of its own particles in index order,

@@ -26,6 +26,7 @@ pub mod grid;
 pub mod kernels;
 pub mod lab;
 pub mod material;
+pub mod neighbors;
 pub mod sim;
 pub mod state;
 

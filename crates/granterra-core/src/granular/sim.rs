@@ -1,12 +1,13 @@
 //! The CPU reference stepper: one patch simulation, advanced 20 ms per frame in stable substeps.
 
-use glam::{Quat, Vec3, Vec4};
+use glam::{Quat, Vec3};
 use serde::Serialize;
 
 use super::boundary::{Bedrock, Walls};
-use super::grid::{self, GridParams};
-use super::kernels::{self, ContactCounts, ContactInputs};
+use super::grid::GridParams;
+use super::kernels::{self, ContactCounts, LawInputs};
 use super::material::{ContactParams, Material};
+use super::neighbors::{self, NeighbourList};
 use super::state::{BodyKind, State};
 use super::{FRAME_DT, GranularError};
 
@@ -95,17 +96,8 @@ pub struct GranularSim {
     at_rest: bool,
     fault: Option<GranularError>,
     last_counts: ContactCounts,
-    // Scratch, sized at creation.
-    particle_cell: Vec<u32>,
-    cell_count: Vec<u32>,
-    cell_start: Vec<u32>,
-    cursor: Vec<u32>,
-    sorted_index: Vec<u32>,
-    sorted_x: Vec<f32>,
-    sorted_y: Vec<f32>,
-    sorted_z: Vec<f32>,
-    sorted_b: Vec<f32>,
-    sorted_vel: Vec<Vec4>,
+    // Contact candidates (Verlet lists with a skin) and scratch.
+    neighbours: NeighbourList,
     body_force: Vec<Vec3>,
     body_torque: Vec<Vec3>,
 }
@@ -169,7 +161,6 @@ impl GranularSim {
         let substeps = (FRAME_DT / dt).ceil().max(1.0) as u32;
         params.dt = FRAME_DT / substeps as f32;
         let state = State::with_capacity(config.body_capacity, config.particle_capacity)?;
-        let n = config.particle_capacity;
         let b = config.body_capacity;
         Ok(Self {
             gravity: config.gravity_m_s2 / s,
@@ -181,16 +172,7 @@ impl GranularSim {
             at_rest: false,
             fault: None,
             last_counts: ContactCounts::default(),
-            particle_cell: Vec::with_capacity(n),
-            cell_count: vec![0; cells],
-            cell_start: vec![0; cells + 1],
-            cursor: vec![0; cells],
-            sorted_index: Vec::with_capacity(n),
-            sorted_x: Vec::with_capacity(n + kernels::SORTED_PAD),
-            sorted_y: Vec::with_capacity(n + kernels::SORTED_PAD),
-            sorted_z: Vec::with_capacity(n + kernels::SORTED_PAD),
-            sorted_b: Vec::with_capacity(n + kernels::SORTED_PAD),
-            sorted_vel: Vec::with_capacity(n),
+            neighbours: NeighbourList::new(config.bounds_min, config.bounds_max, neighbors::SKIN),
             body_force: Vec::with_capacity(b),
             body_torque: Vec::with_capacity(b),
             state,
@@ -199,19 +181,8 @@ impl GranularSim {
     }
 
     fn resize_scratch(&mut self) {
-        let n = self.state.particles.len();
         let b = self.state.bodies.len();
-        self.particle_cell.resize(n, 0);
-        self.sorted_index.resize(n, 0);
-        for a in [
-            &mut self.sorted_x,
-            &mut self.sorted_y,
-            &mut self.sorted_z,
-            &mut self.sorted_b,
-        ] {
-            a.resize(n + kernels::SORTED_PAD, 0.0);
-        }
-        self.sorted_vel.resize(n, Vec4::ZERO);
+        self.neighbours.invalidate();
         self.body_force.resize(b, Vec3::ZERO);
         self.body_torque.resize(b, Vec3::ZERO);
     }
@@ -382,20 +353,45 @@ impl GranularSim {
     pub fn sim_time_s(&self) -> f64 {
         self.time
     }
-    /// Bytes of all buffers (state and scratch) at capacity.
+    /// Bytes of all buffers (state and scratch) at capacity, with the neighbour lists as
+    /// allocated now (their length follows the packing).
     pub fn bytes(&self) -> usize {
         let n = self.config.particle_capacity;
         let b = self.config.body_capacity;
+        // Build scratch (cell, sorted index, four sorted arrays), reference positions, list
+        // starts.
         self.state.bodies.bytes()
             + self.state.particles.bytes()
-            + n * (4 + 4 + 16 + 16)
+            + n * (4 + 4 + 16 + 16 + 4)
             + 4 * kernels::SORTED_PAD * 4
             + b * 24
-            + (self.cell_count.len() * 3 + 1) * 4
+            + (self.neighbours.grid().cell_count() * 3 + 1) * 4
+            + self.neighbours.list_bytes()
     }
 
-    /// One substep: grid (clear, count, scan, scatter, reorder), contact forces, body reduce,
-    /// integrate, particle update. A non-finite body state stops the sim with a fault.
+    /// The contact candidates: Verlet neighbour lists (see [`super::neighbors`]).
+    pub fn neighbours(&self) -> &NeighbourList {
+        &self.neighbours
+    }
+
+    /// Sets the skin of the neighbour lists (sim units, default [`neighbors::SKIN`]; 0 rebuilds
+    /// them every substep that anything moved). Only speed depends on it: the contact pass
+    /// gives bit-identical results for any skin.
+    pub fn set_neighbour_skin(&mut self, skin: f32) -> Result<(), GranularError> {
+        if !(skin.is_finite() && (0.0..=4.0).contains(&skin)) {
+            return Err(GranularError::InvalidParameter {
+                field: "neighbour_skin".into(),
+                value: skin,
+                reason: "must be finite and between 0 and 4 diameters",
+            });
+        }
+        self.neighbours = NeighbourList::new(self.config.bounds_min, self.config.bounds_max, skin);
+        Ok(())
+    }
+
+    /// One substep: neighbour lists (rebuilt only when some particle moved more than half the
+    /// skin since the last build), contact forces, body reduce, integrate, particle update. A
+    /// non-finite body state stops the sim with a fault.
     pub fn substep(&mut self) -> Result<ContactCounts, GranularError> {
         if let Some(f) = &self.fault {
             return Err(GranularError::Faulted(Box::new(f.clone())));
@@ -403,51 +399,18 @@ impl GranularSim {
         let st = &mut self.state;
         let p = &mut st.particles;
         let b = &mut st.bodies;
-        grid::grid_clear(&mut self.cell_count);
-        grid::grid_count(
-            &self.grid,
-            &p.position,
-            &mut self.particle_cell,
-            &mut self.cell_count,
-        );
-        grid::prefix_scan(&self.cell_count, &mut self.cell_start);
-        grid::grid_scatter(
-            &self.particle_cell,
-            &self.cell_start,
-            &mut self.cursor,
-            &mut self.sorted_index,
-        );
-        grid::grid_reorder(
-            &self.sorted_index,
-            &p.position,
-            &p.velocity,
-            &mut self.sorted_x,
-            &mut self.sorted_y,
-            &mut self.sorted_z,
-            &mut self.sorted_b,
-            &mut self.sorted_vel,
-        );
-        let inp = ContactInputs {
+        self.neighbours.update(&p.position);
+        let law = LawInputs {
             params: &self.params,
-            grid: &self.grid,
-            cell_start: &self.cell_start,
-            sorted: kernels::SortedSoa {
-                x: &self.sorted_x,
-                y: &self.sorted_y,
-                z: &self.sorted_z,
-                b: &self.sorted_b,
-            },
-            sorted_vel: &self.sorted_vel,
-            sorted_index: &self.sorted_index,
             positions: &p.position,
             velocities: &p.velocity,
-            particle_cell: &self.particle_cell,
             body_omega: &b.omega,
             bedrock: &self.config.bedrock,
             walls: self.config.walls.as_ref(),
         };
-        let counts = kernels::contact_forces(
-            &inp,
+        let counts = kernels::contact_forces_listed(
+            &law,
+            &self.neighbours,
             &mut p.force,
             &mut p.torque,
             &mut p.hist_partner,
