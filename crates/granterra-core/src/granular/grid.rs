@@ -67,9 +67,10 @@ impl GridParams {
     pub fn cell_coords(&self, p: Vec4) -> [u32; 3] {
         let inv = 1.0 / self.cell_size;
         let c = |v: f32, o: f32, n: u32| -> u32 {
-            let f = ((v - o) * inv).floor();
-            // NaN maps to 0 (the fault detector stops the patch anyway).
-            (f.max(0.0) as u32).min(n - 1)
+            // `as u32` truncates and saturates: equal to `floor(.).max(0)` for every input
+            // (negatives and NaN map to 0; NaN is caught by the fault detector anyway), without
+            // a libm `floorf` call.
+            (((v - o) * inv) as u32).min(n - 1)
         };
         [
             c(p.x, self.origin[0], self.dims[0]),

@@ -725,6 +725,91 @@ pub fn integrate(
         .reduce(|| None, |a, b| a.or(b))
 }
 
+/// Body reduce and integrate fused into one pass over the bodies (the stepper's fast path):
+/// each body sums its own particles in index order exactly as [`body_reduce`] does, then
+/// advances exactly as [`integrate`] does, so the results are bit-identical to the two stages
+/// run one after the other. Returns the first body whose state is not finite, if any.
+pub fn body_reduce_integrate(
+    dt: f32,
+    gravity: Vec3,
+    first_particle: &[u32],
+    particle_count: &[u32],
+    mass: &[f32],
+    inv_mass: &[f32],
+    inv_inertia: &[Mat3],
+    particle_pos: &[Vec4],
+    particle_force: &[Vec4],
+    particle_torque: &[Vec4],
+    position: &mut [Vec3],
+    orientation: &mut [Quat],
+    momentum: &mut [Vec3],
+    angular_momentum: &mut [Vec3],
+    velocity: &mut [Vec3],
+    omega: &mut [Vec3],
+) -> Option<u32> {
+    position
+        .par_chunks_mut(BODY_CHUNK)
+        .zip(orientation.par_chunks_mut(BODY_CHUNK))
+        .zip(momentum.par_chunks_mut(BODY_CHUNK))
+        .zip(angular_momentum.par_chunks_mut(BODY_CHUNK))
+        .zip(velocity.par_chunks_mut(BODY_CHUNK))
+        .zip(omega.par_chunks_mut(BODY_CHUNK))
+        .enumerate()
+        .map(|(chunk, (((((x, q), pm), l), v), w))| {
+            let base = chunk * BODY_CHUNK;
+            let mut bad = None;
+            for k in 0..x.len() {
+                let b = base + k;
+                let im = inv_mass[b];
+                if im == 0.0 {
+                    continue;
+                }
+                // body_reduce
+                let xb = Vec3A::from(x[k]);
+                let first = first_particle[b] as usize;
+                let n = particle_count[b] as usize;
+                let mut f = Vec3A::ZERO;
+                let mut t = Vec3A::ZERO;
+                for p in first..first + n {
+                    let fp = Vec3A::from(particle_force[p].truncate());
+                    let arm = Vec3A::from(particle_pos[p].truncate()) - xb;
+                    f += fp;
+                    t += arm.cross(fp) + Vec3A::from(particle_torque[p].truncate());
+                }
+                let body_force = Vec3::from(f) + gravity * mass[b];
+                let body_torque = Vec3::from(t);
+                // integrate
+                pm[k] += body_force * dt;
+                l[k] += body_torque * dt;
+                v[k] = pm[k] * im;
+                x[k] += v[k] * dt;
+                let rot = Mat3::from_quat(q[k]);
+                let wk = rot * (inv_inertia[b] * (rot.transpose() * l[k]));
+                let dq = Quat::from_xyzw(wk.x, wk.y, wk.z, 0.0) * q[k];
+                let qn = Quat::from_xyzw(
+                    q[k].x + 0.5 * dt * dq.x,
+                    q[k].y + 0.5 * dt * dq.y,
+                    q[k].z + 0.5 * dt * dq.z,
+                    q[k].w + 0.5 * dt * dq.w,
+                )
+                .normalize();
+                q[k] = qn;
+                let rot = Mat3::from_quat(qn);
+                w[k] = rot * (inv_inertia[b] * (rot.transpose() * l[k]));
+                if bad.is_none()
+                    && !(x[k].is_finite()
+                        && pm[k].is_finite()
+                        && l[k].is_finite()
+                        && qn.is_finite())
+                {
+                    bad = Some(b as u32);
+                }
+            }
+            bad
+        })
+        .reduce(|| None, |a, b| a.or(b))
+}
+
 /// Particle update: world position and velocity of every particle from its body
 /// (`x = X + R o`, `v = V + w x (R o)`); `w` of the position is the body id.
 pub fn particle_update(

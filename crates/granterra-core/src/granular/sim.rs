@@ -98,8 +98,6 @@ pub struct GranularSim {
     last_counts: ContactCounts,
     // Contact candidates (Verlet lists with a skin) and scratch.
     neighbours: NeighbourList,
-    body_force: Vec<Vec3>,
-    body_torque: Vec<Vec3>,
 }
 
 impl SimConfig {
@@ -161,7 +159,6 @@ impl GranularSim {
         let substeps = (FRAME_DT / dt).ceil().max(1.0) as u32;
         params.dt = FRAME_DT / substeps as f32;
         let state = State::with_capacity(config.body_capacity, config.particle_capacity)?;
-        let b = config.body_capacity;
         Ok(Self {
             gravity: config.gravity_m_s2 / s,
             params,
@@ -173,18 +170,13 @@ impl GranularSim {
             fault: None,
             last_counts: ContactCounts::default(),
             neighbours: NeighbourList::new(config.bounds_min, config.bounds_max, neighbors::SKIN),
-            body_force: Vec::with_capacity(b),
-            body_torque: Vec::with_capacity(b),
             state,
             config,
         })
     }
 
     fn resize_scratch(&mut self) {
-        let b = self.state.bodies.len();
         self.neighbours.invalidate();
-        self.body_force.resize(b, Vec3::ZERO);
-        self.body_torque.resize(b, Vec3::ZERO);
     }
 
     /// Adds a granule at a sim position with a sim velocity; wakes the patch.
@@ -357,14 +349,12 @@ impl GranularSim {
     /// allocated now (their length follows the packing).
     pub fn bytes(&self) -> usize {
         let n = self.config.particle_capacity;
-        let b = self.config.body_capacity;
-        // Build scratch (cell, sorted index, four sorted arrays), reference positions, list
-        // starts.
+        // List build scratch (coarse cell, sorted index, four sorted arrays), contact-grid
+        // cell, reference positions, list starts.
         self.state.bodies.bytes()
             + self.state.particles.bytes()
-            + n * (4 + 4 + 16 + 16 + 4)
+            + n * (4 + 4 + 16 + 4 + 16 + 4)
             + 4 * kernels::SORTED_PAD * 4
-            + b * 24
             + (self.neighbours.grid().cell_count() * 3 + 1) * 4
             + self.neighbours.list_bytes()
     }
@@ -416,25 +406,19 @@ impl GranularSim {
             &mut p.hist_partner,
             &mut p.hist_disp,
         );
-        kernels::body_reduce(
+        // Body reduce and integrate in one pass (bit-identical to the two stages); frozen
+        // bodies (inverse mass 0) are skipped, gravity included.
+        let bad = kernels::body_reduce_integrate(
+            self.params.dt,
+            self.gravity,
             &b.first_particle,
             &b.particle_count,
-            &b.position,
             &b.mass,
-            self.gravity,
+            &b.inv_mass,
+            &b.inv_inertia,
             &p.position,
             &p.force,
             &p.torque,
-            &mut self.body_force,
-            &mut self.body_torque,
-        );
-        // Frozen bodies: no gravity either (their inverse mass is 0, so integrate skips them).
-        let bad = kernels::integrate(
-            self.params.dt,
-            &self.body_force,
-            &self.body_torque,
-            &b.inv_mass,
-            &b.inv_inertia,
             &mut b.position,
             &mut b.orientation,
             &mut b.momentum,
