@@ -282,3 +282,139 @@ fn the_skin_changes_nothing_but_the_number_of_builds() {
     assert!(lab.sim_mut().set_neighbour_skin(f32::NAN).is_err());
     assert!(lab.sim_mut().set_neighbour_skin(-0.1).is_err());
 }
+
+/// The stepper's fused stages against the reference stages they replace, bit for bit: body
+/// reduce + integrate, and the particle update that also tracks cells and displacement.
+#[test]
+fn fused_stages_match_the_reference_stages_bit_for_bit() {
+    let mut lab = column();
+    for _ in 0..8 {
+        lab.step_frame().unwrap();
+    }
+    let sim = lab.sim();
+    let dt = sim.dt();
+    let g = sim.gravity();
+    let st = sim.state();
+    let (b, p) = (&st.bodies, &st.particles);
+    let nb = b.len();
+    // Reference: body_reduce then integrate.
+    let mut bf = vec![glam::Vec3::ZERO; nb];
+    let mut bt = vec![glam::Vec3::ZERO; nb];
+    kernels::body_reduce(
+        &b.first_particle,
+        &b.particle_count,
+        &b.position,
+        &b.mass,
+        g,
+        &p.position,
+        &p.force,
+        &p.torque,
+        &mut bf,
+        &mut bt,
+    );
+    let mut r = b.clone();
+    let bad_r = kernels::integrate(
+        dt,
+        &bf,
+        &bt,
+        &r.inv_mass,
+        &r.inv_inertia,
+        &mut r.position,
+        &mut r.orientation,
+        &mut r.momentum,
+        &mut r.angular_momentum,
+        &mut r.velocity,
+        &mut r.omega,
+    );
+    let mut f = b.clone();
+    let bad_f = kernels::body_reduce_integrate(
+        dt,
+        g,
+        &f.first_particle,
+        &f.particle_count,
+        &f.mass,
+        &f.inv_mass,
+        &f.inv_inertia,
+        &p.position,
+        &p.force,
+        &p.torque,
+        &mut f.position,
+        &mut f.orientation,
+        &mut f.momentum,
+        &mut f.angular_momentum,
+        &mut f.velocity,
+        &mut f.omega,
+    );
+    assert_eq!(bad_r, bad_f);
+    let v3 = |v: &[glam::Vec3]| -> Vec<[u32; 3]> {
+        v.iter().map(|x| x.to_array().map(f32::to_bits)).collect()
+    };
+    assert!(v3(&r.position) == v3(&f.position), "body positions");
+    assert!(v3(&r.momentum) == v3(&f.momentum), "momenta");
+    assert!(
+        v3(&r.angular_momentum) == v3(&f.angular_momentum),
+        "angular momenta"
+    );
+    assert!(v3(&r.omega) == v3(&f.omega), "angular velocities");
+    let q = |v: &[glam::Quat]| -> Vec<[u32; 4]> {
+        v.iter().map(|x| x.to_array().map(f32::to_bits)).collect()
+    };
+    assert!(q(&r.orientation) == q(&f.orientation), "orientations");
+    assert!(r.position != b.position, "the bodies moved");
+
+    // Particle update: reference stage vs the list's fused one (then an update that uses the
+    // displacement it computed must agree with one that measures it again).
+    let n = p.len();
+    let (mut xr, mut vr) = (vec![Vec4::ZERO; n], vec![Vec4::ZERO; n]);
+    kernels::particle_update(
+        &p.body,
+        &p.offset,
+        &f.position,
+        &f.orientation,
+        &f.velocity,
+        &f.omega,
+        &mut xr,
+        &mut vr,
+    );
+    let mut lists = sim.neighbours().clone();
+    let (mut xf, mut vf) = (p.position.clone(), p.velocity.clone());
+    lists.particle_update(
+        &p.body,
+        &p.offset,
+        &f.position,
+        &f.orientation,
+        &f.velocity,
+        &f.omega,
+        &mut xf,
+        &mut vf,
+    );
+    let v4 = |v: &[Vec4]| -> Vec<[u32; 4]> {
+        v.iter().map(|x| x.to_array().map(f32::to_bits)).collect()
+    };
+    assert!(v4(&xr) == v4(&xf), "particle positions");
+    assert!(v4(&vr) == v4(&vf), "particle velocities");
+    let mut fresh = lists.clone();
+    fresh.forget_motion();
+    assert_eq!(lists.update(&xf), fresh.update(&xf));
+    assert_eq!(lists.cells(), fresh.cells());
+    let grid = sim.grid();
+    for (i, x) in xf.iter().enumerate() {
+        assert_eq!(lists.cells()[i], grid.cell_index(grid.cell_coords(*x)));
+    }
+}
+
+/// Cell coordinates clamp into the grid like `floor` then clamp, NaN and far-away included.
+#[test]
+fn cell_coordinates_clamp_into_the_grid() {
+    let g = GridParams::covering(glam::Vec3::ZERO, glam::Vec3::new(4.0, 3.0, 2.0));
+    assert_eq!(g.dims, [4, 3, 2]);
+    for (p, c) in [
+        (Vec4::new(0.0, 0.0, 0.0, 0.0), [0, 0, 0]),
+        (Vec4::new(0.999, 1.0, 1.5, 0.0), [0, 1, 1]),
+        (Vec4::new(-0.5, -7.0, 9.0, 0.0), [0, 0, 1]),
+        (Vec4::new(1e30, f32::NAN, -1e30, 0.0), [3, 0, 0]),
+        (Vec4::new(3.999, 2.5, 1.999, 0.0), [3, 2, 1]),
+    ] {
+        assert_eq!(g.cell_coords(p), c, "{p}");
+    }
+}

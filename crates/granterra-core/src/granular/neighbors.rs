@@ -58,6 +58,9 @@ pub struct NeighbourList {
     reference: Vec<Vec4>,
     built: bool,
     builds: u64,
+    /// Largest squared displacement since the build, with [`Self::cells`] current, when the
+    /// last particle update computed them ([`Self::particle_update`]); `None` otherwise.
+    pending: Option<f32>,
 }
 
 impl NeighbourList {
@@ -84,6 +87,7 @@ impl NeighbourList {
             reference: Vec::new(),
             built: false,
             builds: 0,
+            pending: None,
         }
     }
 
@@ -110,6 +114,63 @@ impl NeighbourList {
     /// Forgets the lists (the next [`Self::update`] rebuilds).
     pub fn invalidate(&mut self) {
         self.built = false;
+        self.pending = None;
+    }
+
+    /// Forgets the displacement computed by [`Self::particle_update`] (positions may have been
+    /// changed from outside since): the next [`Self::update`] measures it again.
+    pub fn forget_motion(&mut self) {
+        self.pending = None;
+    }
+
+    /// [`super::kernels::particle_update`] (the same expressions, so bit-identical positions
+    /// and velocities) fused with the next [`Self::update`]'s pass: the contact-grid cell and
+    /// the displacement since the build of every particle, kept for that update.
+    pub fn particle_update(
+        &mut self,
+        particle_body: &[u32],
+        offset: &[Vec3],
+        body_pos: &[Vec3],
+        orientation: &[glam::Quat],
+        velocity: &[Vec3],
+        omega: &[Vec3],
+        positions: &mut [Vec4],
+        velocities: &mut [Vec4],
+    ) {
+        const CHUNK: usize = super::kernels::PARTICLE_CHUNK;
+        let n = positions.len();
+        self.cell.resize(n, 0);
+        let fine = self.fine;
+        let tracked = self.built && self.reference.len() == n;
+        let reference = &self.reference;
+        let max_d2 = positions
+            .par_chunks_mut(CHUNK)
+            .zip(velocities.par_chunks_mut(CHUNK))
+            .zip(self.cell.par_chunks_mut(CHUNK))
+            .enumerate()
+            .map(|(chunk, ((xs, vs), cs))| {
+                let base = chunk * CHUNK;
+                let mut m = 0.0f32;
+                for k in 0..xs.len() {
+                    let p = base + k;
+                    let b = particle_body[p] as usize;
+                    let r = orientation[b] * offset[p];
+                    xs[k] = (body_pos[b] + r).extend(b as f32);
+                    vs[k] = (velocity[b] + omega[b].cross(r)).extend(0.0);
+                    cs[k] = fine.cell_index(fine.cell_coords(xs[k]));
+                    if tracked {
+                        let d2 = (xs[k].truncate() - reference[p].truncate()).length_squared();
+                        m = if d2.is_nan() {
+                            f32::INFINITY
+                        } else {
+                            m.max(d2)
+                        };
+                    }
+                }
+                m
+            })
+            .reduce(|| 0.0, f32::max);
+        self.pending = tracked.then_some(max_d2);
     }
 
     /// Neighbours of particle `i` (particle ids, in the grid's sorted order at the build).
@@ -169,6 +230,18 @@ impl NeighbourList {
         self.cell.resize(n, 0);
         let fine = self.fine;
         let stale = !self.built || n != self.reference.len();
+        if let Some(max_d2) = self
+            .pending
+            .take()
+            .filter(|_| !stale && self.cell.len() == n)
+        {
+            let half = (0.5 * self.skin - ROUNDING_MARGIN).max(0.0);
+            let rebuild = !(max_d2 <= half * half);
+            if rebuild {
+                self.build(positions);
+            }
+            return rebuild;
+        }
         let cells = self
             .cell
             .par_chunks_mut(CHUNK)
@@ -337,6 +410,7 @@ impl NeighbourList {
         self.reference.extend_from_slice(positions);
         self.built = true;
         self.builds += 1;
+        self.pending = None;
     }
 
     /// Bytes of the neighbour indices as allocated now.

@@ -294,11 +294,13 @@ impl GranularSim {
     /// Mutable bodies and particles (for set-ups and tests; particle positions follow the bodies
     /// at the next substep, see [`Self::sync_particles`]).
     pub fn state_mut(&mut self) -> &mut State {
+        self.neighbours.forget_motion();
         &mut self.state
     }
 
     /// Recomputes particle positions and velocities from the bodies.
     pub fn sync_particles(&mut self) {
+        self.neighbours.forget_motion();
         let b = &self.state.bodies;
         let p = &mut self.state.particles;
         kernels::particle_update(
@@ -434,7 +436,8 @@ impl GranularSim {
             self.fault = Some(e.clone());
             return Err(e);
         }
-        kernels::particle_update(
+        // Particle update fused with the next substep's displacement and cell pass.
+        self.neighbours.particle_update(
             &p.body,
             &p.offset,
             &b.position,
