@@ -80,8 +80,9 @@ pub struct DemBenchReport {
     /// CPU seconds used during the timed substeps (all threads; compare with `wall_s` x
     /// `threads` to see whether the machine was shared).
     pub cpu_s: Option<f64>,
-    /// Neighbour-list builds during the timed substeps.
-    pub neighbour_builds: u64,
+    /// Neighbour-list builds during the timed substeps (CPU stepper; `None` for the GPU
+    /// backend, which searches its grid every substep).
+    pub neighbour_builds: Option<u64>,
 }
 
 /// CPU seconds (user + system, all threads) this process has used, from /proc/self/stat.
@@ -173,6 +174,6 @@ fn run(opts: &DemBenchOptions, threads: usize) -> Result<DemBenchReport, Granula
         peak_rss_bytes: peak_rss_bytes(),
         contacts,
         cpu_s,
-        neighbour_builds,
+        neighbour_builds: Some(neighbour_builds),
     })
 }
