@@ -95,6 +95,7 @@ pub fn run(ctx: &GpuContext, opts: &DemBenchOptions) -> Result<GpuDemBenchReport
             peak_rss_bytes: peak_rss_bytes(),
             contacts: settled.contacts,
             cpu_s,
+            neighbour_builds: None,
         },
     })
 }
