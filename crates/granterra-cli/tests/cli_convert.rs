@@ -70,11 +70,11 @@ fn assets() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/models")
 }
 
-/// A 9 x 9 heightmap of 1 m cells, gently sloped (5 degrees along x), as `.npy`.
+/// A 12 x 12 heightmap of 1 m cells, gently sloped (5 degrees along x), as `.npy`.
 fn write_terrain(dir: &Path) -> (PathBuf, Heightfield) {
     let t = 5f32.to_radians().tan();
-    let data: Vec<f32> = (0..81).map(|i| 2.0 + t * (i % 9) as f32).collect();
-    let hf = Heightfield::from_vec(9, 9, 1.0, data).unwrap();
+    let data: Vec<f32> = (0..144).map(|i| 2.0 + t * (i % 12) as f32).collect();
+    let hf = Heightfield::from_vec(12, 12, 1.0, data).unwrap();
     let path = dir.join("terrain.npy");
     heightfield::save_npy(&hf, &path).unwrap();
     (path, hf)
@@ -152,9 +152,10 @@ fn heightmap_round_trip_through_the_cli_keeps_the_heights() {
     println!("CLI round trip: {rms_d:.3} diameters RMS over {n} samples");
     assert!(changed > n / 2, "the patch was not spliced in");
     assert!(rms_d <= 0.15, "round trip RMS {rms_d:.3} diameters");
-    // Samples far from the patch are untouched.
-    assert_eq!(hf1.get(8, 8), hf0.get(8, 8));
-    assert_eq!(hf1.get(0, 4), hf0.get(0, 4));
+    // Samples beyond the patch and its one-sample border blend are untouched.
+    for (x, z) in [(10, 10), (4, 10), (10, 4), (11, 0)] {
+        assert_eq!(hf1.get(x, z), hf0.get(x, z), "sample ({x}, {z})");
+    }
 }
 
 #[test]
@@ -259,7 +260,7 @@ fn npy_outputs_have_the_documented_shapes_and_gpu_matches_cpu() {
         .zip(b.data())
         .map(|(x, y)| f64::from(x - y).powi(2))
         .sum::<f64>()
-        / 81.0)
+        / a.data().len() as f64)
         .sqrt();
     assert!(rms / 0.25 <= 0.02, "GPU vs CPU {:.4} d RMS", rms / 0.25);
 }
@@ -529,7 +530,7 @@ fn inputs_are_never_written_over_and_outputs_only_with_force() {
     assert_eq!(std::fs::read(dir.join("taken.npy")).unwrap(), b"keep me");
     ok(&p2h(true));
     let hf = heightfield::load(&dir.join("taken.npy"), &LoadOptions::default()).unwrap();
-    assert_eq!((hf.width(), hf.depth()), (9, 9));
+    assert_eq!((hf.width(), hf.depth()), (12, 12));
 }
 
 #[test]

@@ -199,6 +199,22 @@ fn ext(path: &Path) -> String {
 /// Refuses an output that names an input, an existing output without `force`, and an
 /// extension outside `allowed`.
 fn check_output(out: &Path, inputs: &[&Path], allowed: &[&str], force: bool) -> Result<()> {
+    // First: an output naming an input is refused whatever else is wrong with it.
+    if out.exists() {
+        let out_c = std::fs::canonicalize(out).ok();
+        for i in inputs {
+            let same = match (&out_c, std::fs::canonicalize(i).ok()) {
+                (Some(a), Some(b)) => *a == b,
+                _ => out == *i,
+            };
+            if same {
+                bail!(
+                    "{}: --out names an input file; refusing to write over it",
+                    out.display()
+                );
+            }
+        }
+    }
     let e = ext(out);
     if !allowed.contains(&e.as_str()) {
         bail!(
@@ -214,26 +230,11 @@ fn check_output(out: &Path, inputs: &[&Path], allowed: &[&str], force: bool) -> 
     if out.is_dir() {
         bail!("{}: --out is a directory", out.display());
     }
-    if out.exists() {
-        let out_c = std::fs::canonicalize(out).ok();
-        for i in inputs {
-            let same = match (&out_c, std::fs::canonicalize(i).ok()) {
-                (Some(a), Some(b)) => *a == b,
-                _ => out == *i,
-            };
-            if same {
-                bail!(
-                    "{}: --out names an input file; refusing to write over it",
-                    out.display()
-                );
-            }
-        }
-        if !force {
-            bail!(
-                "{}: already exists; pass --force to overwrite it",
-                out.display()
-            );
-        }
+    if out.exists() && !force {
+        bail!(
+            "{}: already exists; pass --force to overwrite it",
+            out.display()
+        );
     }
     Ok(())
 }

@@ -104,7 +104,8 @@ macro_rules! each {
 }
 
 impl AnyWorld {
-    /// Builds the world of `scene` on `backend` (`auto`: the GPU backend when `ctx` is given);
+    /// Builds the world of `scene` on `backend` (`auto`: the GPU backend when `ctx` is given
+    /// and is a hardware adapter; a software rasteriser steps slower than the CPU stepper);
     /// `ctx` must be given for `gpu`.
     pub fn new(
         scene: &Scene,
@@ -130,7 +131,7 @@ impl AnyWorld {
         let use_gpu = match backend {
             Backend::Cpu => false,
             Backend::Gpu => true,
-            Backend::Auto => ctx.is_some(),
+            Backend::Auto => ctx.is_some_and(|c| !c.is_software()),
         };
         if use_gpu {
             let Some(c) = ctx else {
