@@ -660,6 +660,48 @@ pub fn body_reduce(
         });
 }
 
+/// One body's mutable state, as [`advance_body`] updates it.
+struct BodyMut<'a> {
+    x: &'a mut Vec3,
+    q: &'a mut Quat,
+    pm: &'a mut Vec3,
+    l: &'a mut Vec3,
+    v: &'a mut Vec3,
+    w: &'a mut Vec3,
+}
+
+/// Advances one free body by `dt` (semi-implicit Euler, orientation normalised) under `force`
+/// and `torque`; the one integration step [`integrate`] and [`body_reduce_integrate`] share.
+/// Returns whether the new state is finite.
+#[inline(always)]
+fn advance_body(
+    dt: f32,
+    force: Vec3,
+    torque: Vec3,
+    im: f32,
+    inv_inertia: Mat3,
+    b: BodyMut<'_>,
+) -> bool {
+    *b.pm += force * dt;
+    *b.l += torque * dt;
+    *b.v = *b.pm * im;
+    *b.x += *b.v * dt;
+    let rot = Mat3::from_quat(*b.q);
+    let wk = rot * (inv_inertia * (rot.transpose() * *b.l));
+    let dq = Quat::from_xyzw(wk.x, wk.y, wk.z, 0.0) * *b.q;
+    let qn = Quat::from_xyzw(
+        b.q.x + 0.5 * dt * dq.x,
+        b.q.y + 0.5 * dt * dq.y,
+        b.q.z + 0.5 * dt * dq.z,
+        b.q.w + 0.5 * dt * dq.w,
+    )
+    .normalize();
+    *b.q = qn;
+    let rot = Mat3::from_quat(qn);
+    *b.w = rot * (inv_inertia * (rot.transpose() * *b.l));
+    b.x.is_finite() && b.pm.is_finite() && b.l.is_finite() && qn.is_finite()
+}
+
 /// Integrate (semi-implicit Euler): momenta from forces, then positions and orientations
 /// (normalised) from the new velocities; frozen bodies (`inv_mass == 0`) do not move.
 /// Updates the derived velocity and angular velocity. Returns the first body whose state is
@@ -694,29 +736,17 @@ pub fn integrate(
                 if im == 0.0 {
                     continue;
                 }
-                pm[k] += body_force[b] * dt;
-                l[k] += body_torque[b] * dt;
-                v[k] = pm[k] * im;
-                x[k] += v[k] * dt;
-                let rot = Mat3::from_quat(q[k]);
-                let wk = rot * (inv_inertia[b] * (rot.transpose() * l[k]));
-                let dq = Quat::from_xyzw(wk.x, wk.y, wk.z, 0.0) * q[k];
-                let qn = Quat::from_xyzw(
-                    q[k].x + 0.5 * dt * dq.x,
-                    q[k].y + 0.5 * dt * dq.y,
-                    q[k].z + 0.5 * dt * dq.z,
-                    q[k].w + 0.5 * dt * dq.w,
-                )
-                .normalize();
-                q[k] = qn;
-                let rot = Mat3::from_quat(qn);
-                w[k] = rot * (inv_inertia[b] * (rot.transpose() * l[k]));
-                if bad.is_none()
-                    && !(x[k].is_finite()
-                        && pm[k].is_finite()
-                        && l[k].is_finite()
-                        && qn.is_finite())
-                {
+                let body = BodyMut {
+                    x: &mut x[k],
+                    q: &mut q[k],
+                    pm: &mut pm[k],
+                    l: &mut l[k],
+                    v: &mut v[k],
+                    w: &mut w[k],
+                };
+                let finite =
+                    advance_body(dt, body_force[b], body_torque[b], im, inv_inertia[b], body);
+                if bad.is_none() && !finite {
                     bad = Some(b as u32);
                 }
             }
@@ -779,29 +809,16 @@ pub fn body_reduce_integrate(
                 let body_force = Vec3::from(f) + gravity * mass[b];
                 let body_torque = Vec3::from(t);
                 // integrate
-                pm[k] += body_force * dt;
-                l[k] += body_torque * dt;
-                v[k] = pm[k] * im;
-                x[k] += v[k] * dt;
-                let rot = Mat3::from_quat(q[k]);
-                let wk = rot * (inv_inertia[b] * (rot.transpose() * l[k]));
-                let dq = Quat::from_xyzw(wk.x, wk.y, wk.z, 0.0) * q[k];
-                let qn = Quat::from_xyzw(
-                    q[k].x + 0.5 * dt * dq.x,
-                    q[k].y + 0.5 * dt * dq.y,
-                    q[k].z + 0.5 * dt * dq.z,
-                    q[k].w + 0.5 * dt * dq.w,
-                )
-                .normalize();
-                q[k] = qn;
-                let rot = Mat3::from_quat(qn);
-                w[k] = rot * (inv_inertia[b] * (rot.transpose() * l[k]));
-                if bad.is_none()
-                    && !(x[k].is_finite()
-                        && pm[k].is_finite()
-                        && l[k].is_finite()
-                        && qn.is_finite())
-                {
+                let body = BodyMut {
+                    x: &mut x[k],
+                    q: &mut q[k],
+                    pm: &mut pm[k],
+                    l: &mut l[k],
+                    v: &mut v[k],
+                    w: &mut w[k],
+                };
+                let finite = advance_body(dt, body_force, body_torque, im, inv_inertia[b], body);
+                if bad.is_none() && !finite {
                     bad = Some(b as u32);
                 }
             }
