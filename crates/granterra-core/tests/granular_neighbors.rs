@@ -187,7 +187,7 @@ fn a_fresh_list_holds_every_pair_within_the_skin_and_no_same_body_pair() {
     let sim = lab.sim();
     let pos = &sim.state().particles.position;
     let c = sim.config();
-    let mut lists = NeighbourList::new(c.bounds_min, c.bounds_max, SKIN);
+    let mut lists = NeighbourList::new(c.bounds_min, c.bounds_max, SKIN, c.particle_capacity);
     assert!(lists.needs_rebuild(pos));
     lists.build(pos);
     assert!(!lists.needs_rebuild(pos));
@@ -228,7 +228,7 @@ fn a_moved_or_broken_particle_forces_a_rebuild() {
     let sim = lab.sim();
     let c = sim.config();
     let mut pos = sim.state().particles.position.clone();
-    let mut lists = NeighbourList::new(c.bounds_min, c.bounds_max, SKIN);
+    let mut lists = NeighbourList::new(c.bounds_min, c.bounds_max, SKIN, c.particle_capacity);
     assert!(lists.update(&pos));
     assert!(!lists.update(&pos));
     assert_eq!(lists.builds(), 1);

@@ -22,6 +22,10 @@ use super::kernels::SORTED_PAD;
 pub const SKIN: f32 = 0.2;
 /// Particles per list chunk (and per parallel work item of the listed contact pass).
 pub const LIST_CHUNK: usize = super::kernels::PARTICLE_CHUNK;
+
+/// Neighbours per particle the lists are reserved for at creation (a settled bed of granules
+/// has about a dozen other-body particles within `1 + skin` of each particle).
+pub const LIST_RESERVE: usize = 24;
 /// Margin (sim units) taken off the half skin in the displacement test, far above the f32
 /// rounding of distances in a patch, so a contact is never missed by rounding.
 const ROUNDING_MARGIN: f32 = 1.0e-3;
@@ -64,11 +68,23 @@ pub struct NeighbourList {
 }
 
 impl NeighbourList {
-    /// Empty lists for particles in `[min, max]` (sim units; particles outside are clamped into
-    /// the border cells, as in [`super::grid`]), with a skin of `skin` diameters.
-    pub fn new(min: Vec3, max: Vec3, skin: f32) -> Self {
+    /// Empty lists for up to `particle_capacity` particles in `[min, max]` (sim units;
+    /// particles outside are clamped into the border cells, as in [`super::grid`]), with a
+    /// skin of `skin` diameters. The lists are reserved at creation for [`LIST_RESERVE`]
+    /// neighbours per particle, so a sim's memory does not follow its packing; a chunk whose
+    /// particles have more grows (nothing is dropped).
+    pub fn new(min: Vec3, max: Vec3, skin: f32, particle_capacity: usize) -> Self {
         let grid = GridParams::covering_cells(min, max, 1.0 + skin);
         let cells = grid.cell_count();
+        let chunks = (0..particle_capacity.div_ceil(LIST_CHUNK))
+            .map(|c| {
+                let n = LIST_CHUNK.min(particle_capacity - c * LIST_CHUNK);
+                ChunkList {
+                    start: Vec::with_capacity(n + 1),
+                    index: Vec::with_capacity(n * LIST_RESERVE),
+                }
+            })
+            .collect();
         Self {
             skin,
             grid,
@@ -83,7 +99,7 @@ impl NeighbourList {
             sorted_y: Vec::new(),
             sorted_z: Vec::new(),
             sorted_b: Vec::new(),
-            chunks: Vec::new(),
+            chunks,
             reference: Vec::new(),
             built: false,
             builds: 0,
@@ -332,7 +348,9 @@ impl NeighbourList {
                 });
         }
         let n_chunks = n.div_ceil(LIST_CHUNK);
-        self.chunks.resize_with(n_chunks, ChunkList::default);
+        if self.chunks.len() < n_chunks {
+            self.chunks.resize_with(n_chunks, ChunkList::default);
+        }
         let reach = 1.0 + self.skin;
         let reach2 = Vec4::splat(reach * reach);
         let grid = &self.grid;
@@ -345,7 +363,7 @@ impl NeighbourList {
             &self.sorted_z[..],
             &self.sorted_b[..],
         );
-        self.chunks
+        self.chunks[..n_chunks]
             .par_iter_mut()
             .enumerate()
             .for_each(|(c, list)| {

@@ -169,7 +169,12 @@ impl GranularSim {
             at_rest: false,
             fault: None,
             last_counts: ContactCounts::default(),
-            neighbours: NeighbourList::new(config.bounds_min, config.bounds_max, neighbors::SKIN),
+            neighbours: NeighbourList::new(
+                config.bounds_min,
+                config.bounds_max,
+                neighbors::SKIN,
+                config.particle_capacity,
+            ),
             state,
             config,
         })
@@ -348,7 +353,7 @@ impl GranularSim {
         self.time
     }
     /// Bytes of all buffers (state and scratch) at capacity, with the neighbour lists as
-    /// allocated now (their length follows the packing).
+    /// allocated now (reserved at creation; more only where a chunk outgrew its reserve).
     pub fn bytes(&self) -> usize {
         let n = self.config.particle_capacity;
         // List build scratch (coarse cell, sorted index, four sorted arrays), contact-grid
@@ -377,7 +382,12 @@ impl GranularSim {
                 reason: "must be finite and between 0 and 4 diameters",
             });
         }
-        self.neighbours = NeighbourList::new(self.config.bounds_min, self.config.bounds_max, skin);
+        self.neighbours = NeighbourList::new(
+            self.config.bounds_min,
+            self.config.bounds_max,
+            skin,
+            self.config.particle_capacity,
+        );
         Ok(())
     }
 
