@@ -1,48 +1,15 @@
 //! The `granterra` binary end to end: bad input ends in one line on stderr and a non-zero exit
 //! (never a panic); a CPU simulation run and a short headless run write their files.
 
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::path::PathBuf;
+use std::process::Output;
 
-fn bin() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_granterra"))
-}
+mod common;
+use common::*;
 
 /// A fresh folder for one test.
 fn temp_dir(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("granterra-cli-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
-}
-
-fn run(args: &[&str], dir: &Path) -> Output {
-    bin()
-        .args(args)
-        .current_dir(dir)
-        .env_remove("DISPLAY")
-        .env_remove("WAYLAND_DISPLAY")
-        .output()
-        .expect("the binary runs")
-}
-
-fn stderr(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stderr).into_owned()
-}
-
-/// Exit code 1 and exactly one line on stderr, `error: …`, without a panic; returns the line.
-fn one_line_error(o: &Output) -> String {
-    let err = stderr(o);
-    assert_eq!(o.status.code(), Some(1), "exit code; stderr: {err}");
-    let lines: Vec<&str> = err.lines().filter(|l| !l.trim().is_empty()).collect();
-    assert_eq!(lines.len(), 1, "not one line on stderr: {err:?}");
-    let line = lines[0];
-    assert!(line.starts_with("error: "), "{line}");
-    assert!(
-        !line.contains("panicked") && !line.contains("internal error"),
-        "{line}"
-    );
-    line.to_owned()
+    fresh_dir("cli", name)
 }
 
 /// True (after printing a notice) when a GPU run failed for want of an adapter and GPU tests

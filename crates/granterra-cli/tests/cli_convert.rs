@@ -3,67 +3,16 @@
 //! the CPU one, bad inputs as one line naming the file, and the no-overwrite rule.
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
 
 use granterra_core::convert::read_particles;
 use granterra_core::heightfield::{self, Heightfield, LoadOptions};
 
-fn bin() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_granterra"))
-}
+mod common;
+use common::*;
 
+/// A fresh folder for one test.
 fn temp_dir(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!(
-        "granterra-cli-convert-{}-{name}",
-        std::process::id()
-    ));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
-}
-
-fn run(args: &[&str], dir: &Path) -> Output {
-    bin()
-        .args(args)
-        .current_dir(dir)
-        .output()
-        .expect("the binary runs")
-}
-
-fn stdout(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stdout).into_owned()
-}
-
-fn stderr(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stderr).into_owned()
-}
-
-fn ok(o: &Output) -> String {
-    assert!(
-        o.status.success(),
-        "exit {:?}; stderr: {}",
-        o.status.code(),
-        stderr(o)
-    );
-    stdout(o)
-}
-
-/// Exit code 1 and one `error: ` line on stderr (lavapipe's loader line aside), no panic.
-fn one_line_error(o: &Output) -> String {
-    let err = stderr(o);
-    assert_eq!(o.status.code(), Some(1), "exit code; stderr: {err}");
-    let lines: Vec<&str> = err
-        .lines()
-        .filter(|l| !l.trim().is_empty() && !l.contains("XDG_RUNTIME_DIR"))
-        .collect();
-    assert_eq!(lines.len(), 1, "not one line on stderr: {err:?}");
-    let line = lines[0];
-    assert!(line.starts_with("error: "), "{line}");
-    assert!(
-        !line.contains("panicked") && !line.contains("internal error"),
-        "{line}"
-    );
-    line.to_owned()
+    fresh_dir("cli-convert", name)
 }
 
 fn assets() -> PathBuf {

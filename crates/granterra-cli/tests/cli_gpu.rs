@@ -6,9 +6,11 @@
 //! Skips with a notice where no adapter exists, unless `GRANTERRA_REQUIRE_GPU=1`.
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
 
 use granterra_gpu::context::gpu_test_context;
+
+mod common;
+use common::*;
 
 /// A sand cylinder of 1 m radius, 0.6 m tall, of 10 cm particles (232 particles: few, since
 /// lavapipe's cost is per dispatch and sand takes a hundred substeps a frame) collapsing on
@@ -19,37 +21,11 @@ center = [0.0, 0.0]\nradius_m = 1.0\nheight_m = 0.6\nparticle_scale_m = 0.1\n\
 const DIAMETER: f64 = 0.1;
 const FRAMES: usize = 15;
 
-fn bin() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_granterra"))
-}
-
 /// A fresh folder for one test, holding the lab scene as `lab.toml`.
 fn temp_dir(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("granterra-cli-gpu-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = fresh_dir("cli-gpu", name);
     std::fs::write(dir.join("lab.toml"), LAB_SCENE).unwrap();
     dir
-}
-
-fn run_with(args: &[&str], dir: &Path, env: &[(&str, &str)]) -> Output {
-    let mut c = bin();
-    c.args(args)
-        .current_dir(dir)
-        .env_remove("DISPLAY")
-        .env_remove("WAYLAND_DISPLAY");
-    for (k, v) in env {
-        c.env(k, v);
-    }
-    c.output().expect("the binary runs")
-}
-
-fn run(args: &[&str], dir: &Path) -> Output {
-    run_with(args, dir, &[])
-}
-
-fn stderr(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stderr).into_owned()
 }
 
 /// Whether a GPU test can run here (the shared helper prints the skip notice, or panics under

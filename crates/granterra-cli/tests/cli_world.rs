@@ -5,7 +5,7 @@
 //! at full size hold the paper's particle counts.
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::Output;
 
 use granterra_core::convert::{PatchSpec, ToGranulesOptions, to_granules};
 use granterra_core::heightfield::io;
@@ -13,53 +13,16 @@ use granterra_core::mesh::{ShellOptions, TriMesh, build_shell};
 use granterra_core::metrics::CSV_COLUMNS;
 use granterra_core::scene::{CameraPose, Scene, frame_terrain};
 
-fn bin() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_granterra"))
+mod common;
+use common::*;
+
+/// A fresh folder for one test.
+fn temp_dir(name: &str) -> PathBuf {
+    fresh_dir("cli-world", name)
 }
 
 fn repo() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
-}
-
-/// A fresh folder for one test.
-fn temp_dir(name: &str) -> PathBuf {
-    let dir =
-        std::env::temp_dir().join(format!("granterra-cli-world-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
-}
-
-fn run(args: &[&str], dir: &Path) -> Output {
-    bin()
-        .args(args)
-        .current_dir(dir)
-        .env_remove("DISPLAY")
-        .env_remove("WAYLAND_DISPLAY")
-        .output()
-        .expect("the binary runs")
-}
-
-fn stderr(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stderr).into_owned()
-}
-
-/// Exit code 1 and exactly one line on stderr, `error: …`, without a panic; returns the line.
-fn one_line_error(o: &Output) -> String {
-    let err = stderr(o);
-    assert_eq!(o.status.code(), Some(1), "exit code; stderr: {err}");
-    let lines: Vec<&str> = err
-        .lines()
-        .filter(|l| !l.trim().is_empty() && !l.contains("XDG_RUNTIME_DIR"))
-        .collect();
-    assert_eq!(lines.len(), 1, "not one line on stderr: {err:?}");
-    let line = lines[0];
-    assert!(line.starts_with("error: "), "{line}");
-    assert!(
-        !line.contains("panicked") && !line.contains("internal error"),
-        "{line}"
-    );
-    line.to_owned()
 }
 
 /// A small world: flat sand, one barrel dropped onto it, a patch that reverts one second after
