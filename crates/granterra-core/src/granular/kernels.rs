@@ -643,21 +643,34 @@ pub fn body_reduce(
             let base = chunk * BODY_CHUNK;
             for k in 0..bf.len() {
                 let b = base + k;
-                let x = Vec3A::from(body_pos[b]);
                 let first = first_particle[b] as usize;
                 let n = particle_count[b] as usize;
-                let mut f = Vec3A::ZERO;
-                let mut t = Vec3A::ZERO;
-                for p in first..first + n {
-                    let fp = Vec3A::from(particle_force[p].truncate());
-                    let arm = Vec3A::from(particle_pos[p].truncate()) - x;
-                    f += fp;
-                    t += arm.cross(fp) + Vec3A::from(particle_torque[p].truncate());
-                }
-                bf[k] = Vec3::from(f) + gravity * mass[b];
-                bt[k] = Vec3::from(t);
+                let (f, t) = body_wrench(
+                    body_pos[b],
+                    &particle_pos[first..first + n],
+                    &particle_force[first..first + n],
+                    &particle_torque[first..first + n],
+                );
+                bf[k] = f + gravity * mass[b];
+                bt[k] = t;
             }
         });
+}
+
+/// Force and torque about `centre` of one body's particles, summed in index order (the sum
+/// [`body_reduce`] and [`body_reduce_integrate`] share; gravity not included).
+#[inline(always)]
+fn body_wrench(centre: Vec3, pos: &[Vec4], force: &[Vec4], torque: &[Vec4]) -> (Vec3, Vec3) {
+    let x = Vec3A::from(centre);
+    let mut f = Vec3A::ZERO;
+    let mut t = Vec3A::ZERO;
+    for ((p, fp), tp) in pos.iter().zip(force).zip(torque) {
+        let fp = Vec3A::from(fp.truncate());
+        let arm = Vec3A::from(p.truncate()) - x;
+        f += fp;
+        t += arm.cross(fp) + Vec3A::from(tp.truncate());
+    }
+    (Vec3::from(f), Vec3::from(t))
 }
 
 /// One body's mutable state, as [`advance_body`] updates it.
@@ -795,19 +808,15 @@ pub fn body_reduce_integrate(
                     continue;
                 }
                 // body_reduce
-                let xb = Vec3A::from(x[k]);
                 let first = first_particle[b] as usize;
                 let n = particle_count[b] as usize;
-                let mut f = Vec3A::ZERO;
-                let mut t = Vec3A::ZERO;
-                for p in first..first + n {
-                    let fp = Vec3A::from(particle_force[p].truncate());
-                    let arm = Vec3A::from(particle_pos[p].truncate()) - xb;
-                    f += fp;
-                    t += arm.cross(fp) + Vec3A::from(particle_torque[p].truncate());
-                }
-                let body_force = Vec3::from(f) + gravity * mass[b];
-                let body_torque = Vec3::from(t);
+                let (f, body_torque) = body_wrench(
+                    x[k],
+                    &particle_pos[first..first + n],
+                    &particle_force[first..first + n],
+                    &particle_torque[first..first + n],
+                );
+                let body_force = f + gravity * mass[b];
                 // integrate
                 let body = BodyMut {
                     x: &mut x[k],
