@@ -5,6 +5,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 use granterra_core::heightfield::{Heightfield, io};
+use granterra_core::metrics::{Event, EventLog, FrameRow, MetricsCsv, RunSummary, peak_rss_bytes};
 
 /// Name of the marker file that says a folder was written by granterra.
 pub const MARKER: &str = ".granterra-output";
@@ -170,4 +171,51 @@ pub fn write_particles_ply(
     };
     write().with_context(|| format!("{}: cannot write the particles", path.display()))?;
     Ok(positions_m.len())
+}
+
+/// The files every run writes whatever it simulated, in its output folder's root.
+pub const RUN_FILES: [&str; 5] = [
+    "metrics.csv",
+    "events.jsonl",
+    "summary.json",
+    "heightfield.npy",
+    "heightfield.json",
+];
+
+/// The end both kinds of run share: the plots, the `finished` event, the metrics and event
+/// files closed, and `summary.json` from the rows (`fill` sets the run's own fields; the peak
+/// memory, event count and file list are set here). `files` lists what was written so far;
+/// returns the summary as written.
+#[allow(clippy::too_many_arguments)] // the run's open files and its summary hook, once
+pub fn finish_outputs(
+    out: &OutputDir,
+    rows: &[FrameRow],
+    mut files: Vec<String>,
+    frames_written: u64,
+    mut log: EventLog,
+    csv: MetricsCsv,
+    finished: Event,
+    fill: impl FnOnce(&mut RunSummary),
+) -> Result<RunSummary> {
+    let plot_dir = out.subdir("plots")?;
+    for p in crate::plots::write_plots(rows, &plot_dir)? {
+        if let Ok(rel) = p.strip_prefix(out.root()) {
+            files.push(rel.display().to_string());
+        }
+    }
+    if frames_written > 0 {
+        files.push(format!("frames/ ({frames_written} PNG)"));
+    }
+    log.log(&finished)?;
+    let event_count = log.count();
+    csv.finish()?;
+    log.finish()?;
+
+    let mut summary = RunSummary::from_rows(rows);
+    fill(&mut summary);
+    summary.rss_peak_bytes = summary.rss_peak_bytes.max(peak_rss_bytes());
+    summary.events = event_count;
+    summary.files = files;
+    summary.write(&out.file("summary.json"))?;
+    Ok(summary)
 }

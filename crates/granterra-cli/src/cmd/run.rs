@@ -6,17 +6,15 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
-use granterra_core::metrics::{
-    Event, EventLog, FrameRow, MetricsCsv, RunSummary, peak_rss_bytes, rss_bytes,
-};
+use granterra_core::metrics::{Event, EventLog, FrameRow, MetricsCsv, rss_bytes};
 use granterra_core::scene::{MAX_IMAGE_SIDE, Scene};
 use granterra_gpu::clipmap::{ClipmapOptions, ClipmapRenderer};
 use granterra_gpu::render::Compositing;
 use granterra_gpu::{ContextOptions, GpuContext, OffscreenTarget};
 
 use super::scenario::{Backend, FRAME_S, Scenario};
-use crate::output::{OutputDir, write_heightfield};
-use crate::{plots, progress};
+use crate::output::{OutputDir, RUN_FILES, finish_outputs, write_heightfield};
+use crate::progress;
 
 /// The flags `run` and `demo` share.
 #[derive(Debug, Clone, Default, clap::Args)]
@@ -247,13 +245,7 @@ pub fn run_scene(scene: Scene, s: &Settings, inputs: &[PathBuf]) -> Result<()> {
     }
     let wall_s = wall.elapsed().as_secs_f64();
 
-    let mut files = vec![
-        "metrics.csv".to_owned(),
-        "events.jsonl".to_owned(),
-        "summary.json".to_owned(),
-        "heightfield.npy".to_owned(),
-        "heightfield.json".to_owned(),
-    ];
+    let mut files: Vec<String> = RUN_FILES.iter().map(|f| (*f).to_owned()).collect();
     write_heightfield(&out, &sc.hf)?;
     let p = out.file("particles_0.ply");
     if sc
@@ -262,35 +254,26 @@ pub fn run_scene(scene: Scene, s: &Settings, inputs: &[PathBuf]) -> Result<()> {
     {
         files.push("particles_0.ply".to_owned());
     }
-    let plot_dir = out.subdir("plots")?;
-    for p in plots::write_plots(&rows, &plot_dir)? {
-        if let Ok(rel) = p.strip_prefix(out.root()) {
-            files.push(rel.display().to_string());
-        }
-    }
-    if frames_written > 0 {
-        files.push(format!("frames/ ({frames_written} PNG)"));
-    }
-    log.log(
-        &Event::new(sc.time_s(), None, "run_finished")
-            .with("frames", total)
-            .with("wall_s", wall_s)
-            .with("fault", sc.fault()),
+    let finished = Event::new(sc.time_s(), None, "run_finished")
+        .with("frames", total)
+        .with("wall_s", wall_s)
+        .with("fault", sc.fault());
+    let summary = finish_outputs(
+        &out,
+        &rows,
+        files,
+        frames_written,
+        log,
+        csv,
+        finished,
+        |summary| {
+            summary.scene = name;
+            summary.backend = sc.backend.to_owned();
+            summary.adapter = adapter;
+            summary.rendered = s.render;
+            summary.wall_time_s = wall_s;
+        },
     )?;
-    let event_count = log.count();
-    csv.finish()?;
-    log.finish()?;
-
-    let mut summary = RunSummary::from_rows(&rows);
-    summary.scene = name;
-    summary.backend = sc.backend.to_owned();
-    summary.adapter = adapter;
-    summary.rendered = s.render;
-    summary.wall_time_s = wall_s;
-    summary.rss_peak_bytes = summary.rss_peak_bytes.max(peak_rss_bytes());
-    summary.events = event_count;
-    summary.files = files;
-    summary.write(&out.file("summary.json"))?;
     if let Some(e) = sc.device_error() {
         bail!(
             "the GPU simulation stopped: {e} (the other outputs are in {}/, without particles)",

@@ -28,9 +28,7 @@ use granterra_core::granular::{CpuBackend, GranularBackend};
 use granterra_core::heightfield::{Heightfield, Rect};
 use granterra_core::manager::StateCounts;
 use granterra_core::mesh::TriMesh;
-use granterra_core::metrics::{
-    Event, EventLog, FrameRow, MetricsCsv, PatchCounts, RunSummary, peak_rss_bytes, rss_bytes,
-};
+use granterra_core::metrics::{Event, EventLog, FrameRow, MetricsCsv, PatchCounts, rss_bytes};
 use granterra_core::scene::{CameraPose, Scene, frame_terrain};
 use granterra_core::world::{ObjectView, PatchView, World, WorldFrame, WorldOptions};
 use granterra_gpu::camera::Camera;
@@ -44,8 +42,8 @@ use granterra_gpu::{ContextOptions, GpuContext, OffscreenTarget};
 
 use super::run::Settings;
 use super::scenario::Backend;
-use crate::output::{OutputDir, write_heightfield, write_particles_ply};
-use crate::{plots, progress};
+use crate::output::{OutputDir, RUN_FILES, finish_outputs, write_heightfield, write_particles_ply};
+use crate::progress;
 
 /// Whether a scene is run through the world (it has objects or hand-placed patches) rather
 /// than as a laboratory set-up of `[[block]]`s or a terrain alone.
@@ -337,13 +335,7 @@ fn drive(
     bar.finish_and_clear();
     let wall_s = wall.elapsed().as_secs_f64();
 
-    let mut files = vec![
-        "metrics.csv".to_owned(),
-        "events.jsonl".to_owned(),
-        "summary.json".to_owned(),
-        "heightfield.npy".to_owned(),
-        "heightfield.json".to_owned(),
-    ];
+    let mut files: Vec<String> = RUN_FILES.iter().map(|f| (*f).to_owned()).collect();
     write_heightfield(&out, world.heightfield())?;
     for v in world.patch_views() {
         let file = format!("particles_{}.ply", v.id.0);
@@ -373,38 +365,29 @@ fn drive(
         )?;
         files.push(file);
     }
-    let plot_dir = out.subdir("plots")?;
-    for p in plots::write_plots(&rows, &plot_dir)? {
-        if let Ok(rel) = p.strip_prefix(out.root()) {
-            files.push(rel.display().to_string());
-        }
-    }
-    if frames_written > 0 {
-        files.push(format!("frames/ ({frames_written} PNG)"));
-    }
-    log.log(
-        &Event::new(world.time_s(), None, "run_finished")
-            .with("frames", total)
-            .with("wall_s", wall_s)
-            .with("objects", world.objects().len())
-            .with("patches_live", world.live_patches()),
+    let finished = Event::new(world.time_s(), None, "run_finished")
+        .with("frames", total)
+        .with("wall_s", wall_s)
+        .with("objects", world.objects().len())
+        .with("patches_live", world.live_patches());
+    let summary = finish_outputs(
+        &out,
+        &rows,
+        files,
+        frames_written,
+        log,
+        csv,
+        finished,
+        |summary| {
+            summary.scene = name;
+            summary.backend = backend.to_owned();
+            summary.adapter = adapter;
+            summary.rendered = gpu.is_some();
+            summary.wall_time_s = wall_s;
+            summary.shrink = Some(s.shrink);
+            summary.compositing = gpu.is_some().then(|| s.compositing_name().to_owned());
+        },
     )?;
-    let event_count = log.count();
-    csv.finish()?;
-    log.finish()?;
-
-    let mut summary = RunSummary::from_rows(&rows);
-    summary.scene = name;
-    summary.backend = backend.to_owned();
-    summary.adapter = adapter;
-    summary.rendered = gpu.is_some();
-    summary.wall_time_s = wall_s;
-    summary.rss_peak_bytes = summary.rss_peak_bytes.max(peak_rss_bytes());
-    summary.events = event_count;
-    summary.files = files;
-    summary.shrink = Some(s.shrink);
-    summary.compositing = gpu.is_some().then(|| s.compositing_name().to_owned());
-    summary.write(&out.file("summary.json"))?;
 
     println!(
         "{} frames ({:.2} s simulated, {:.1} fps median, stutter ratio {}, {} particles at most, \
