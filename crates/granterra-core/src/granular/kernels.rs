@@ -673,6 +673,63 @@ fn body_wrench(centre: Vec3, pos: &[Vec4], force: &[Vec4], torque: &[Vec4]) -> (
     (Vec3::from(f), Vec3::from(t))
 }
 
+/// The bodies' mutable state arrays, as [`advance_free_bodies`] walks them.
+struct BodyArrays<'a> {
+    position: &'a mut [Vec3],
+    orientation: &'a mut [Quat],
+    momentum: &'a mut [Vec3],
+    angular_momentum: &'a mut [Vec3],
+    velocity: &'a mut [Vec3],
+    omega: &'a mut [Vec3],
+}
+
+/// Advances every free body (`inv_mass != 0`) by `dt` under the force and torque that
+/// `wrench(body, position)` gives it, in parallel chunks of [`BODY_CHUNK`] bodies; the driver
+/// [`integrate`] and [`body_reduce_integrate`] share. Returns the first body whose state is
+/// not finite, if any.
+fn advance_free_bodies(
+    dt: f32,
+    inv_mass: &[f32],
+    inv_inertia: &[Mat3],
+    s: BodyArrays<'_>,
+    wrench: impl Fn(usize, Vec3) -> (Vec3, Vec3) + Sync,
+) -> Option<u32> {
+    s.position
+        .par_chunks_mut(BODY_CHUNK)
+        .zip(s.orientation.par_chunks_mut(BODY_CHUNK))
+        .zip(s.momentum.par_chunks_mut(BODY_CHUNK))
+        .zip(s.angular_momentum.par_chunks_mut(BODY_CHUNK))
+        .zip(s.velocity.par_chunks_mut(BODY_CHUNK))
+        .zip(s.omega.par_chunks_mut(BODY_CHUNK))
+        .enumerate()
+        .map(|(chunk, (((((x, q), pm), l), v), w))| {
+            let base = chunk * BODY_CHUNK;
+            let mut bad = None;
+            for k in 0..x.len() {
+                let b = base + k;
+                let im = inv_mass[b];
+                if im == 0.0 {
+                    continue;
+                }
+                let (force, torque) = wrench(b, x[k]);
+                let body = BodyMut {
+                    x: &mut x[k],
+                    q: &mut q[k],
+                    pm: &mut pm[k],
+                    l: &mut l[k],
+                    v: &mut v[k],
+                    w: &mut w[k],
+                };
+                let finite = advance_body(dt, force, torque, im, inv_inertia[b], body);
+                if bad.is_none() && !finite {
+                    bad = Some(b as u32);
+                }
+            }
+            bad
+        })
+        .reduce(|| None, |a, b| a.or(b))
+}
+
 /// One body's mutable state, as [`advance_body`] updates it.
 struct BodyMut<'a> {
     x: &'a mut Vec3,
@@ -732,40 +789,17 @@ pub fn integrate(
     velocity: &mut [Vec3],
     omega: &mut [Vec3],
 ) -> Option<u32> {
-    position
-        .par_chunks_mut(BODY_CHUNK)
-        .zip(orientation.par_chunks_mut(BODY_CHUNK))
-        .zip(momentum.par_chunks_mut(BODY_CHUNK))
-        .zip(angular_momentum.par_chunks_mut(BODY_CHUNK))
-        .zip(velocity.par_chunks_mut(BODY_CHUNK))
-        .zip(omega.par_chunks_mut(BODY_CHUNK))
-        .enumerate()
-        .map(|(chunk, (((((x, q), pm), l), v), w))| {
-            let base = chunk * BODY_CHUNK;
-            let mut bad = None;
-            for k in 0..x.len() {
-                let b = base + k;
-                let im = inv_mass[b];
-                if im == 0.0 {
-                    continue;
-                }
-                let body = BodyMut {
-                    x: &mut x[k],
-                    q: &mut q[k],
-                    pm: &mut pm[k],
-                    l: &mut l[k],
-                    v: &mut v[k],
-                    w: &mut w[k],
-                };
-                let finite =
-                    advance_body(dt, body_force[b], body_torque[b], im, inv_inertia[b], body);
-                if bad.is_none() && !finite {
-                    bad = Some(b as u32);
-                }
-            }
-            bad
-        })
-        .reduce(|| None, |a, b| a.or(b))
+    let state = BodyArrays {
+        position,
+        orientation,
+        momentum,
+        angular_momentum,
+        velocity,
+        omega,
+    };
+    advance_free_bodies(dt, inv_mass, inv_inertia, state, |b, _| {
+        (body_force[b], body_torque[b])
+    })
 }
 
 /// Body reduce and integrate fused into one pass over the bodies (the stepper's fast path):
@@ -790,50 +824,25 @@ pub fn body_reduce_integrate(
     velocity: &mut [Vec3],
     omega: &mut [Vec3],
 ) -> Option<u32> {
-    position
-        .par_chunks_mut(BODY_CHUNK)
-        .zip(orientation.par_chunks_mut(BODY_CHUNK))
-        .zip(momentum.par_chunks_mut(BODY_CHUNK))
-        .zip(angular_momentum.par_chunks_mut(BODY_CHUNK))
-        .zip(velocity.par_chunks_mut(BODY_CHUNK))
-        .zip(omega.par_chunks_mut(BODY_CHUNK))
-        .enumerate()
-        .map(|(chunk, (((((x, q), pm), l), v), w))| {
-            let base = chunk * BODY_CHUNK;
-            let mut bad = None;
-            for k in 0..x.len() {
-                let b = base + k;
-                let im = inv_mass[b];
-                if im == 0.0 {
-                    continue;
-                }
-                // body_reduce
-                let first = first_particle[b] as usize;
-                let n = particle_count[b] as usize;
-                let (f, body_torque) = body_wrench(
-                    x[k],
-                    &particle_pos[first..first + n],
-                    &particle_force[first..first + n],
-                    &particle_torque[first..first + n],
-                );
-                let body_force = f + gravity * mass[b];
-                // integrate
-                let body = BodyMut {
-                    x: &mut x[k],
-                    q: &mut q[k],
-                    pm: &mut pm[k],
-                    l: &mut l[k],
-                    v: &mut v[k],
-                    w: &mut w[k],
-                };
-                let finite = advance_body(dt, body_force, body_torque, im, inv_inertia[b], body);
-                if bad.is_none() && !finite {
-                    bad = Some(b as u32);
-                }
-            }
-            bad
-        })
-        .reduce(|| None, |a, b| a.or(b))
+    let state = BodyArrays {
+        position,
+        orientation,
+        momentum,
+        angular_momentum,
+        velocity,
+        omega,
+    };
+    advance_free_bodies(dt, inv_mass, inv_inertia, state, |b, x| {
+        let first = first_particle[b] as usize;
+        let n = particle_count[b] as usize;
+        let (f, t) = body_wrench(
+            x,
+            &particle_pos[first..first + n],
+            &particle_force[first..first + n],
+            &particle_torque[first..first + n],
+        );
+        (f + gravity * mass[b], t)
+    })
 }
 
 /// Particle update: world position and velocity of every particle from its body
