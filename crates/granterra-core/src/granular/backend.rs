@@ -5,7 +5,7 @@ use glam::{Mat3, Quat, Vec3};
 use serde::Serialize;
 
 use super::GranularError;
-use super::sim::{FrameStats, GranularSim, SimConfig};
+use super::sim::{FrameStats, GranularSim, SimConfig, SubstepSlice};
 use super::state::{BodyKind, GRANULE_PARTICLES};
 
 /// One body to upload (sim units; velocities already divided by the particle scale).
@@ -90,6 +90,20 @@ pub trait GranularBackend {
     fn upload(&mut self, chunk: &UploadChunk) -> Result<(), GranularError>;
     /// Advances one 20 ms frame.
     fn step_frame(&mut self) -> Result<FrameStats, GranularError>;
+    /// Takes at most `max` substeps of the current frame, ending the frame (rest detection,
+    /// frame counter, statistics in [`SubstepSlice::frame`]) when its last substep is taken;
+    /// never crosses a frame boundary, and `max == 0` does nothing. The manager slices
+    /// conversion work with it. The default cannot slice: it steps one whole frame.
+    fn step_substeps(&mut self, max: u32) -> Result<SubstepSlice, GranularError> {
+        if max == 0 {
+            return Ok(SubstepSlice::default());
+        }
+        let f = self.step_frame()?;
+        Ok(SubstepSlice {
+            substeps: f.substeps,
+            frame: Some(f),
+        })
+    }
     /// Wakes a patch at rest (an object entered or moved).
     fn wake(&mut self) -> Result<(), GranularError>;
     /// Reads back particle positions (sim units) into `out` (cleared first).
@@ -192,6 +206,14 @@ impl GranularBackend for CpuBackend {
     fn step_frame(&mut self) -> Result<FrameStats, GranularError> {
         let s = self.sim_mut()?.step_frame()?;
         self.last_ke = s.kinetic_energy;
+        Ok(s)
+    }
+
+    fn step_substeps(&mut self, max: u32) -> Result<SubstepSlice, GranularError> {
+        let s = self.sim_mut()?.step_substeps(max)?;
+        if let Some(f) = &s.frame {
+            self.last_ke = f.kinetic_energy;
+        }
         Ok(s)
     }
 

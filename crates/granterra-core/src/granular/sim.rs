@@ -63,6 +63,16 @@ pub struct FrameStats {
     pub came_to_rest: bool,
 }
 
+/// What one call of [`GranularSim::step_substeps`] did: the substeps it took and, when it took
+/// the last substep of a frame (or the patch rests), that frame's statistics.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct SubstepSlice {
+    /// Substeps taken by this call.
+    pub substeps: u32,
+    /// The frame that ended in this call (rest detection ran, the frame counter advanced).
+    pub frame: Option<FrameStats>,
+}
+
 /// Energy of the sim in sim units (mass 1 per particle, sim lengths, seconds).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
 pub struct Energy {
@@ -96,6 +106,9 @@ pub struct GranularSim {
     at_rest: bool,
     fault: Option<GranularError>,
     last_counts: ContactCounts,
+    // Substeps of the frame in progress (stepped in slices) and their history overflow.
+    frame_progress: u32,
+    frame_overflow: u64,
     // Contact candidates (Verlet lists with a skin) and scratch.
     neighbours: NeighbourList,
 }
@@ -169,6 +182,8 @@ impl GranularSim {
             at_rest: false,
             fault: None,
             last_counts: ContactCounts::default(),
+            frame_progress: 0,
+            frame_overflow: 0,
             neighbours: NeighbourList::new(
                 config.bounds_min,
                 config.bounds_max,
@@ -461,31 +476,61 @@ impl GranularSim {
         Ok(counts)
     }
 
-    /// Advances one 20 ms frame (no change while at rest) and runs rest detection.
+    /// Advances one 20 ms frame (no change while at rest) and runs rest detection. A frame
+    /// begun by [`Self::step_substeps`] is finished (its remaining substeps only).
     pub fn step_frame(&mut self) -> Result<FrameStats, GranularError> {
+        loop {
+            if let Some(f) = self.step_substeps(u32::MAX)?.frame {
+                return Ok(f);
+            }
+        }
+    }
+
+    /// Takes at most `max` substeps of the current frame; when the frame's last substep is
+    /// taken (or the patch rests, which takes none) the frame ends as in [`Self::step_frame`]:
+    /// rest detection runs and its statistics come back in [`SubstepSlice::frame`]. Never
+    /// crosses a frame boundary, so a frame stepped in slices of any size is bit-identical to
+    /// one `step_frame`. `max == 0` does nothing.
+    pub fn step_substeps(&mut self, max: u32) -> Result<SubstepSlice, GranularError> {
         if let Some(f) = &self.fault {
             return Err(GranularError::Faulted(Box::new(f.clone())));
+        }
+        if max == 0 {
+            return Ok(SubstepSlice::default());
+        }
+        if self.frame_progress == 0 {
+            self.frame += 1;
+        }
+        let mut taken = 0;
+        if !self.at_rest {
+            let n = self.substeps.saturating_sub(self.frame_progress).min(max);
+            for _ in 0..n {
+                let c = self.substep()?;
+                self.frame_overflow += c.history_overflow;
+                self.last_counts = c;
+                self.frame_progress += 1;
+                taken += 1;
+            }
+            if self.frame_progress < self.substeps {
+                return Ok(SubstepSlice {
+                    substeps: taken,
+                    frame: None,
+                });
+            }
+        } else {
+            // Keep the frame clock in step with the world while resting.
+            self.time += FRAME_DT as f64;
         }
         let mut stats = FrameStats {
             substeps_per_frame: self.substeps,
             particles: self.state.particles.len(),
             bodies: self.state.bodies.len(),
+            substeps: self.frame_progress,
+            history_overflow: self.frame_overflow,
             ..Default::default()
         };
-        self.frame += 1;
-        if !self.at_rest {
-            let mut overflow = 0;
-            for _ in 0..self.substeps {
-                let c = self.substep()?;
-                overflow += c.history_overflow;
-                self.last_counts = c;
-            }
-            stats.substeps = self.substeps;
-            stats.history_overflow = overflow;
-        } else {
-            // Keep the frame clock in step with the world while resting.
-            self.time += FRAME_DT as f64;
-        }
+        self.frame_progress = 0;
+        self.frame_overflow = 0;
         let b = &mut self.state.bodies;
         let m = &self.config.material;
         let (ke, all) = kernels::rest_detect(
@@ -508,7 +553,16 @@ impl GranularSim {
         stats.kinetic_energy = ke;
         stats.contacts = self.last_counts.contacts;
         stats.at_rest = self.at_rest;
-        Ok(stats)
+        Ok(SubstepSlice {
+            substeps: taken,
+            frame: Some(stats),
+        })
+    }
+
+    /// Substeps of the frame in progress already taken by [`Self::step_substeps`] (0 between
+    /// frames).
+    pub fn frame_progress(&self) -> u32 {
+        self.frame_progress
     }
 
     /// Energy of the current state (kinetic, gravitational, elastic); the elastic term needs a
