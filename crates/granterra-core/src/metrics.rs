@@ -256,6 +256,15 @@ impl EventLog {
         self.count
     }
 
+    /// Writes what is buffered to the file (a run calls it after each frame's events, so the
+    /// file holds every event so far even if the process is killed).
+    pub fn flush(&mut self) -> Result<(), MetricsError> {
+        self.out.flush().map_err(|source| MetricsError::Io {
+            path: self.path.clone(),
+            source,
+        })
+    }
+
     /// Flushes what is buffered.
     pub fn finish(mut self) -> Result<(), MetricsError> {
         self.out.flush().map_err(|source| MetricsError::Io {
