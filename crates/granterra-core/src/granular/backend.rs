@@ -104,6 +104,14 @@ pub trait GranularBackend {
             frame: Some(f),
         })
     }
+    /// Takes body `body` and its particles out of the running simulation (an object leaving
+    /// its patch): it no longer collides or steps, and the bodies after it move down one id
+    /// (their particles down by its particle count). The default cannot:
+    /// [`GranularError::Unsupported`].
+    fn remove_body(&mut self, body: u32) -> Result<(), GranularError> {
+        let _ = body;
+        Err(GranularError::Unsupported("removing a body from a running simulation"))
+    }
     /// Wakes a patch at rest (an object entered or moved).
     fn wake(&mut self) -> Result<(), GranularError>;
     /// Reads back particle positions (sim units) into `out` (cleared first).
@@ -215,6 +223,11 @@ impl GranularBackend for CpuBackend {
             self.last_ke = f.kinetic_energy;
         }
         Ok(s)
+    }
+
+    fn remove_body(&mut self, body: u32) -> Result<(), GranularError> {
+        self.sim_mut()?.remove_body(body)?;
+        Ok(())
     }
 
     fn wake(&mut self) -> Result<(), GranularError> {

@@ -89,6 +89,9 @@ pub enum GranularError {
     /// The sim was stopped by an earlier fault and does not step any more.
     #[error("simulation stopped by an earlier fault: {0}")]
     Faulted(Box<GranularError>),
+    /// The backend cannot do this (e.g. remove a body from a running simulation).
+    #[error("not supported by this backend: {0}")]
+    Unsupported(&'static str),
     /// The backend has no simulation allocated.
     #[error("no simulation allocated")]
     NotAllocated,

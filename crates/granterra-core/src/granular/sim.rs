@@ -283,6 +283,19 @@ impl GranularSim {
         Ok(())
     }
 
+    /// Takes body `body` and its particles out of the simulation ([`State::remove_body`]: the
+    /// bodies after it move down one id, their particles down by its particle count, contact
+    /// histories follow and forget it); it no longer collides or steps. The neighbour lists
+    /// are rebuilt at the next substep and the patch wakes (the sand it pressed on may move).
+    /// Returns its first particle and particle count (as they were). The substep stays as
+    /// short as the body made it.
+    pub fn remove_body(&mut self, body: u32) -> Result<(usize, usize), GranularError> {
+        let r = self.state.remove_body(body)?;
+        self.resize_scratch();
+        self.wake();
+        Ok(r)
+    }
+
     /// Wakes a patch at rest: stepping resumes from exactly the stored state (only the rest
     /// timers restart).
     pub fn wake(&mut self) {

@@ -347,6 +347,95 @@ impl State {
         Ok(id)
     }
 
+    /// Removes body `body` and its particles; the bodies after it move down one id and their
+    /// particles down by the removed count (ids in `position.w` and in the other particles'
+    /// contact histories follow; slots whose partner was removed are dropped, each particle's
+    /// remaining slots kept in order and compact). Returns the removed body's first particle
+    /// and particle count. Nothing else changes: no other body's momentum, pose or history
+    /// value.
+    pub fn remove_body(&mut self, body: u32) -> Result<(usize, usize), GranularError> {
+        let b = &mut self.bodies;
+        let k = body as usize;
+        if k >= b.len() {
+            return Err(GranularError::NoSuchBody(body));
+        }
+        let first = b.first_particle[k] as usize;
+        let count = b.particle_count[k] as usize;
+        b.position.remove(k);
+        b.orientation.remove(k);
+        b.momentum.remove(k);
+        b.angular_momentum.remove(k);
+        b.velocity.remove(k);
+        b.omega.remove(k);
+        b.mass.remove(k);
+        b.inv_mass.remove(k);
+        b.inertia.remove(k);
+        b.inv_inertia.remove(k);
+        b.frozen.remove(k);
+        b.kind.remove(k);
+        b.first_particle.remove(k);
+        b.particle_count.remove(k);
+        b.rest_time.remove(k);
+        for f in &mut b.first_particle[k..] {
+            *f -= count as u32;
+        }
+        let p = &mut self.particles;
+        let gone = first..first + count;
+        p.body.drain(gone.clone());
+        p.offset.drain(gone.clone());
+        p.position.drain(gone.clone());
+        p.velocity.drain(gone.clone());
+        p.force.drain(gone.clone());
+        p.torque.drain(gone.clone());
+        p.hist_partner
+            .drain(first * HISTORY_SLOTS..(first + count) * HISTORY_SLOTS);
+        p.hist_disp
+            .drain(first * HISTORY_SLOTS..(first + count) * HISTORY_SLOTS);
+        for (id, x) in p.body.iter_mut().zip(&mut p.position) {
+            if *id > body {
+                *id -= 1;
+                x.w = *id as f32;
+            }
+        }
+        // Contact histories: partners are particle ids (or boundary ids, kept), plain or tagged
+        // as rolling angles.
+        let (lo, hi) = (first as u32, (first + count) as u32);
+        for (slots, disp) in p
+            .hist_partner
+            .chunks_exact_mut(HISTORY_SLOTS)
+            .zip(p.hist_disp.chunks_exact_mut(HISTORY_SLOTS))
+        {
+            let mut kept = 0;
+            for s in 0..HISTORY_SLOTS {
+                let q = slots[s];
+                if q == NO_PARTNER {
+                    break;
+                }
+                let roll = is_roll_key(q);
+                let key = if roll { q ^ ROLL_TAG } else { q };
+                let key = if key < (1 << 24) {
+                    if (lo..hi).contains(&key) {
+                        continue;
+                    }
+                    if key >= hi { key - count as u32 } else { key }
+                } else {
+                    key
+                };
+                slots[kept] = if roll { key ^ ROLL_TAG } else { key };
+                disp[kept] = disp[s];
+                kept += 1;
+            }
+            for s in kept..HISTORY_SLOTS {
+                if slots[s] == NO_PARTNER {
+                    break;
+                }
+                slots[s] = NO_PARTNER;
+                disp[s] = Vec3::ZERO;
+            }
+        }
+        Ok((first, count))
+    }
+
     /// Adds a granule (four touching particles) at `position` with `orientation`.
     pub fn add_granule(
         &mut self,
