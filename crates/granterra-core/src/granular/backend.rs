@@ -110,7 +110,9 @@ pub trait GranularBackend {
     /// [`GranularError::Unsupported`].
     fn remove_body(&mut self, body: u32) -> Result<(), GranularError> {
         let _ = body;
-        Err(GranularError::Unsupported("removing a body from a running simulation"))
+        Err(GranularError::Unsupported(
+            "removing a body from a running simulation",
+        ))
     }
     /// Wakes a patch at rest (an object entered or moved).
     fn wake(&mut self) -> Result<(), GranularError>;
