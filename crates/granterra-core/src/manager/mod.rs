@@ -671,6 +671,34 @@ impl<B: GranularBackend> TerrainManager<B> {
         Ok(object)
     }
 
+    /// Takes an object's body out of a live patch's simulation (an object leaving the patch):
+    /// the backend drops it ([`GranularBackend::remove_body`]) and the objects added after it
+    /// move down one body and its particle count. Its granules stay (they revert as usual).
+    /// A backend that cannot remove bodies refuses ([`ManagerError::Backend`]) and nothing
+    /// changes.
+    pub fn remove_object(&mut self, id: PatchId, body: u32) -> Result<PatchObject, ManagerError> {
+        let i = self.index(id)?;
+        let Some(k) = self.patches[i].objects.iter().position(|o| o.body == body) else {
+            return Err(ManagerError::Backend {
+                id,
+                message: format!("body {body} is not an object of the patch"),
+            });
+        };
+        let slot = self.patches[i].slot;
+        self.pool[slot]
+            .remove_body(body)
+            .map_err(|e| ManagerError::Backend {
+                id,
+                message: format!("removing an object: {e}"),
+            })?;
+        let gone = self.patches[i].objects.remove(k);
+        for o in &mut self.patches[i].objects[k..] {
+            o.body -= 1;
+            o.first_particle -= gone.particles;
+        }
+        Ok(gone)
+    }
+
     /// The state of body `body` of a live patch, read back (sim units of the patch).
     pub fn read_body(&mut self, id: PatchId, body: u32) -> Result<BodyState, ManagerError> {
         let i = self.index(id)?;
