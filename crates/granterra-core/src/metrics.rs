@@ -92,6 +92,17 @@ pub struct FrameRow {
     pub triangles: u64,
 }
 
+impl FrameRow {
+    /// Whether a conversion runs in this frame: a patch is staging, settling or reverting, or
+    /// conversion time was spent (`convert_ms > 0`, e.g. an object's particle shell).
+    pub fn is_conversion(&self) -> bool {
+        self.convert_ms > 0.0
+            || self.patches.staging > 0
+            || self.patches.settling > 0
+            || self.patches.reverting > 0
+    }
+}
+
 /// The columns of `metrics.csv`, in order.
 pub const CSV_COLUMNS: [&str; 20] = [
     "frame",
@@ -316,6 +327,72 @@ impl MsStats {
     }
 }
 
+/// Frames before a conversion episode whose median is its local baseline (see
+/// [`StutterEpisode`]).
+pub const LOCAL_BASELINE_FRAMES: usize = 50;
+
+/// One conversion episode: a run of consecutive frames in which a conversion runs
+/// ([`FrameRow::is_conversion`]), measured against the frames just before it.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct StutterEpisode {
+    /// Index of its first frame.
+    pub first_frame: u64,
+    /// Frames it lasted.
+    pub frames: u64,
+    /// Index of its slowest frame.
+    pub worst_frame: u64,
+    /// Wall time of its slowest frame, milliseconds.
+    pub worst_frame_ms: f64,
+    /// Median wall time of the last [`LOCAL_BASELINE_FRAMES`] frames without a conversion
+    /// before it (fewer at the start of a run), milliseconds; none when there are none.
+    pub baseline_median_ms: Option<f64>,
+    /// Frames in that baseline.
+    pub baseline_frames: u64,
+    /// `worst_frame_ms / baseline_median_ms`: the episode's local stutter ratio.
+    pub local_ratio: Option<f64>,
+}
+
+/// The conversion episodes of a run, in order (see [`StutterEpisode`]).
+pub fn stutter_episodes(rows: &[FrameRow]) -> Vec<StutterEpisode> {
+    let mut out = Vec::new();
+    let mut k = 0;
+    while k < rows.len() {
+        if !rows[k].is_conversion() {
+            k += 1;
+            continue;
+        }
+        let start = k;
+        while k < rows.len() && rows[k].is_conversion() {
+            k += 1;
+        }
+        let (worst, worst_ms) = rows[start..k].iter().map(|r| (r.frame, r.frame_ms)).fold(
+            (rows[start].frame, f64::NEG_INFINITY),
+            |a, b| {
+                if b.1 > a.1 { b } else { a }
+            },
+        );
+        let mut base: Vec<f64> = rows[..start]
+            .iter()
+            .rev()
+            .filter(|r| !r.is_conversion() && !r.frame_ms.is_nan())
+            .take(LOCAL_BASELINE_FRAMES)
+            .map(|r| r.frame_ms)
+            .collect();
+        base.sort_by(f64::total_cmp);
+        let baseline = (!base.is_empty()).then(|| quantile(&base, 0.5));
+        out.push(StutterEpisode {
+            first_frame: rows[start].frame,
+            frames: (k - start) as u64,
+            worst_frame: worst,
+            worst_frame_ms: worst_ms,
+            baseline_median_ms: baseline,
+            baseline_frames: base.len() as u64,
+            local_ratio: baseline.filter(|&b| b > 0.0).map(|b| worst_ms / b),
+        });
+    }
+    out
+}
+
 /// `summary.json`: totals and statistics of a whole run.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct RunSummary {
@@ -341,18 +418,27 @@ pub struct RunSummary {
     pub render_ms: MsStats,
     /// Conversion times (heightfield to granules and back, shells) of the frames with one.
     pub convert_ms: MsStats,
-    /// Frame times of the frames in which a conversion ran.
+    /// Frame times of the frames in which a conversion ran ([`FrameRow::is_conversion`]).
     pub frame_ms_converting: MsStats,
     /// Mean frames per second over the run (1000 / mean frame ms).
     pub mean_fps: f64,
     /// Frames per second of the median frame (1000 / median frame ms).
     pub median_fps: f64,
-    /// Worst frame during a conversion over the median frame (the paper's downward spike
-    /// after a particle insertion, as a ratio; target 1.25 or less); none when no conversion
-    /// happened.
+    /// Worst frame during a conversion (a patch staging, settling or reverting, or
+    /// conversion time spent) over the median frame of the whole run (the paper's downward
+    /// spike after a particle insertion, as a ratio; issue 6's target 1.25 or less); none
+    /// when no conversion happened.
     pub stutter_ratio: Option<f64>,
+    /// The worst local ratio of the conversion episodes: an episode's worst frame over the
+    /// median of the [`LOCAL_BASELINE_FRAMES`] conversion-free frames before it (so a
+    /// conversion early in a run, before the patches are busy, is measured against its own
+    /// surroundings); none without an episode that has a baseline.
+    pub stutter_ratio_local: Option<f64>,
     /// Frames in which a conversion ran.
     pub conversion_frames: u64,
+    /// The conversion episodes (runs of consecutive conversion frames), each with its local
+    /// ratio.
+    pub conversion_episodes: Vec<StutterEpisode>,
     /// The `--shrink` the run used (1 = full size; none for runs without patches).
     pub shrink: Option<f32>,
     /// The compositing of rendered world runs (`paper` or `masked`).
@@ -383,13 +469,18 @@ impl RunSummary {
     /// Builds the statistics from the frame rows; the caller fills in the rest.
     pub fn from_rows(rows: &[FrameRow]) -> Self {
         let frame_ms = MsStats::of(rows.iter().map(|r| r.frame_ms));
-        let converting: Vec<&FrameRow> = rows.iter().filter(|r| r.convert_ms > 0.0).collect();
+        let converting: Vec<&FrameRow> = rows.iter().filter(|r| r.is_conversion()).collect();
         let stutter_ratio = if converting.is_empty() || frame_ms.median <= 0.0 {
             None
         } else {
             let worst = converting.iter().map(|r| r.frame_ms).fold(0.0, f64::max);
             Some(worst / frame_ms.median)
         };
+        let episodes = stutter_episodes(rows);
+        let stutter_ratio_local = episodes
+            .iter()
+            .filter_map(|e| e.local_ratio)
+            .fold(None, |a: Option<f64>, r| Some(a.map_or(r, |a| a.max(r))));
         Self {
             scene: String::new(),
             backend: String::new(),
@@ -401,7 +492,11 @@ impl RunSummary {
             frame_ms,
             update_ms: MsStats::of(rows.iter().map(|r| r.update_ms)),
             render_ms: MsStats::of(rows.iter().map(|r| r.render_ms)),
-            convert_ms: MsStats::of(converting.iter().map(|r| r.convert_ms)),
+            convert_ms: MsStats::of(
+                rows.iter()
+                    .filter(|r| r.convert_ms > 0.0)
+                    .map(|r| r.convert_ms),
+            ),
             frame_ms_converting: MsStats::of(converting.iter().map(|r| r.frame_ms)),
             mean_fps: if frame_ms.mean > 0.0 {
                 1000.0 / frame_ms.mean
@@ -414,7 +509,9 @@ impl RunSummary {
                 0.0
             },
             stutter_ratio,
+            stutter_ratio_local,
             conversion_frames: converting.len() as u64,
+            conversion_episodes: episodes,
             shrink: None,
             compositing: None,
             upload_bytes_total: rows.iter().map(|r| r.upload_bytes).sum(),
@@ -502,6 +599,77 @@ mod tests {
         assert_eq!(s.frame_ms_converting.max, 40.0);
         assert_eq!(s.convert_ms.max, 25.0);
         assert_eq!(s.median_fps, 100.0);
+    }
+
+    #[test]
+    fn settling_staging_and_reverting_frames_are_conversion_frames() {
+        let mut rows: Vec<FrameRow> = (0..20)
+            .map(|i| FrameRow {
+                frame: i,
+                frame_ms: 10.0,
+                ..Default::default()
+            })
+            .collect();
+        // A settle with no conversion time of its own, then a revert frame.
+        rows[4].patches.staging = 1;
+        rows[4].frame_ms = 11.0;
+        rows[5].patches.settling = 1;
+        rows[5].frame_ms = 30.0;
+        rows[6].patches.settling = 1;
+        rows[12].patches.reverting = 1;
+        rows[12].frame_ms = 15.0;
+        rows[15].frame_ms = 90.0; // not a conversion frame
+        let s = RunSummary::from_rows(&rows);
+        assert_eq!(s.conversion_frames, 4);
+        assert_eq!(s.frame_ms.median, 10.0);
+        assert_eq!(s.stutter_ratio, Some(3.0));
+        assert_eq!(s.frame_ms_converting.max, 30.0);
+        // convert_ms statistics stay over the frames that spent conversion time (none here).
+        assert_eq!(s.convert_ms.max, 0.0);
+        assert_eq!(s.conversion_episodes.len(), 2);
+        let e = &s.conversion_episodes[0];
+        assert_eq!((e.first_frame, e.frames, e.worst_frame), (4, 3, 5));
+        assert_eq!(e.baseline_frames, 4);
+        assert_eq!(e.local_ratio, Some(3.0));
+        let e = &s.conversion_episodes[1];
+        assert_eq!((e.first_frame, e.frames, e.worst_frame), (12, 1, 12));
+        assert_eq!(e.baseline_frames, 9);
+        assert_eq!(e.local_ratio, Some(1.5));
+        assert_eq!(s.stutter_ratio_local, Some(3.0));
+    }
+
+    #[test]
+    fn local_ratio_uses_the_frames_just_before_the_episode() {
+        // 100 fast frames, then 100 slow ones (patches busy), then a conversion: the run's
+        // median is the fast frames', the local baseline the slow ones'.
+        let mut rows: Vec<FrameRow> = (0..201)
+            .map(|i| FrameRow {
+                frame: i,
+                frame_ms: if i < 100 { 5.0 } else { 20.0 },
+                ..Default::default()
+            })
+            .collect();
+        rows[200].convert_ms = 1.0;
+        rows[200].frame_ms = 24.0;
+        // The episode's own frames are not in a later baseline: a conversion frame at 150
+        // would be skipped.
+        rows[150].patches.settling = 1;
+        rows[150].frame_ms = 1000.0;
+        let eps = stutter_episodes(&rows);
+        assert_eq!(eps.len(), 2);
+        let last = eps[1];
+        assert_eq!(last.baseline_frames, LOCAL_BASELINE_FRAMES as u64);
+        assert_eq!(last.baseline_median_ms, Some(20.0));
+        assert!((last.local_ratio.unwrap() - 1.2).abs() < 1e-12);
+        // The first episode's baseline: 50 frames before frame 150, all slow.
+        assert_eq!(eps[0].baseline_median_ms, Some(20.0));
+        // No baseline for an episode in the first frame.
+        let mut rows2 = rows.clone();
+        rows2[0].convert_ms = 2.0;
+        assert_eq!(stutter_episodes(&rows2)[0].local_ratio, None);
+        assert_eq!(stutter_episodes(&rows2)[0].baseline_frames, 0);
+        let s = RunSummary::from_rows(&rows);
+        assert_eq!(s.stutter_ratio_local, Some(50.0));
     }
 
     #[test]

@@ -174,6 +174,18 @@ pub struct ManagerSpec {
     /// Fixes the particle scale of every triggered patch, metres (the bands are then unused).
     /// (default: none)
     pub particle_scale_m: Option<f32>,
+    /// Wall time per frame for conversion work (hidden settling in substeps, the revert's
+    /// depth image in bands of rows), milliseconds; see `ConversionBudget`. (default: none,
+    /// each conversion whole in one frame)
+    pub conversion_budget_ms: Option<f32>,
+    /// Deterministic budget of hidden settling per frame, particle-substeps (particles x
+    /// substeps). (default: none)
+    pub settle_budget_particle_substeps: Option<u64>,
+    /// Deterministic budget of the revert's depth image per frame, rows (at least 8, one
+    /// band). (default: none)
+    pub revert_budget_rows: Option<u32>,
+    /// Heightfield -> granules on a worker thread, taken in at a later frame. (default: false)
+    pub to_granules_thread: bool,
 }
 
 /// The default `[manager] scale_bands`.
@@ -227,6 +239,10 @@ impl Default for ManagerSpec {
             lookahead_s: 0.5,
             scale_bands: DEFAULT_SCALE_BANDS.to_vec(),
             particle_scale_m: None,
+            conversion_budget_ms: None,
+            settle_budget_particle_substeps: None,
+            revert_budget_rows: None,
+            to_granules_thread: false,
         }
     }
 }
@@ -566,6 +582,23 @@ impl Scene {
                 "manager.lookahead_s",
                 format!("{} s is longer than a minute", m.lookahead_s),
             ));
+        }
+        if let Some(ms) = m.conversion_budget_ms {
+            v.positive("manager.conversion_budget_ms", ms)?;
+        }
+        if m.settle_budget_particle_substeps == Some(0) {
+            return Err(self.invalid(
+                "manager.settle_budget_particle_substeps",
+                "must be at least 1",
+            ));
+        }
+        if let Some(r) = m.revert_budget_rows {
+            if r < 8 {
+                return Err(self.invalid(
+                    "manager.revert_budget_rows",
+                    format!("{r} is less than one band of 8 rows"),
+                ));
+            }
         }
         if m.scale_bands.is_empty() {
             return Err(self.invalid("manager.scale_bands", "needs at least one band"));

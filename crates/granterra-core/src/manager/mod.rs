@@ -54,17 +54,21 @@
 
 mod events;
 mod settings;
+mod slices;
 
 pub use events::{EventKind, ManagerEvent, PatchId, PatchState, Reason};
-pub use settings::ManagerSettings;
+pub use settings::{ConversionBudget, ManagerSettings};
+pub use slices::{DEPTH_BAND_ROWS, SlicedDepthRender};
+
+use slices::{GranulesJob, SliceBudget};
 
 use std::time::Instant;
 
 use glam::Vec3;
 
 use crate::convert::{
-    GranulePatch, PatchSpec, SpliceReport, ToGranulesOptions, ToHeightfieldOptions, to_granules,
-    to_heightfield,
+    GranulePatch, PatchSpec, SpliceReport, ToGranulesOptions, ToHeightfieldOptions,
+    camera_for_patch, splice_depth, to_granules,
 };
 use crate::granular::{
     BodyInit, BodyState, FRAME_DT, GranularBackend, GranularError, SimConfig, UploadChunk,
@@ -267,8 +271,25 @@ pub struct FrameReport {
     pub convert_ms: f64,
     /// Wall time of the uploads, milliseconds.
     pub upload_ms: f64,
-    /// Wall time of the stepping, milliseconds.
+    /// Wall time of the stepping, milliseconds (hidden settling included).
     pub step_ms: f64,
+    /// Wall time of the hidden settling, milliseconds (part of `step_ms`).
+    pub settle_ms: f64,
+    /// Substeps of hidden settling taken, over all settling patches.
+    pub settle_substeps: u32,
+    /// Particle-substeps (particles x substeps) of hidden settling, over all settling patches:
+    /// the work `ConversionBudget::settle_particle_substeps` bounds.
+    pub settle_particle_substeps: u64,
+    /// Rows of revert depth images rasterised, over all reverting patches: the work
+    /// `ConversionBudget::revert_rows` bounds.
+    pub revert_rows: u32,
+    /// Conversions to granules run within this update (none with `to_granules_thread`).
+    pub to_granules_inline: u32,
+    /// Conversions to granules started on a worker thread.
+    pub to_granules_started: u32,
+    /// Conversions to granules from a worker thread taken in (allocated, first chunks
+    /// uploaded).
+    pub to_granules_finished: u32,
 }
 
 /// A live patch.
@@ -294,6 +315,10 @@ struct Patch {
     objects: Vec<PatchObject>,
     /// Whether the `awaiting_rest` event was logged for the current idle period.
     awaiting_rest: bool,
+    /// Heightfield -> granules running on a worker thread.
+    granules_job: Option<GranulesJob>,
+    /// The revert's depth image, drawn a few bands per update.
+    revert_job: Option<SlicedDepthRender>,
 }
 
 /// The terrain manager: a fixed pool of backends and the patches leased from it.
@@ -583,6 +608,8 @@ impl<B: GranularBackend> TerrainManager<B> {
             pending_fault: None,
             objects: Vec::new(),
             awaiting_rest: false,
+            granules_job: None,
+            revert_job: None,
         });
         let i = self.patches.len() - 1;
         self.transition(i, PatchState::Staging, now, Reason::Requested);
@@ -613,6 +640,8 @@ impl<B: GranularBackend> TerrainManager<B> {
         }
         match state {
             PatchState::AtRest | PatchState::Reverting => {
+                // A revert in progress is dropped: the particles move on.
+                self.patches[i].revert_job = None;
                 self.transition(i, PatchState::Active, now, Reason::Contact);
             }
             PatchState::FadingIn | PatchState::Settling | PatchState::Active if was_resting => {
@@ -778,20 +807,23 @@ impl<B: GranularBackend> TerrainManager<B> {
             }
         }
 
-        // Reverts marked at the last update.
+        // Reverts marked at an earlier update: the depth image drawn within the budget, the
+        // splice in one update once the image is whole (the patch is drawn until then).
+        let mut slice = SliceBudget::new(&self.settings.conversion_budget);
         let mut i = 0;
         while i < self.patches.len() {
             if self.patches[i].state == PatchState::Reverting {
                 let t = Instant::now();
-                let r = self.revert(i, hf);
+                let r = self.revert(i, hf, &mut slice, &mut report);
                 report.convert_ms += t.elapsed().as_secs_f64() * 1e3;
                 match r {
-                    Ok(splice) => {
+                    Ok(Some(splice)) => {
                         let id = self.patches[i].id;
                         self.transition(i, PatchState::Free, now, Reason::Reverted);
                         self.release(i);
                         report.reverted.push((id, splice));
                     }
+                    Ok(None) => i += 1,
                     Err(msg) => self.abort(i, hf, now, msg, &mut report),
                 }
             } else {
@@ -799,7 +831,8 @@ impl<B: GranularBackend> TerrainManager<B> {
             }
         }
 
-        // Stepping.
+        // Stepping: hidden settling in substeps within the budget, the drawn patches in whole
+        // frames.
         let t = Instant::now();
         let mut i = 0;
         while i < self.patches.len() {
@@ -812,7 +845,15 @@ impl<B: GranularBackend> TerrainManager<B> {
                 i += 1;
                 continue;
             }
-            match self.step(i, now, report.frames, &mut report) {
+            let r = if state == PatchState::Settling {
+                let t_settle = Instant::now();
+                let r = self.settle(i, now, report.frames, &mut slice, &mut report);
+                report.settle_ms += t_settle.elapsed().as_secs_f64() * 1e3;
+                r
+            } else {
+                self.step(i, now, report.frames, &mut report)
+            };
+            match r {
                 Ok(()) => i += 1,
                 Err(msg) => self.abort(i, hf, now, msg, &mut report),
             }
@@ -909,46 +950,95 @@ impl<B: GranularBackend> TerrainManager<B> {
         report: &mut FrameReport,
     ) -> Result<(), String> {
         let slot = self.patches[i].slot;
-        let s = self.patches[i].spec.particle_scale_m;
-        let v = self.settings.max_speed_m_s / s;
-        // Kinetic energy per particle (mass 1) of a particle at `max_speed_m_s`, sim units.
-        let ke_limit = 0.5 * f64::from(v) * f64::from(v);
         let mut at_rest = false;
         for _ in 0..frames {
             let st = self.pool[slot].step_frame().map_err(|e| e.to_string())?;
             report.patch_frames_stepped += 1;
-            if !st.kinetic_energy.is_finite() {
-                return Err(format!("non-finite kinetic energy in frame {}", st.frame));
-            }
-            let n = st.particles.max(1) as f64;
-            if st.kinetic_energy / n > ke_limit {
-                return Err(format!(
-                    "runaway energy in frame {}: {:.3e} per particle (limit {:.3e})",
-                    st.frame,
-                    st.kinetic_energy / n,
-                    ke_limit
-                ));
-            }
+            self.check_energy(i, &st)?;
             at_rest = st.at_rest;
-            if matches!(self.patches[i].state, PatchState::Settling) {
-                self.patches[i].settle_frames += 1;
-            }
         }
         report.particles_active += self.pool[slot].stats().particles;
         let p = &self.patches[i];
-        let settled = p.settle_frames >= self.settings.settle_frames || at_rest;
         match p.state {
-            PatchState::Settling if settled => {
-                self.patches[i].fade_start_s = now;
-                self.patches[i].now_s = now;
-                self.transition(i, PatchState::FadingIn, now, Reason::Settled);
-                self.finish_fade(i, now);
-            }
             PatchState::FadingIn => self.finish_fade(i, now),
             PatchState::Active if at_rest => {
                 self.transition(i, PatchState::AtRest, now, Reason::CameToRest);
             }
             _ => {}
+        }
+        Ok(())
+    }
+
+    /// A non-finite or runaway kinetic energy in a frame's statistics is a fault.
+    fn check_energy(&self, i: usize, st: &crate::granular::FrameStats) -> Result<(), String> {
+        let s = self.patches[i].spec.particle_scale_m;
+        let v = self.settings.max_speed_m_s / s;
+        // Kinetic energy per particle (mass 1) of a particle at `max_speed_m_s`, sim units.
+        let ke_limit = 0.5 * f64::from(v) * f64::from(v);
+        if !st.kinetic_energy.is_finite() {
+            return Err(format!("non-finite kinetic energy in frame {}", st.frame));
+        }
+        let n = st.particles.max(1) as f64;
+        if st.kinetic_energy / n > ke_limit {
+            return Err(format!(
+                "runaway energy in frame {}: {:.3e} per particle (limit {:.3e})",
+                st.frame,
+                st.kinetic_energy / n,
+                ke_limit
+            ));
+        }
+        Ok(())
+    }
+
+    /// Steps a settling (hidden) patch in substeps within the update's budget, at most the
+    /// `frames` frames due, and moves it to fading in once it has settled.
+    fn settle(
+        &mut self,
+        i: usize,
+        now: f64,
+        frames: u32,
+        slice: &mut SliceBudget,
+        report: &mut FrameReport,
+    ) -> Result<(), String> {
+        let slot = self.patches[i].slot;
+        let particles = self.pool[slot].stats().particles;
+        let mut frames_left = frames;
+        let mut at_rest = false;
+        let mut stepped = false;
+        while frames_left > 0 {
+            let n = slice.settle_allowance(particles, u64::MAX);
+            if n == 0 {
+                break;
+            }
+            let t = Instant::now();
+            let s = self.pool[slot]
+                .step_substeps(n.min(u64::from(u32::MAX)) as u32)
+                .map_err(|e| e.to_string())?;
+            slice.spend_settle(particles, s.substeps, t);
+            report.settle_substeps += s.substeps;
+            report.settle_particle_substeps += particles as u64 * u64::from(s.substeps);
+            stepped |= s.substeps > 0 || s.frame.is_some();
+            match s.frame {
+                Some(st) => {
+                    frames_left -= 1;
+                    report.patch_frames_stepped += 1;
+                    self.check_energy(i, &st)?;
+                    at_rest = st.at_rest;
+                    self.patches[i].settle_frames += 1;
+                }
+                None if s.substeps == 0 => break,
+                None => {}
+            }
+        }
+        if stepped {
+            report.particles_active += particles;
+        }
+        let settled = self.patches[i].settle_frames >= self.settings.settle_frames || at_rest;
+        if settled {
+            self.patches[i].fade_start_s = now;
+            self.patches[i].now_s = now;
+            self.transition(i, PatchState::FadingIn, now, Reason::Settled);
+            self.finish_fade(i, now);
         }
         Ok(())
     }
@@ -971,9 +1061,12 @@ impl<B: GranularBackend> TerrainManager<B> {
     ) -> Result<(), String> {
         if self.patches[i].granules.is_none() {
             let t = Instant::now();
-            let r = self.convert(i, hf);
+            let r = self.convert(i, hf, report);
             report.convert_ms += t.elapsed().as_secs_f64() * 1e3;
-            r?;
+            if !r? {
+                // Still converting on the worker thread.
+                return Ok(());
+            }
         }
         let t = Instant::now();
         let slot = self.patches[i].slot;
@@ -1006,19 +1099,50 @@ impl<B: GranularBackend> TerrainManager<B> {
         Ok(())
     }
 
-    /// The first update of a patch: to granules, the lease's snapshot, the allocation.
-    fn convert(&mut self, i: usize, hf: &Heightfield) -> Result<(), String> {
-        let set = &self.settings;
-        let opts = ToGranulesOptions {
-            seed: set.seed ^ self.patches[i].id.0.wrapping_mul(0x9e37_79b9_7f4a_7c15),
-            chunk_bytes: set.chunk_bytes.min(set.upload_budget_bytes_per_frame),
-            max_granules: self.body_capacity - set.object_reserve_particles,
-            calibration: set.calibration,
-            ..Default::default()
-        };
+    /// Heightfield -> granules for a staging patch: at its first update the lease (checked
+    /// against the other leases) and its snapshot, then the conversion, inline or on a worker
+    /// thread, then the allocation. True once the granules are in.
+    fn convert(
+        &mut self,
+        i: usize,
+        hf: &Heightfield,
+        report: &mut FrameReport,
+    ) -> Result<bool, String> {
+        if let Some(job) = &self.patches[i].granules_job {
+            if !job.is_finished() {
+                return Ok(false);
+            }
+            let job = self.patches[i].granules_job.take().ok_or("no job")?;
+            let g = job.take()?;
+            report.to_granules_finished += 1;
+            self.install(i, g)?;
+            return Ok(true);
+        }
+        self.lease(i, hf)?;
+        let opts = self.granule_options(i);
         let spec = self.patches[i].spec;
+        if self.settings.conversion_budget.to_granules_thread {
+            // Where no thread can be started the conversion runs here instead.
+            if let Ok(job) = GranulesJob::spawn(hf.clone(), spec, opts.clone()) {
+                self.patches[i].granules_job = Some(job);
+                report.to_granules_started += 1;
+                return Ok(false);
+            }
+        }
         let g = to_granules(hf, &spec, &opts).map_err(|e| format!("to granules: {e}"))?;
-        let leased = g.rect.grown_within(set.border_ring, hf.width(), hf.depth());
+        report.to_granules_inline += 1;
+        self.install(i, g)?;
+        Ok(true)
+    }
+
+    /// The lease of patch `i`: its samples and their border band, refused where they touch
+    /// another patch's lease; the snapshot an abort restores.
+    fn lease(&mut self, i: usize, hf: &Heightfield) -> Result<(), String> {
+        let rect = self.patches[i]
+            .spec
+            .rect(hf)
+            .map_err(|e| format!("to granules: {e}"))?;
+        let leased = rect.grown_within(self.settings.border_ring, hf.width(), hf.depth());
         if let Some(other) = self.patches.iter().find(|p| {
             p.id != self.patches[i].id
                 && p.snapshot.as_ref().is_some_and(|(r, _)| r.touches(&leased))
@@ -1032,6 +1156,24 @@ impl<B: GranularBackend> TerrainManager<B> {
             .read_region(leased)
             .map_err(|e| format!("snapshot: {e}"))?;
         self.patches[i].snapshot = Some((leased, heights));
+        Ok(())
+    }
+
+    fn granule_options(&self, i: usize) -> ToGranulesOptions {
+        let set = &self.settings;
+        ToGranulesOptions {
+            seed: set.seed ^ self.patches[i].id.0.wrapping_mul(0x9e37_79b9_7f4a_7c15),
+            chunk_bytes: set.chunk_bytes.min(set.upload_budget_bytes_per_frame),
+            max_granules: self.body_capacity - set.object_reserve_particles,
+            calibration: set.calibration,
+            ..Default::default()
+        }
+    }
+
+    /// Allocates patch `i`'s backend for its granules (the pool's fixed capacity).
+    fn install(&mut self, i: usize, g: GranulePatch) -> Result<(), String> {
+        let set = &self.settings;
+        let spec = self.patches[i].spec;
         let mut config: SimConfig = g.sim_config(set.resolved_material());
         config.body_capacity = self.body_capacity;
         config.particle_capacity = self.particle_capacity;
@@ -1052,28 +1194,67 @@ impl<B: GranularBackend> TerrainManager<B> {
         Ok(())
     }
 
-    /// Granules -> heightfield for a reverting patch.
-    fn revert(&mut self, i: usize, hf: &mut Heightfield) -> Result<SpliceReport, String> {
-        let slot = self.patches[i].slot;
-        let mut pos = std::mem::take(&mut self.scratch);
-        let r = (|| {
-            self.pool[slot]
+    /// Granules -> heightfield for a reverting patch: at its first update the read-back and
+    /// the camera, then bands of the depth image within the budget; the splice (and
+    /// `Some`) once the image is whole.
+    fn revert(
+        &mut self,
+        i: usize,
+        hf: &mut Heightfield,
+        slice: &mut SliceBudget,
+        report: &mut FrameReport,
+    ) -> Result<Option<SpliceReport>, String> {
+        if self.patches[i].revert_job.is_none() {
+            let slot = self.patches[i].slot;
+            let mut pos = std::mem::take(&mut self.scratch);
+            let r = self.pool[slot]
                 .read_positions(&mut pos)
-                .map_err(|e: GranularError| format!("read back: {e}"))?;
-            let p = &self.patches[i];
-            let g = p.granules.as_ref().ok_or("reverting before conversion")?;
-            // Objects' particles follow the granules'; they leave with their objects.
-            pos.truncate(g.particles());
-            let world = g.frame.positions_to_world(&pos);
-            let opts = ToHeightfieldOptions {
-                resolution: self.settings.revert_resolution,
-                border_ring: self.settings.border_ring,
-            };
-            to_heightfield(hf, &p.spec, &world, g.frame.radius_m(), &opts)
-                .map_err(|e| format!("to heightfield: {e}"))
-        })();
-        self.scratch = pos;
-        r
+                .map_err(|e: GranularError| format!("read back: {e}"));
+            let job = r.and_then(|()| {
+                let p = &self.patches[i];
+                let g = p.granules.as_ref().ok_or("reverting before conversion")?;
+                // Objects' particles follow the granules'; they leave with their objects.
+                pos.truncate(g.particles());
+                let world = g.frame.positions_to_world(&pos);
+                let radius = g.frame.radius_m();
+                let [w, h] = self.settings.revert_resolution;
+                let camera = camera_for_patch(hf, &p.spec, &world, radius)
+                    .map_err(|e| format!("to heightfield: {e}"))?;
+                SlicedDepthRender::new(world, radius, camera, w, h)
+                    .map_err(|e| format!("to heightfield: {e}"))
+            });
+            self.scratch = pos;
+            self.patches[i].revert_job = Some(job?);
+        }
+        let job = self.patches[i]
+            .revert_job
+            .as_mut()
+            .ok_or("no depth render")?;
+        while !job.is_done() {
+            let n = slice.band_allowance();
+            if n == 0 {
+                break;
+            }
+            let t = Instant::now();
+            let rows = job.render_bands(n);
+            slice.spend_rows(rows, t);
+            report.revert_rows += rows as u32;
+        }
+        if !job.is_done() {
+            return Ok(None);
+        }
+        let image = self.patches[i]
+            .revert_job
+            .take()
+            .ok_or("no depth render")?
+            .into_image();
+        let opts = ToHeightfieldOptions {
+            resolution: self.settings.revert_resolution,
+            border_ring: self.settings.border_ring,
+        };
+        splice_depth(hf, &self.patches[i].spec, &image, &opts)
+            .map(Some)
+            .map_err(|e| format!("to heightfield: {e}"))
     }
 
     /// Restores the snapshot, logs the fault and returns the backend to the pool.

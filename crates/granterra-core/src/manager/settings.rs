@@ -71,12 +71,101 @@ pub struct ManagerSettings {
     /// Most 20 ms frames stepped in one [`super::TerrainManager::update`]; frames due beyond
     /// it are dropped and counted in the frame report. (default: 2)
     pub max_frames_per_update: u32,
+    /// How much conversion work (to granules, hidden settling, to heightfield) one update may
+    /// do: the stutter budget (see [`ConversionBudget`]). (default: unlimited, the old
+    /// behaviour: each conversion whole in one update, settling at one frame per frame due)
+    pub conversion_budget: ConversionBudget,
     /// Seed of the granule placement. (default: 0)
     pub seed: u64,
     /// The granular material. (default: sand)
     pub material: Material,
     /// The packing constants of the conversion. (default: the measured calibration)
     pub calibration: Calibration,
+}
+
+/// The per-update budget of conversion work, so that no frame stutters while a patch is
+/// converted (issue 6: worst conversion frame at most 1.25 x the median frame).
+///
+/// Three kinds of work are sliced:
+/// - **hidden settling** is stepped in substeps ([`crate::granular::GranularBackend::
+///   step_substeps`]), a frame's rest detection running with its last substep, so a patch
+///   settled in slices is bit-identical to one settled in whole frames; it never runs ahead of
+///   the frames due (at most `frames x substeps_per_frame` substeps an update);
+/// - **granules -> heightfield**: the revert's depth image is rasterised in bands of
+///   [`super::DEPTH_BAND_ROWS`] rows ([`super::SlicedDepthRender`], bit-identical to
+///   [`crate::convert::depth_render`]); the splice runs in one update once the image is whole,
+///   and the patch stays drawn until then;
+/// - **heightfield -> granules** cannot be cut (`to_granules` is one call): with
+///   `to_granules_thread` it runs on a worker thread over a copy of the heightfield, and its
+///   result is taken in at the first update after it finished.
+///
+/// The unit budgets (`settle_particle_substeps`, `revert_rows`) are deterministic and meant
+/// for tests and reproducible runs; `ms` is the wall-time budget real runs use. Where both are
+/// set, a slice stops at whichever runs out first. Each kind makes at least its smallest step
+/// (one substep of one patch, one band of rows) in an update that did none of it yet, so a
+/// budget below one step still progresses (and is exceeded by that one step).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct ConversionBudget {
+    /// Wall time per update for hidden settling and rasterising together, milliseconds,
+    /// checked after every substep and every band. (default: none, no time limit)
+    pub ms: Option<f64>,
+    /// Particle-substeps (particles x substeps) of hidden settling per update, over all
+    /// settling patches, oldest first. (default: none, no limit)
+    pub settle_particle_substeps: Option<u64>,
+    /// Rows of the revert's depth image rasterised per update, over all reverting patches, in
+    /// whole bands of [`super::DEPTH_BAND_ROWS`]; at least one band. (default: none, the
+    /// whole image in one update)
+    pub revert_rows: Option<u32>,
+    /// Heightfield -> granules on a worker thread (a copy of the heightfield goes with it; a
+    /// panic or error there aborts the patch with its region restored). (default: false,
+    /// in the patch's first staging update)
+    pub to_granules_thread: bool,
+}
+
+impl ConversionBudget {
+    /// No limit: every conversion whole in one update (the default).
+    pub fn unlimited() -> Self {
+        Self::default()
+    }
+
+    /// Whether any slicing or threading is asked for.
+    pub fn is_sliced(&self) -> bool {
+        self.ms.is_some()
+            || self.settle_particle_substeps.is_some()
+            || self.revert_rows.is_some()
+            || self.to_granules_thread
+    }
+
+    /// Refuses a non-positive or non-finite time, zero particle-substeps and fewer rows than
+    /// one band, naming the field.
+    pub fn validate(&self) -> Result<(), ManagerError> {
+        if let Some(ms) = self.ms {
+            if !(ms.is_finite() && ms > 0.0) {
+                return Err(ManagerError::InvalidSetting {
+                    field: "manager.conversion_budget_ms",
+                    value: ms,
+                    reason: "must be positive and finite",
+                });
+            }
+        }
+        if self.settle_particle_substeps == Some(0) {
+            return Err(ManagerError::InvalidSetting {
+                field: "manager.settle_budget_particle_substeps",
+                value: 0.0,
+                reason: "must be at least 1",
+            });
+        }
+        if let Some(r) = self.revert_rows {
+            if (r as usize) < super::DEPTH_BAND_ROWS {
+                return Err(ManagerError::InvalidSetting {
+                    field: "manager.revert_budget_rows",
+                    value: f64::from(r),
+                    reason: "must be at least one band of 8 rows",
+                });
+            }
+        }
+        Ok(())
+    }
 }
 
 impl Default for ManagerSettings {
@@ -101,6 +190,7 @@ impl Default for ManagerSettings {
             revert_resolution: [1024, 1024],
             border_ring: 2,
             max_frames_per_update: 2,
+            conversion_budget: ConversionBudget::default(),
             seed: 0,
             material: Material::default(),
             calibration: Calibration::default(),
@@ -119,6 +209,12 @@ impl ManagerSettings {
             revert_after_s: f64::from(spec.revert_after_s),
             fade_in_s: f64::from(spec.fade_in_s),
             upload_budget_bytes_per_frame: spec.upload_budget_bytes as usize,
+            conversion_budget: ConversionBudget {
+                ms: spec.conversion_budget_ms.map(f64::from),
+                settle_particle_substeps: spec.settle_budget_particle_substeps,
+                revert_rows: spec.revert_budget_rows,
+                to_granules_thread: spec.to_granules_thread,
+            },
             ..Self::default()
         }
     }
@@ -211,6 +307,7 @@ impl ManagerSettings {
                 );
             }
         }
+        self.conversion_budget.validate()?;
         if self.max_frames_per_update == 0 {
             return bad("manager.max_frames_per_update", 0.0, "must be at least 1");
         }
