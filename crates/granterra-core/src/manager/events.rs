@@ -35,8 +35,9 @@ pub enum PatchState {
     Active,
     /// Not stepped (the backend reports rest), still drawn.
     AtRest,
-    /// Idle for `revert_after_s`: its particles are converted back into the heightfield at
-    /// the next update (a contact before then cancels it).
+    /// Idle for `revert_after_s`: its particles are converted back into the heightfield from
+    /// the next update on, in slices within the conversion budget, still drawn until the
+    /// splice (a contact before then cancels it).
     Reverting,
 }
 

@@ -11,21 +11,27 @@
 //!          a budget)               stepped)              stepped)
 //! ```
 //!
-//! - **Staging**: at its first update the patch's region is converted to granules
-//!   ([`crate::convert::to_granules`]), the leased heightfield region (the patch's samples and
-//!   the border band the revert blends) is snapshotted and the backend is allocated with the
-//!   pool's fixed capacity; chunks are then uploaded while the frame's byte budget (shared by
+//! - **Staging**: at its first update the leased heightfield region (the patch's samples and
+//!   the border band the revert blends) is checked against the other leases and snapshotted,
+//!   and the region is converted to granules ([`crate::convert::to_granules`]) — inline, or on
+//!   a worker thread over a copy of the heightfield (`ConversionBudget::to_granules_thread`),
+//!   taken in at the first update after it finished; the backend is then allocated with the
+//!   pool's fixed capacity and chunks are uploaded while the frame's byte budget (shared by
 //!   all staging patches, oldest first) lasts.
-//! - **Settling**: stepped hidden for `settle_frames` frames, or until the backend is at rest.
+//! - **Settling**: stepped hidden for `settle_frames` frames, or until the backend is at rest,
+//!   in substeps within the update's [`ConversionBudget`] (at most the frames due; a frame's
+//!   rest detection runs with its last substep, so slicing changes nothing in the result).
 //! - **FadingIn**: stepped and drawn, alpha `(now - start) / fade_in_s`. A contact wakes the
 //!   backend and the patch keeps fading (and stepping).
 //! - **Active** -> **AtRest** when the backend reports rest; a contact wakes it back.
-//! - After `revert_after_s` without contact a patch at rest turns **Reverting**; at the next
-//!   update its granules (not the objects in it) are rendered into the heightfield
-//!   ([`crate::convert::to_heightfield`]) and the backend returns to the pool. A contact
-//!   before then cancels the revert. A patch still moving when its idle time is up waits for
-//!   rest (an `awaiting_rest` event) up to `revert_rest_wait_s` longer: sand reverted before
-//!   it has settled stands higher each cycle.
+//! - After `revert_after_s` without contact a patch at rest turns **Reverting**; from the next
+//!   update on its granules (not the objects in it) are read back once and their depth image
+//!   is drawn ([`SlicedDepthRender`], in bands of rows within the budget); in the update the
+//!   image is whole it is spliced into the heightfield ([`crate::convert::splice_depth`]) and
+//!   the backend returns to the pool. The patch is drawn until then. A contact before then
+//!   cancels the revert (the image is dropped). A patch still moving when its idle time is up
+//!   waits for rest (an `awaiting_rest` event) up to `revert_rest_wait_s` longer: sand
+//!   reverted before it has settled stands higher each cycle.
 //! - **Abort**: any backend error, a non-finite or runaway kinetic energy, a failed
 //!   conversion: the snapshot is written back (the heightfield is bit-identical to the lease)
 //!   and the backend returns to the pool.
@@ -780,9 +786,10 @@ impl<B: GranularBackend> TerrainManager<B> {
     }
 
     /// Does one frame's work at world time `now` (s) after `dt` seconds: reverts the patches
-    /// marked last update, steps the settling, fading and active patches by the 20 ms frames
-    /// due, uploads staging chunks within the byte budget, and moves patches along their
-    /// lifecycle. Faults abort the patch and restore its region; they never fail the call.
+    /// marked earlier (their depth images within the conversion budget, the splice once one
+    /// is whole), steps the fading and active patches by the 20 ms frames due and the
+    /// settling ones within the conversion budget, converts and uploads staging patches
+    /// within the byte budget, and moves patches along their lifecycle. Faults abort the patch and restore its region; they never fail the call.
     pub fn update(&mut self, hf: &mut Heightfield, now: f64, dt: f64) -> FrameReport {
         let mut report = FrameReport::default();
         // Frames due.

@@ -87,10 +87,11 @@ pub struct ManagerSettings {
 /// converted (issue 6: worst conversion frame at most 1.25 x the median frame).
 ///
 /// Three kinds of work are sliced:
-/// - **hidden settling** is stepped in substeps ([`crate::granular::GranularBackend::
-///   step_substeps`]), a frame's rest detection running with its last substep, so a patch
-///   settled in slices is bit-identical to one settled in whole frames; it never runs ahead of
-///   the frames due (at most `frames x substeps_per_frame` substeps an update);
+/// - **hidden settling** is stepped in substeps (`GranularBackend::step_substeps`), a frame's
+///   rest detection running with its last substep, so a patch settled in slices is
+///   bit-identical to one settled in whole frames; it never runs ahead of the frames due (at
+///   most that many frames end in an update). Backends that keep the trait's default (the
+///   GPU one: a GPU frame is submitted without waiting) step whole frames;
 /// - **granules -> heightfield**: the revert's depth image is rasterised in bands of
 ///   [`super::DEPTH_BAND_ROWS`] rows ([`super::SlicedDepthRender`], bit-identical to
 ///   [`crate::convert::depth_render`]); the splice runs in one update once the image is whole,
