@@ -122,6 +122,10 @@ pub struct WorldOptions {
     /// Seconds between repeated patch requests for an object still moving after a refusal.
     /// (default: 1.0)
     pub retry_after_s: f32,
+    /// An object on a patch whose footprint (its bounding radius around the centre of mass)
+    /// comes within this distance of a side of the patch's square while it moves outwards
+    /// faster than `contact_speed_m_s` leaves the patch and travels on, metres. (default: 0.25)
+    pub travel_margin_m: f32,
 }
 
 impl Default for WorldOptions {
@@ -134,6 +138,7 @@ impl Default for WorldOptions {
             manager: None,
             contact_speed_m_s: 0.05,
             retry_after_s: 1.0,
+            travel_margin_m: 0.25,
         }
     }
 }
@@ -196,6 +201,13 @@ impl WorldOptions {
             return bad(
                 "retry_after_s",
                 self.retry_after_s,
+                "must be finite, not negative",
+            );
+        }
+        if !(self.travel_margin_m.is_finite() && self.travel_margin_m >= 0.0) {
+            return bad(
+                "travel_margin_m",
+                self.travel_margin_m,
                 "must be finite, not negative",
             );
         }
@@ -309,6 +321,35 @@ enum Request {
     Refused(f64),
 }
 
+/// A side of a patch's square an object left through.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Side {
+    /// 0: x, 1: z.
+    axis: usize,
+    /// -1: the lower side, +1: the upper side.
+    sign: f32,
+}
+
+impl Side {
+    fn name(self) -> &'static str {
+        match (self.axis, self.sign > 0.0) {
+            (0, false) => "-x",
+            (0, true) => "+x",
+            (_, false) => "-z",
+            (_, true) => "+z",
+        }
+    }
+}
+
+/// An object that left a patch through a side, on its way to the next.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Travel {
+    /// The patch it left (its lease is kept clear of).
+    from: PatchId,
+    /// The side it left through.
+    side: Side,
+}
+
 #[derive(Debug)]
 struct Object {
     /// Running number of the object (spawn order).
@@ -317,8 +358,38 @@ struct Object {
     body: RigidBody,
     phase: Phase,
     request: Request,
-    /// Set after leaving a patch: it asks for no new patch.
+    /// Set after leaving a patch that reverted or aborted: it asks for no new patch.
     settled_out: bool,
+    /// Set after leaving a patch through a side: the next patch is asked for ahead of it.
+    travel: Option<Travel>,
+    /// Set when its patch's backend could not let it leave (it stays and meets the walls).
+    stays: bool,
+}
+
+/// Horizontal (x, z) components of a vector.
+fn xz(v: Vec3) -> [f32; 2] {
+    [v.x, v.z]
+}
+
+/// The horizontal footprint of a body at its orientation, relative to its centre of mass:
+/// the least and greatest x and z of its contact points, `[x_lo, z_lo, x_hi, z_hi]`.
+fn footprint(orientation: Quat, shape: &RigidShape) -> [f32; 4] {
+    let mut f = [
+        f32::INFINITY,
+        f32::INFINITY,
+        f32::NEG_INFINITY,
+        f32::NEG_INFINITY,
+    ];
+    for p in &shape.points {
+        let w = orientation * *p;
+        f = [f[0].min(w.x), f[1].min(w.z), f[2].max(w.x), f[3].max(w.z)];
+    }
+    if f[0] > f[2] {
+        // No points: the bounding radius.
+        let r = shape.radius_m;
+        return [-r, -r, r, r];
+    }
+    f
 }
 
 /// The world: heightfield, objects and terrain manager of a scene (see the module
@@ -343,6 +414,8 @@ pub struct World<B: GranularBackend> {
     frame: u64,
     events: Vec<Event>,
     shell_ms: f64,
+    /// Particle positions read back (reused).
+    scratch: Vec<[f32; 3]>,
 }
 
 impl<B: GranularBackend> std::fmt::Debug for World<B> {
@@ -490,6 +563,7 @@ impl<B: GranularBackend> World<B> {
             frame: 0,
             events: Vec::new(),
             shell_ms: 0.0,
+            scratch: Vec::new(),
         })
     }
 
@@ -680,6 +754,8 @@ impl<B: GranularBackend> World<B> {
                 phase: Phase::OffPatch,
                 request: Request::None,
                 settled_out: false,
+                travel: None,
+                stays: false,
             });
             self.next_object += 1;
             let i = self.objects.len() - 1;
@@ -787,7 +863,12 @@ impl<B: GranularBackend> World<B> {
             // it): no new patch, or it would lease one for its own settling.
             return;
         }
-        if !moving {
+        if o.travel.is_some() && o.body.at_rest {
+            // It stopped between patches: it rests on the heightfield.
+            self.objects[i].travel = None;
+            return;
+        }
+        if !moving && o.travel.is_none() {
             return;
         }
         let o = &self.objects[i];
@@ -795,6 +876,10 @@ impl<B: GranularBackend> World<B> {
             Request::Pending(_) => return,
             Request::Refused(at) if now - at < f64::from(self.options.retry_after_s) => return,
             _ => {}
+        }
+        if let Some(t) = o.travel {
+            self.request_ahead(i, t, shape, eye, now);
+            return;
         }
         let Some(c) = predict_contact(
             &o.body,
@@ -807,6 +892,7 @@ impl<B: GranularBackend> World<B> {
             return;
         };
         let scale = self.scale_for(eye, c.point_m);
+        let orientation = o.body.orientation;
         // A patch must lie on the heightfield.
         let half = 0.5 * self.manager.settings().patch_size_m;
         let [ox, oz] = self.hf.origin();
@@ -845,7 +931,9 @@ impl<B: GranularBackend> World<B> {
                     .with("particle_scale_m", scale);
                 self.events.push(e);
             }
-            Err(ManagerError::Overlap { existing }) if self.inside(existing, c.center_m, shape) => {
+            Err(ManagerError::Overlap { existing })
+                if self.inside(existing, c.center_m, orientation, shape) =>
+            {
                 // Served by the live patch it lands in.
                 let _ = self.manager.notify_contact(existing, now);
                 self.objects[i].request = Request::Pending(existing);
@@ -854,33 +942,128 @@ impl<B: GranularBackend> World<B> {
                     .with("served_by", existing.0);
                 self.events.push(e);
             }
-            Err(err) => {
-                self.objects[i].request = Request::Refused(now);
-                let reason = match &err {
-                    ManagerError::PoolExhausted { .. } => "pool_exhausted",
-                    ManagerError::Overlap { .. } => "overlap",
-                    ManagerError::ScaleTooFine { .. } => "capacity",
-                    _ => "refused",
-                };
-                let e = self
-                    .object_event(i, "object_on_heightfield")
-                    .with("reason", reason)
-                    .with("detail", err.to_string());
-                self.events.push(e);
-            }
+            Err(err) => self.refused(i, &err, now),
         }
     }
 
-    /// Whether a point (with the object's horizontal radius around it) lies inside a live
-    /// patch's square.
-    fn inside(&self, id: PatchId, p: Vec3, shape: &RigidShape) -> bool {
+    /// The next patch of a travelling object: ahead of it along the side it left through,
+    /// its square (grown by `lease_margin_m`, and its lease by the border ring) clear of the
+    /// patch it left, as near as that allows (the object just inside its near side where the
+    /// patch it left is gone); across, where its velocity takes it by then.
+    fn request_ahead(&mut self, i: usize, t: Travel, shape: &RigidShape, eye: Vec3, now: f64) {
+        let settings = self.manager.settings();
+        let half = 0.5 * settings.patch_size_m;
+        let lease_margin = settings.lease_margin_m;
+        let ring_m = (2 * settings.border_ring + 2) as f32 * self.hf.cell_size();
+        let body = &self.objects[i].body;
+        let p = xz(body.position);
+        let v = xz(body.velocity(shape));
+        let (a, b, sg) = (t.side.axis, 1 - t.side.axis, t.side.sign);
+        let f = footprint(body.orientation, shape);
+        // Its extent towards the side it travels to.
+        let back = if sg > 0.0 { -f[a] } else { f[a + 2] };
+        // The scale is that of the patch where the object is now (refined below).
+        let h = self.hf.sample_bilinear(p[0], p[1]);
+        let s0 = self.scale_for(eye, Vec3::new(p[0], h, p[1]));
+        // Nearest: the object just inside the near side.
+        let mut ca = p[a] + sg * (half - back - s0 - 1e-3);
+        if let Some(old) = self.manager.patch(t.from) {
+            // The squares grown by the lease margin apart, and the leases (the samples of
+            // each square and `border_ring` more) not touching.
+            let gap = (2.0 * lease_margin).max(ring_m) + 1e-3;
+            let clear = old.spec.center_m[a] + sg * (0.5 * old.spec.size_m + half + gap);
+            ca = if sg > 0.0 {
+                ca.max(clear)
+            } else {
+                ca.min(clear)
+            };
+        }
+        let ahead = (ca - p[a]) * sg;
+        let towards = v[a] * sg;
+        let t_arrive = if towards > 1e-3 {
+            (ahead / towards).min(self.spec.lookahead_s.max(0.0))
+        } else {
+            0.0
+        };
+        let drift = (v[b] * t_arrive).clamp(-0.5 * half, 0.5 * half);
+        let [ox, oz] = self.hf.origin();
+        let [ex, ez] = self.hf.extent();
+        let mut c = [0.0f32; 2];
+        c[a] = ca;
+        // Across, kept on the heightfield where it can be.
+        let (o_b, e_b) = if b == 0 { (ox, ex) } else { (oz, ez) };
+        c[b] = p[b] + drift;
+        if e_b >= 2.0 * half {
+            c[b] = c[b].clamp(o_b + half, o_b + e_b - half);
+        }
+        let hc = self.hf.sample_bilinear(c[0], c[1]);
+        let scale = self.scale_for(eye, Vec3::new(c[0], hc, c[1]));
+        let fits = c[0] - half >= ox
+            && c[0] + half <= ox + ex
+            && c[1] - half >= oz
+            && c[1] + half <= oz + ez;
+        if !fits {
+            // No patch ahead: it goes on (and comes to rest) on the heightfield.
+            self.objects[i].request = Request::Refused(now);
+            self.objects[i].travel = None;
+            let e = self
+                .object_event(i, "object_on_heightfield")
+                .with("reason", "outside")
+                .with(
+                    "detail",
+                    "a patch ahead of it would not lie on the heightfield",
+                );
+            self.events.push(e);
+            return;
+        }
+        let req = PatchRequest {
+            center_m: c,
+            size_m: None,
+            particle_scale_m: Some(scale),
+        };
+        match self.manager.request(req, now) {
+            Ok(id) => {
+                self.objects[i].request = Request::Pending(id);
+                let e = self
+                    .object_event(i, "object_patch_requested")
+                    .with("particle_scale_m", scale)
+                    .with("ahead_of", t.side.name())
+                    .with("travelling_from", t.from.0)
+                    .with("center_m", c);
+                self.events.push(e);
+            }
+            Err(err) => self.refused(i, &err, now),
+        }
+    }
+
+    /// A refused request: the object stays a rigid body on the heightfield and asks again
+    /// after `retry_after_s` if it still moves.
+    fn refused(&mut self, i: usize, err: &ManagerError, now: f64) {
+        self.objects[i].request = Request::Refused(now);
+        let reason = match err {
+            ManagerError::PoolExhausted { .. } => "pool_exhausted",
+            ManagerError::Overlap { .. } => "overlap",
+            ManagerError::ScaleTooFine { .. } => "capacity",
+            _ => "refused",
+        };
+        let e = self
+            .object_event(i, "object_on_heightfield")
+            .with("reason", reason)
+            .with("detail", err.to_string());
+        self.events.push(e);
+    }
+
+    /// Whether an object with its centre of mass at `p` and its orientation lies inside a
+    /// live patch's square: its footprint, grown by one particle of the patch.
+    fn inside(&self, id: PatchId, p: Vec3, orientation: Quat, shape: &RigidShape) -> bool {
         let Some(info) = self.manager.patch(id) else {
             return false;
         };
-        let r = shape.radius_m + info.spec.particle_scale_m;
+        let s = info.spec.particle_scale_m;
+        let f = footprint(orientation, shape);
         let [x0, z0] = info.spec.min_m();
         let [x1, z1] = info.spec.max_m();
-        p.x - r >= x0 && p.x + r <= x1 && p.z - r >= z0 && p.z + r <= z1
+        p.x + f[0] - s >= x0 && p.x + f[2] + s <= x1 && p.z + f[1] - s >= z0 && p.z + f[3] + s <= z1
     }
 
     /// Hands an off-patch object into its patch once the patch has settled.
@@ -902,9 +1085,19 @@ impl<B: GranularBackend> World<B> {
             return;
         };
         let body = &self.objects[i].body;
-        if !self.inside(id, body.position, shape) {
-            // It left the patch's square before the patch was ready.
-            if body.in_contact || body.at_rest {
+        if !self.inside(id, body.position, body.orientation, shape) {
+            // Not (or no longer, or not yet) inside the square: it waits while it moves
+            // towards it or over it; at rest, or moving away with its centre outside, it lets
+            // the patch go (asking again, elsewhere, only if it still moves). Asking again
+            // each frame would merge into the same patch every frame.
+            let [x0, z0] = info.spec.min_m();
+            let [x1, z1] = info.spec.max_m();
+            let p = body.position;
+            let c = info.spec.center_m;
+            let outside = p.x < x0 || p.x > x1 || p.z < z0 || p.z > z1;
+            let v = body.velocity(shape);
+            let away = (p.x - c[0]) * v.x + (p.z - c[1]) * v.z > 0.0;
+            if body.at_rest || (outside && away) {
                 self.objects[i].request = Request::None;
             }
             return;
@@ -913,8 +1106,7 @@ impl<B: GranularBackend> World<B> {
         let settings = self.manager.settings();
         // The grid starts one particle below the sim origin (the lowest bedrock).
         let grid_top = origin_m.y + settings.grid_height_m - s;
-        let lift = 0.5 * s;
-        if body.top_y(shape) + lift > grid_top {
+        if body.top_y(shape) + 0.5 * s > grid_top {
             return;
         }
         let model = &self.models[self.objects[i].model];
@@ -936,6 +1128,36 @@ impl<B: GranularBackend> World<B> {
                 return;
             }
         };
+        // Lifted half a particle, and its shell's lowest particle clear of the granules under
+        // it: a freshly settled bed may stand above the heightfield it came from, and a coarse
+        // shell's particles may reach below the mesh.
+        let body = &self.objects[i].body;
+        let (p, q, top_y) = (body.position, body.orientation, body.top_y(shape));
+        let (mut lo, mut hi) = (Vec3::splat(f32::INFINITY), Vec3::splat(f32::NEG_INFINITY));
+        for o in &shell.offsets_m {
+            let w = q * Vec3::from(*o);
+            lo = lo.min(w);
+            hi = hi.max(w);
+        }
+        let mut lift = 0.5 * s;
+        let mut pos = std::mem::take(&mut self.scratch);
+        if lo.is_finite() && self.manager.read_positions(id, &mut pos).is_ok() {
+            let (a, b) = (p + lo - Vec3::splat(s), p + hi + Vec3::splat(s));
+            let top = pos[..info.granule_particles.min(pos.len())]
+                .iter()
+                .map(|g| origin_m + s * Vec3::from(*g))
+                .filter(|w| w.x >= a.x && w.x <= b.x && w.z >= a.z && w.z <= b.z)
+                .map(|w| w.y + 0.5 * s)
+                .fold(f32::NEG_INFINITY, f32::max);
+            let bottom = p.y + lo.y - 0.5 * s;
+            if top.is_finite() {
+                lift = lift.max(top + 0.1 * s - bottom);
+            }
+        }
+        self.scratch = pos;
+        if top_y + lift > grid_top {
+            return;
+        }
         // Sim units: lengths / s, masses / one particle's mass.
         let m_particle = self.options.grain_density_kg_m3 * std::f32::consts::PI / 6.0 * s * s * s;
         let mass = shell.mass_kg / m_particle;
@@ -964,11 +1186,16 @@ impl<B: GranularBackend> World<B> {
                     origin_m,
                 };
                 self.objects[i].body.wake();
-                let e = self
+                let travelled = self.objects[i].travel.take();
+                let mut e = self
                     .object_event(i, "object_entered_patch")
                     .with("particles", po.particles)
                     .with("particle_scale_m", s)
-                    .with("mass_sim", mass);
+                    .with("mass_sim", mass)
+                    .with("lift_m", lift);
+                if let Some(t) = travelled {
+                    e = e.with("travelled_from", t.from.0);
+                }
                 self.events.push(e);
             }
             Err(err) => {
@@ -1007,6 +1234,14 @@ impl<B: GranularBackend> World<B> {
         }
         let moving = v.length() > self.options.contact_speed_m_s
             || w.length() * shape.radius_m > self.options.contact_speed_m_s;
+        if !self.objects[i].stays {
+            if let Some(side) = self.exit_side(patch, position, q, v, &shape) {
+                let pose = (position, q, v, w);
+                if self.depart(i, patch, body, side, pose, &shape) {
+                    return;
+                }
+            }
+        }
         let o = &mut self.objects[i];
         o.body = RigidBody::new(&shape, position, q, v, w);
         let patch_resting = self
@@ -1017,6 +1252,92 @@ impl<B: GranularBackend> World<B> {
         if moving {
             let _ = self.manager.notify_contact(patch, now);
         }
+    }
+
+    /// The side of its patch's square an on-patch object at `p` (orientation `q`) moving at
+    /// `v` leaves through: its footprint within `travel_margin_m` of the side, moving
+    /// outwards faster than `contact_speed_m_s` (the nearest such side).
+    fn exit_side(
+        &self,
+        patch: PatchId,
+        p: Vec3,
+        q: Quat,
+        v: Vec3,
+        shape: &RigidShape,
+    ) -> Option<Side> {
+        let info = self.manager.patch(patch)?;
+        let [x0, z0] = info.spec.min_m();
+        let [x1, z1] = info.spec.max_m();
+        let f = footprint(q, shape);
+        let m = self.options.travel_margin_m;
+        let vmin = self.options.contact_speed_m_s;
+        [
+            (p.x + f[0] - x0, -v.x, 0, -1.0),
+            (x1 - p.x - f[2], v.x, 0, 1.0),
+            (p.z + f[1] - z0, -v.z, 1, -1.0),
+            (z1 - p.z - f[3], v.z, 1, 1.0),
+        ]
+        .into_iter()
+        .filter(|&(gap, out, _, _)| gap < m && out > vmin)
+        .min_by(|a, b| a.0.total_cmp(&b.0))
+        .map(|(_, _, axis, sign)| Side { axis, sign })
+    }
+
+    /// An on-patch object leaves its patch through `side` with its pose and velocity (m/s),
+    /// its body taken out of the patch's simulation (the granules, and the track they hold,
+    /// stay); it goes on as a rigid body on the heightfield (lifted out of it where the
+    /// heightfield lies above a point of it) and asks for the next patch ahead of it. Returns
+    /// false (and the object stays, once and for all) where the backend cannot remove it.
+    fn depart(
+        &mut self,
+        i: usize,
+        patch: PatchId,
+        body: u32,
+        side: Side,
+        (position, q, v, w): (Vec3, Quat, Vec3, Vec3),
+        shape: &RigidShape,
+    ) -> bool {
+        let gone = match self.manager.remove_object(patch, body) {
+            Ok(gone) => gone,
+            Err(err) => {
+                self.objects[i].stays = true;
+                let e = self
+                    .object_event(i, "object_stays_in_patch")
+                    .with("reason", "backend")
+                    .with("side", side.name())
+                    .with("detail", err.to_string());
+                self.events.push(e);
+                return false;
+            }
+        };
+        // The objects added after it moved down one body.
+        for (j, o) in self.objects.iter_mut().enumerate() {
+            if let Phase::OnPatch {
+                patch: p, body: b, ..
+            } = &mut o.phase
+            {
+                if j != i && *p == patch && *b > body {
+                    *b -= 1;
+                }
+            }
+        }
+        let mut rb = RigidBody::new(shape, position, q, v, w);
+        let lift = rb.penetration(shape, &self.hf);
+        rb.position.y += lift;
+        let e = self
+            .object_event(i, "object_left_patch")
+            .with("why", "travelling")
+            .with("side", side.name())
+            .with("velocity_m_s", [v.x, v.y, v.z])
+            .with("particles_removed", gone.particles)
+            .with("lift_m", lift);
+        let o = &mut self.objects[i];
+        o.body = rb;
+        o.phase = Phase::OffPatch;
+        o.request = Request::None;
+        o.travel = Some(Travel { from: patch, side });
+        self.events.push(e);
+        true
     }
 
     /// An object leaves its patch (reverted or aborted) with its last pose and no velocity,
@@ -1040,6 +1361,7 @@ impl<B: GranularBackend> World<B> {
         o.phase = Phase::OffPatch;
         o.request = Request::None;
         o.settled_out = true;
+        o.travel = None;
         self.events.push(e);
     }
 }
