@@ -273,13 +273,15 @@ pub struct FrameReport {
     pub reverted: Vec<(PatchId, SpliceReport)>,
     /// Patches aborted (region restored).
     pub aborted: Vec<PatchId>,
-    /// Wall time of the conversions (to granules and back), milliseconds.
+    /// Wall time of the conversion work (to granules, hidden settling, to heightfield),
+    /// milliseconds: what `ConversionBudget::ms` bounds, with the splice and the take-in of a
+    /// worker's granules (allocation) on top.
     pub convert_ms: f64,
     /// Wall time of the uploads, milliseconds.
     pub upload_ms: f64,
-    /// Wall time of the stepping, milliseconds (hidden settling included).
+    /// Wall time of the stepping of the drawn patches (fading in, active), milliseconds.
     pub step_ms: f64,
-    /// Wall time of the hidden settling, milliseconds (part of `step_ms`).
+    /// Wall time of the hidden settling, milliseconds (part of `convert_ms`).
     pub settle_ms: f64,
     /// Substeps of hidden settling taken, over all settling patches.
     pub settle_substeps: u32,
@@ -865,7 +867,9 @@ impl<B: GranularBackend> TerrainManager<B> {
                 Err(msg) => self.abort(i, hf, now, msg, &mut report),
             }
         }
-        report.step_ms = t.elapsed().as_secs_f64() * 1e3;
+        // Hidden settling is conversion work: it counts in convert_ms, not step_ms.
+        report.step_ms = (t.elapsed().as_secs_f64() * 1e3 - report.settle_ms).max(0.0);
+        report.convert_ms += report.settle_ms;
 
         // Staging: conversion at the first update, then chunks within the budget.
         let mut budget = self.settings.upload_budget_bytes_per_frame;
