@@ -19,7 +19,7 @@ pub mod dem;
 pub mod depth;
 mod error;
 pub mod offscreen;
-mod readback;
+pub mod readback;
 pub mod render;
 
 pub use camera::Camera;

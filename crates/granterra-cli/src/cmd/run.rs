@@ -55,6 +55,13 @@ pub struct RunFlags {
     /// terrain again, with the fade-in) or `masked` (terrain cut away under live patches).
     #[arg(long, value_name = "MODE", value_parser = parse_compositing, default_value = "masked")]
     pub compositing: Compositing,
+    /// With a window (`view`, `demo`): save the last frame drawn (terrain, particles, objects
+    /// and overlay) to this PNG when the window closes (an existing file needs `--force`).
+    #[arg(long, value_name = "PNG")]
+    pub screenshot: Option<PathBuf>,
+    /// Overwrite an existing `--screenshot` file.
+    #[arg(long)]
+    pub force: bool,
 }
 
 fn parse_compositing(s: &str) -> Result<Compositing, String> {

@@ -69,6 +69,12 @@ pub fn view_or_headless(scene: Scene, flags: &RunFlags, verb: &str) -> Result<()
     let default_out = Path::new("out").join(&name);
     let headless = |scene: Scene, why: &str| -> Result<()> {
         let settings = Settings::resolve(&scene, flags, default_out.clone())?;
+        if let Some(p) = &flags.screenshot {
+            println!(
+                "no window: --screenshot {} is not written (the headless run writes frame PNGs)",
+                p.display()
+            );
+        }
         println!(
             "{why}: `granterra {verb}` runs headless, writing frames, metrics and plots under {}/",
             settings.out.display()
@@ -96,6 +102,14 @@ pub fn view_or_headless(scene: Scene, flags: &RunFlags, verb: &str) -> Result<()
 
 /// Runs the window until it is closed.
 pub fn run_window(scene: Scene, flags: &RunFlags) -> Result<(), WindowError> {
+    if let Some(path) = &flags.screenshot {
+        if path.exists() && !flags.force {
+            return Err(WindowError::Failed(anyhow::anyhow!(
+                "{}: --screenshot would overwrite an existing file (add --force)",
+                path.display()
+            )));
+        }
+    }
     let event_loop = EventLoop::new().map_err(|e| WindowError::Unavailable(e.to_string()))?;
     event_loop.set_control_flow(ControlFlow::Poll);
     if let Some(s) = flags.shrink {
@@ -119,16 +133,21 @@ pub fn run_window(scene: Scene, flags: &RunFlags) -> Result<(), WindowError> {
         world,
         shadows: flags.shadows,
         close_after_s: flags.seconds,
+        screenshot: flags.screenshot.clone(),
         size: match (flags.width, flags.height) {
             (Some(w), Some(h)) => (w, h),
             _ => (1280, 720),
         },
         state: None,
         error: None,
+        closing: false,
     };
     event_loop
         .run_app(&mut app)
         .map_err(|e| WindowError::Unavailable(e.to_string()))?;
+    if let Some(v) = &app.state {
+        println!("{}", v.summary());
+    }
     match app.error {
         Some(e) => Err(e),
         None => Ok(()),
@@ -148,9 +167,36 @@ struct App {
     world: Option<WorldSetup>,
     shadows: bool,
     close_after_s: Option<f64>,
+    /// Where to save the last frame drawn (`--screenshot`).
+    screenshot: Option<PathBuf>,
     size: (u32, u32),
     state: Option<Viewer>,
     error: Option<WindowError>,
+    /// The window is closing (the last frame is drawn once).
+    closing: bool,
+}
+
+impl App {
+    /// Closes the window: draws a last frame, saved to `--screenshot` when one was asked for.
+    fn finish(&mut self, event_loop: &ActiveEventLoop) {
+        if self.state.is_none() {
+            event_loop.exit();
+            return;
+        }
+        if self.closing {
+            return;
+        }
+        self.closing = true;
+        let shot = self.screenshot.clone();
+        if let Some(v) = &mut self.state {
+            if let Err(e) = v.redraw(shot.as_deref()) {
+                self.error = Some(WindowError::Failed(e));
+            } else if let Some(p) = &shot {
+                println!("saved the last frame to {}", p.display());
+            }
+        }
+        event_loop.exit();
+    }
 }
 
 impl ApplicationHandler for App {
@@ -182,12 +228,15 @@ impl ApplicationHandler for App {
         };
         let consumed = v.egui_state.on_window_event(&v.window, &event).consumed;
         match event {
-            WindowEvent::CloseRequested => event_loop.exit(),
+            WindowEvent::CloseRequested => {
+                self.finish(event_loop);
+            }
             WindowEvent::Resized(size) => v.resize(size.width, size.height),
             WindowEvent::KeyboardInput { event, .. } => {
                 if let PhysicalKey::Code(code) = event.physical_key {
                     if code == KeyCode::Escape && event.state == ElementState::Pressed {
-                        event_loop.exit();
+                        self.finish(event_loop);
+                        return;
                     }
                     if consumed && event.state == ElementState::Pressed {
                         return;
@@ -206,15 +255,16 @@ impl ApplicationHandler for App {
                 v.set_looking(false);
             }
             WindowEvent::RedrawRequested => {
-                if let Err(e) = v.redraw() {
-                    self.error = Some(WindowError::Failed(e));
-                    event_loop.exit();
+                let last = self
+                    .close_after_s
+                    .is_some_and(|limit| v.started.elapsed().as_secs_f64() >= limit);
+                if last {
+                    self.finish(event_loop);
                     return;
                 }
-                if let Some(limit) = self.close_after_s {
-                    if v.started.elapsed().as_secs_f64() >= limit {
-                        event_loop.exit();
-                    }
+                if let Err(e) = v.redraw(None) {
+                    self.error = Some(WindowError::Failed(e));
+                    event_loop.exit();
                 }
             }
             _ => {}
@@ -340,6 +390,10 @@ struct Viewer {
     sim_debt_s: f64,
     frame_ms: VecDeque<f64>,
     upload_bytes: u64,
+    /// Frames drawn since the window opened.
+    frames_drawn: u64,
+    /// The world's drawing statistics of the last frame.
+    last_world: Option<String>,
 }
 
 impl Viewer {
@@ -389,8 +443,11 @@ impl Viewer {
             .ok_or_else(|| unavailable(&"the surface supports no format"))?;
         let plain = base.remove_srgb_suffix();
         let srgb_format = plain.add_srgb_suffix();
+        // COPY_SRC where the surface allows it, for `--screenshot`.
+        let usage = wgpu::TextureUsages::RENDER_ATTACHMENT
+            | (caps.usages & wgpu::TextureUsages::COPY_SRC);
         let config = wgpu::SurfaceConfiguration {
-            usage: wgpu::TextureUsages::RENDER_ATTACHMENT,
+            usage,
             format: plain,
             width: phys.width.max(1),
             height: phys.height.max(1),
@@ -465,7 +522,56 @@ impl Viewer {
             sim_debt_s: 0.0,
             frame_ms: VecDeque::new(),
             upload_bytes: 0,
+            frames_drawn: 0,
+            last_world: None,
         })
+    }
+
+    /// Copies a drawn surface texture back and writes it as an RGBA PNG.
+    fn save_frame(&self, texture: &wgpu::Texture, path: &Path) -> Result<()> {
+        if !self.config.usage.contains(wgpu::TextureUsages::COPY_SRC) {
+            anyhow::bail!(
+                "{}: this window's surface cannot be copied from (no COPY_SRC)",
+                path.display()
+            );
+        }
+        let mut bytes = granterra_gpu::readback::read_texture_layer(&self.ctx, texture, 0, 4)?;
+        if matches!(
+            self.config.format,
+            wgpu::TextureFormat::Bgra8Unorm | wgpu::TextureFormat::Bgra8UnormSrgb
+        ) {
+            for px in bytes.chunks_exact_mut(4) {
+                px.swap(0, 2);
+            }
+        }
+        let (w, h) = (texture.width(), texture.height());
+        let mut img = image::RgbaImage::from_raw(w, h, bytes)
+            .ok_or_else(|| anyhow::anyhow!("{}: frame read back short", path.display()))?;
+        for px in img.pixels_mut() {
+            px.0[3] = 255;
+        }
+        img.save(path)
+            .with_context(|| format!("{}: cannot write the screenshot", path.display()))?;
+        Ok(())
+    }
+
+    /// One line on the window's run, printed when it closes.
+    fn summary(&self) -> String {
+        let secs = self.started.elapsed().as_secs_f64();
+        let sim_t = match &self.world {
+            Some((w, _)) => w.time_s(),
+            None => self.scenario.time_s(),
+        };
+        let mut line = format!(
+            "window closed: {} frames drawn in {secs:.1} s ({:.1} fps), {sim_t:.2} s simulated, adapter {}",
+            self.frames_drawn,
+            self.frames_drawn as f64 / secs.max(1e-9),
+            self.ctx.adapter_name()
+        );
+        if let Some(w) = &self.last_world {
+            line += &format!(", {w}");
+        }
+        line
     }
 
     fn resize(&mut self, w: u32, h: u32) {
@@ -508,7 +614,8 @@ impl Viewer {
         }
     }
 
-    fn redraw(&mut self) -> Result<()> {
+    /// Draws a frame; with `capture`, also saves it there as a PNG before presenting it.
+    fn redraw(&mut self, capture: Option<&Path>) -> Result<()> {
         let now = Instant::now();
         let dt = (now - self.last).as_secs_f64().min(0.25);
         self.last = now;
@@ -611,6 +718,7 @@ impl Viewer {
                 st.patches_drawn, st.particles_drawn, st.objects_drawn
             )
         });
+        self.last_world.clone_from(&world_line);
         let has_path = !self.scenario.scene.camera.path.is_empty();
         let adapter = self.ctx.adapter_name().to_owned();
         let eye = camera.eye;
@@ -699,6 +807,10 @@ impl Viewer {
         self.ctx
             .queue
             .submit(extra.into_iter().chain([enc.finish()]));
+        if let Some(path) = capture {
+            self.save_frame(&frame.texture, path)?;
+        }
+        self.frames_drawn += 1;
         self.window.pre_present_notify();
         self.ctx.queue.present(frame);
         self.ctx.check()?;
