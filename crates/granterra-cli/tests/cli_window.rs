@@ -93,7 +93,10 @@ fn demo_window_draws_the_world_and_saves_its_last_frame() {
     let (top_r, top_b) = mean(0..10);
     let (bot_r, bot_b) = mean(350..360);
     assert!(top_b > top_r, "sky at the top: r {top_r:.0} b {top_b:.0}");
-    assert!(bot_r > bot_b, "sand at the bottom: r {bot_r:.0} b {bot_b:.0}");
+    assert!(
+        bot_r > bot_b,
+        "sand at the bottom: r {bot_r:.0} b {bot_b:.0}"
+    );
 
     // An existing screenshot is not overwritten without --force.
     let before = std::fs::read(&shot).unwrap();

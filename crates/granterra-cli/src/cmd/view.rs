@@ -444,8 +444,8 @@ impl Viewer {
         let plain = base.remove_srgb_suffix();
         let srgb_format = plain.add_srgb_suffix();
         // COPY_SRC where the surface allows it, for `--screenshot`.
-        let usage = wgpu::TextureUsages::RENDER_ATTACHMENT
-            | (caps.usages & wgpu::TextureUsages::COPY_SRC);
+        let usage =
+            wgpu::TextureUsages::RENDER_ATTACHMENT | (caps.usages & wgpu::TextureUsages::COPY_SRC);
         let config = wgpu::SurfaceConfiguration {
             usage,
             format: plain,
