@@ -9,6 +9,8 @@
 //! outwards at this many diameters per second instead of lifted), `friction`, `rolling`,
 //! `kroll`, `shear_stiffness`, `shear_viscosity`, `damping`, `stiffness`, `bell`);
 //! `GRANTERRA_REPOSE_DUMP=dir` writes each run's particle positions there.
+//! `GRANTERRA_POUR_RUNS="key=value,...;..."` runs `calibrate_pour`: poured piles (keys `seed`,
+//! `n`, `every`, `per`, `drop`, `jitter` and the material keys), docs/dem-repose.md.
 
 use glam::Vec3;
 use granterra_core::granular::lab::{SplitMix64, fill_lattice};
@@ -153,6 +155,105 @@ fn repose_with(set: &Setup) -> Pile {
     }
 }
 
+/// A poured pile: `n` granules released one by one (`every` frames apart) at random
+/// orientation from `drop` diameters above the top of the pile, within `jitter` diameters of
+/// the axis, onto the flat frictional floor; then stepped to rest (at most 4 s). The angle is
+/// the mean of the flank slopes of eight profiles around the cone ([`flank_angles`]).
+#[allow(clippy::too_many_arguments)]
+fn pour_with(
+    material: &MaterialSpec,
+    seed: u64,
+    n: usize,
+    every: u32,
+    per: u32,
+    drop: f32,
+    jitter: f32,
+) -> Pile {
+    let s = 0.05f32;
+    let half = 40.0f32;
+    let mut rng = SplitMix64::new(seed);
+    let mut sim = GranularSim::new(SimConfig {
+        body_capacity: n,
+        particle_capacity: 4 * n,
+        particle_scale_m: s,
+        origin_m: Vec3::ZERO,
+        gravity_m_s2: Vec3::new(0.0, -9.80665, 0.0),
+        bounds_min: Vec3::new(-half, -1.0, -half),
+        bounds_max: Vec3::new(half, 40.0, half),
+        bedrock: Bedrock::Flat { height: 0.0 },
+        walls: None,
+        material: material.resolve().unwrap(),
+    })
+    .unwrap();
+    let mut frames = 0u32;
+    let mut added = 0usize;
+    let mut top = 0.0f32;
+    while added < n {
+        // Up to `per` release points a frame, each taken only clear of every particle
+        // (centroid to sphere surface 1.11 d).
+        for _ in 0..per {
+            if frames % every != 0 || added >= n {
+                break;
+            }
+            let (a, r) = (
+                rng.next_f32() * std::f32::consts::TAU,
+                jitter * rng.next_f32().sqrt(),
+            );
+            let p = Vec3::new(r * a.cos(), top + drop, r * a.sin());
+            let clear = sim
+                .state()
+                .particles
+                .position
+                .iter()
+                .all(|q| (q.truncate() - p).length() > 1.7);
+            if clear {
+                let q = rng.rotation();
+                sim.add_granule(p, q, Vec3::ZERO, false).unwrap();
+                added += 1;
+            }
+        }
+        sim.step_frame().unwrap();
+        frames += 1;
+        // The pile's top near the axis (granules still falling are above it by `drop`).
+        let st = sim.state();
+        top = st
+            .particles
+            .position
+            .iter()
+            .filter(|p| {
+                p.x * p.x + p.z * p.z < 9.0 && st.bodies.velocity[p.w as usize].length() < 1.0
+            })
+            .map(|p| p.y + 0.5)
+            .fold(0.0f32, f32::max);
+    }
+    let mut after = 0;
+    for _ in 0..200 {
+        after += 1;
+        if sim.step_frame().unwrap().at_rest {
+            break;
+        }
+    }
+    let st = sim.state();
+    let pos: Vec<[f32; 3]> = st
+        .particles
+        .position
+        .iter()
+        .map(|p| (p.truncate() * s).to_array())
+        .collect();
+    let dirs: Vec<f32> = (0..8).map(|k| k as f32 * 45.0).collect();
+    let angles = flank_angles(&pos, [0.0, 0.0], s, 0.0, &dirs);
+    if std::env::var("GRANTERRA_REPOSE_PROFILE").is_ok() {
+        println!("flank angles: {angles:?}");
+    }
+    Pile {
+        angle: angles.iter().sum::<f32>() / angles.len() as f32,
+        pos,
+        base: 0.0,
+        s,
+        frames: frames + after,
+    }
+}
+
 /// Fits the slope of the pile's flanks: the mean of the angles of the four profiles through
 /// the middle of the column's faces (along +x, -x, +z, -z). A profile is the highest
 /// particle top (above the floor top `base`) in bins of one diameter `d` along the direction,
@@ -162,13 +263,25 @@ fn repose_with(set: &Setup) -> Pile {
 /// of the way from three diameters up to the peak. The faces' middles are used because the
 /// square column's corners spread differently.
 pub fn pile_angle(pos: &[[f32; 3]], c: [f32; 2], d: f32, base: f32) -> f32 {
+    let angles = flank_angles(pos, c, d, base, &[0.0, 180.0, 90.0, 270.0]);
+    if std::env::var("GRANTERRA_REPOSE_PROFILE").is_ok() {
+        println!("flank angles of the four faces: {angles:?}");
+    }
+    assert!(angles.len() >= 2, "too few flanks to fit ({angles:?})");
+    angles.iter().sum::<f32>() / angles.len() as f32
+}
+
+/// The flank angles (degrees) of the profiles along the horizontal directions `dirs`
+/// (degrees from +x towards +z) out of the centre `c`: see [`pile_angle`].
+fn flank_angles(pos: &[[f32; 3]], c: [f32; 2], d: f32, base: f32, dirs: &[f32]) -> Vec<f32> {
     let bins = 120;
     let mut angles = Vec::new();
-    for (ax, sign) in [(0usize, 1.0f32), (0, -1.0), (1, 1.0), (1, -1.0)] {
+    for &dir in dirs {
+        let (sn, cs) = dir.to_radians().sin_cos();
         let mut top = vec![f32::NEG_INFINITY; bins];
         for p in pos {
-            let xz = [p[0] - c[0], p[2] - c[1]];
-            let (along, across) = (sign * xz[ax], xz[1 - ax]);
+            let (x, z) = (p[0] - c[0], p[2] - c[1]);
+            let (along, across) = (x * cs + z * sn, -x * sn + z * cs);
             if across.abs() < 3.0 * d && along >= 0.0 {
                 let k = (along / d) as usize;
                 if k < bins {
@@ -199,11 +312,74 @@ pub fn pile_angle(pos: &[[f32; 3]], c: [f32; 2], d: f32, base: f32) -> f32 {
             angles.push((-slope).atan().to_degrees() as f32);
         }
     }
-    if std::env::var("GRANTERRA_REPOSE_PROFILE").is_ok() {
-        println!("flank angles of the four faces: {angles:?}");
+    angles
+}
+
+/// Poured piles: `GRANTERRA_POUR_RUNS="key=value,...;..."` (keys: `seed`, `n`, `every`,
+/// `drop`, `jitter`, and the material keys of `calibrate`).
+#[test]
+#[ignore = "calibration; run explicitly"]
+fn calibrate_pour() {
+    let list = std::env::var("GRANTERRA_POUR_RUNS").unwrap_or_default();
+    for item in list.split(';').filter(|s| !s.is_empty()) {
+        let mut m = MaterialSpec::default();
+        let (mut seed, mut n, mut every, mut per, mut drop, mut jitter) =
+            (11u64, 600usize, 1u32, 1u32, 2.0f32, 1.0f32);
+        for kv in item.split(',') {
+            let (k, v) = kv.split_once('=').expect("key=value");
+            let x: f32 = v.parse().unwrap();
+            match k {
+                "seed" => seed = x as u64,
+                "n" => n = x as usize,
+                "every" => every = x as u32,
+                "per" => per = x as u32,
+                "drop" => drop = x,
+                "jitter" => jitter = x,
+                _ => material_key(&mut m, k, x),
+            }
+        }
+        let t = std::time::Instant::now();
+        let p = pour_with(&m, seed, n, every, per, drop, jitter);
+        if let Ok(dir) = std::env::var("GRANTERRA_REPOSE_DUMP") {
+            let mut out = format!("{}\n", p.base);
+            for q in &p.pos {
+                out += &format!("{} {} {}\n", q[0], q[1], q[2]);
+            }
+            std::fs::write(
+                format!("{dir}/pour_{}.txt", item.replace([',', '='], "_")),
+                out,
+            )
+            .unwrap();
+        }
+        println!(
+            "POUR {item}: {:.1} degrees ({} granules, {} frames, {:.0} s)",
+            p.angle,
+            p.pos.len() / 4,
+            p.frames,
+            t.elapsed().as_secs_f32()
+        );
     }
-    assert!(angles.len() >= 2, "too few flanks to fit ({angles:?})");
-    angles.iter().sum::<f32>() / angles.len() as f32
+}
+
+/// Sets one material parameter of the calibration runs by key.
+fn material_key(m: &mut MaterialSpec, k: &str, x: f32) {
+    match k {
+        "friction" => m.friction = Some(x),
+        "rolling" => m.rolling_friction = Some(x),
+        "kroll" => m.rolling_viscosity = Some(x),
+        "shear_stiffness" => m.shear_stiffness = Some(x),
+        "shear_viscosity" => m.shear_viscosity = Some(x),
+        "damping" => m.damping = Some(x),
+        "stiffness" => m.stiffness = Some(x),
+        "bell" => {
+            m.shear_model = Some(if x != 0.0 {
+                ShearModel::Bell
+            } else {
+                ShearModel::Spring
+            })
+        }
+        _ => panic!("unknown key {k}"),
+    }
 }
 
 /// Calibration runs: `GRANTERRA_REPOSE_RUNS="key=value,...;..."` (see the module docs).
@@ -224,21 +400,7 @@ fn calibrate() {
                 "floor" => set.floor = x,
                 "recede" => set.recede = x,
                 "rough" => set.rough = x != 0.0,
-                "friction" => m.friction = Some(x),
-                "rolling" => m.rolling_friction = Some(x),
-                "kroll" => m.rolling_viscosity = Some(x),
-                "shear_stiffness" => m.shear_stiffness = Some(x),
-                "shear_viscosity" => m.shear_viscosity = Some(x),
-                "damping" => m.damping = Some(x),
-                "stiffness" => m.stiffness = Some(x),
-                "bell" => {
-                    m.shear_model = Some(if x != 0.0 {
-                        ShearModel::Bell
-                    } else {
-                        ShearModel::Spring
-                    })
-                }
-                _ => panic!("unknown key {k}"),
+                _ => material_key(m, k, x),
             }
         }
         let t = std::time::Instant::now();
@@ -265,7 +427,7 @@ fn calibrate() {
 /// preset (static rolling resistance 0.3) reaches 25.7 degrees (seeds 11, 12, 13: 23.1, 29.6,
 /// 24.3) in this set-up; docs/dem-repose.md has the runs.
 #[test]
-#[ignore = "open: sand reaches 25.7 degrees (mean of three seeds), not yet 30-35 (docs/dem-repose.md)"]
+#[ignore = "open: collapsed, sand reaches 25.7 degrees (mean of three seeds); poured, 41.6; not 30-35 (docs/dem-repose.md)"]
 fn sand_settles_at_thirty_to_thirty_five_degrees() {
     let angles: Vec<f32> = [11, 12, 13]
         .into_iter()

@@ -39,9 +39,13 @@ fn settled_stack_stays_put_for_ten_seconds() {
     let roll: Option<f32> = std::env::var("GRANTERRA_ROLL")
         .ok()
         .map(|v| v.parse().unwrap());
+    let friction: Option<f32> = std::env::var("GRANTERRA_FRICTION")
+        .ok()
+        .map(|v| v.parse().unwrap());
     let mut lab = small_box_lab_with(
         MaterialSpec {
             rolling_friction: roll,
+            friction,
             ..MaterialSpec::default()
         },
         true,
