@@ -15,12 +15,17 @@
 //!    to it (`[manager] scale_bands`, or fixed by `[manager] particle_scale_m`). A full pool
 //!    or a scale too fine for the pool's capacity is an event (`object_on_heightfield`) and
 //!    the object keeps colliding with the heightfield; a request that overlaps a live patch
-//!    is served by that patch when the object lies inside it.
+//!    is served by that patch when the object lies inside it. An object asks once: while it
+//!    moves over or towards its pending patch it waits for it (asking again every frame
+//!    would merge into the same patch every frame); it lets the patch go when it comes to
+//!    rest outside it or moves away with its centre outside it.
 //! 4. **Entering**: once its patch has settled (fading in, active or at rest) and the object
-//!    lies inside the patch and below the top of its grid, the object becomes its particle
-//!    shell in the patch's simulation ([`crate::mesh::ShellCache`] at the patch's scale,
-//!    [`crate::granular::BodyInit::Object`]; position in sim units, lifted half a particle
-//!    so the shell does not start inside the sand; velocity divided by the scale by the
+//!    lies inside the patch (its footprint, the contact points at its orientation, grown by
+//!    a particle) and below the top of its grid, the object becomes its particle shell in the
+//!    patch's simulation ([`crate::mesh::ShellCache`] at the patch's scale,
+//!    [`crate::granular::BodyInit::Object`]; position in sim units, lifted half a particle,
+//!    and more where the granules under it stand higher, so the shell's lowest particle
+//!    starts clear of the sand (`lift_m` in the event); velocity divided by the scale by the
 //!    backend). Its mass and inertia in sim units take one particle's mass as the mass of a
 //!    sphere of the particle diameter at [`WorldOptions::grain_density_kg_m3`].
 //! 5. The **manager** updates (stages, settles, fades in, steps, rests, reverts).
@@ -29,6 +34,24 @@
 //!    reverting. When the patch reverts (its granules, not the object, become heightfield) or
 //!    aborts, the object leaves with its final pose and settles onto the new heightfield,
 //!    dent included.
+//! 7. **Travelling**: an object on a patch whose footprint comes within
+//!    [`WorldOptions::travel_margin_m`] of a side of the patch's square while it moves
+//!    outwards (faster than `contact_speed_m_s`) leaves the patch with its pose and velocity
+//!    (m/s): its body is taken out of the running simulation
+//!    ([`TerrainManager::remove_object`], [`GranularBackend::remove_body`]); the granules,
+//!    and the track they hold, stay and revert later as usual. It goes on as a rigid body on
+//!    the heightfield and asks for the next patch ahead of it, beyond the side it crossed:
+//!    the new square clear of the old one by twice `lease_margin_m` and by the two leases'
+//!    border rings (so the manager neither refuses it nor aborts it for a touching lease),
+//!    across where its velocity takes it, kept on the heightfield. It enters that patch when
+//!    it is ready and the object lies inside it. Events: `object_left_patch` (`why`:
+//!    `travelling`, the `side`, `velocity_m_s`, `particles_removed`), `object_patch_requested`
+//!    (`travelling_from`, `ahead_of`), `object_entered_patch` (`travelled_from`). A refusal
+//!    (full pool, overlap, capacity) is the usual `object_on_heightfield` and the object
+//!    stays a rigid body (asking again after `retry_after_s` while it moves); a patch ahead
+//!    that would leave the heightfield ends the travel. A backend that cannot remove bodies
+//!    (the default of the trait, the GPU backend today) keeps the object in its patch, where
+//!    it meets the walls at the grid's sides as before (one `object_stays_in_patch` event).
 //!
 //! [`WorldOptions::shrink`] runs a scene at a fraction of its particle count (the way to run
 //! the paper's scenes on the CPU): every patch's particle scale grows by `shrink^(-1/3)`, so a
