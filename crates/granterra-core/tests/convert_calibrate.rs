@@ -93,3 +93,110 @@ fn measure_packing() {
         );
     }
 }
+
+/// Round trips of the four test terrains under settling drags given as
+/// `GRANTERRA_SETTLING="rate,hold,release;..."` (default: off and the calibrated drag), and
+/// frames as `GRANTERRA_SETTLE_FRAMES` (default 100). Prints RMS, mean and volume.
+#[test]
+#[ignore = "measurement; prints round trips per settling drag"]
+fn measure_settling() {
+    use granterra_core::convert::calibration::{Calibration, SETTLING_DRAG};
+    use granterra_core::granular::material::SettlingDrag;
+    let drags: Vec<SettlingDrag> = match std::env::var("GRANTERRA_SETTLING") {
+        Ok(v) => v
+            .split(';')
+            .map(|d| {
+                let f: Vec<f32> = d.split(',').map(|x| x.trim().parse().unwrap()).collect();
+                SettlingDrag {
+                    rate: f[0],
+                    hold_frames: f[1] as u32,
+                    release_frames: f[2] as u32,
+                }
+            })
+            .collect(),
+        Err(_) => vec![SettlingDrag::OFF, SETTLING_DRAG],
+    };
+    let frames: u32 = std::env::var("GRANTERRA_SETTLE_FRAMES")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(SETTLE_FRAMES);
+    let seed: u64 = std::env::var("GRANTERRA_SEED")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(0);
+    let only = std::env::var("GRANTERRA_TERRAINS").unwrap_or("flat,20,30,rough".into());
+    let terrains = [
+        ("flat", flat_terrain()),
+        ("20", slope_terrain(20.0)),
+        ("30", slope_terrain(30.0)),
+        ("rough", rough_terrain()),
+    ];
+    for d in drags {
+        for (name, hf) in &terrains {
+            if !only.split(',').any(|o| o == *name) {
+                continue;
+            }
+            let opts = ToGranulesOptions {
+                calibration: Calibration {
+                    settling: d,
+                    ..Calibration::default()
+                },
+                seed,
+                ..Default::default()
+            };
+            let t = std::time::Instant::now();
+            let (rt, _, _) = round_trip_with(hf, &test_spec(), &opts, frames);
+            println!(
+                "seed {seed} drag {} x{}+{} {name}: rms {:.3} d mean {:+.3} d (rms about the mean {:.3} d) volume {:+.2}% ({} frames, {:.1} s)",
+                d.rate,
+                d.hold_frames,
+                d.release_frames,
+                rt.rms_d,
+                rt.mean_d,
+                (rt.rms_d * rt.rms_d - rt.mean_d * rt.mean_d)
+                    .max(0.0)
+                    .sqrt(),
+                rt.volume_pct,
+                rt.frames,
+                t.elapsed().as_secs_f64()
+            );
+        }
+    }
+}
+
+/// Round trips of flat patches given as `GRANTERRA_PATCHES="size_m,scale_m,depth_m,cell_m;..."`
+/// (default: the world cycle's 5 m patch at 0.25 m, 1 m and 0.75 m deep, on 0.25 m and 0.5 m
+/// cells), 100 frames: RMS, mean and volume change (issue 6's depth/cell-size gain).
+#[test]
+#[ignore = "measurement; prints round trips per patch geometry"]
+fn measure_patch_geometry() {
+    let list = std::env::var("GRANTERRA_PATCHES")
+        .unwrap_or("5,0.25,1,0.25;5,0.25,0.75,0.25;5,0.25,1,0.5;10,0.25,1,1".into());
+    for p in list.split(';') {
+        let f: Vec<f32> = p.split(',').map(|x| x.trim().parse().unwrap()).collect();
+        let (size, scale, depth, cell) = (f[0], f[1], f[2], f[3]);
+        let extent = 4.0 * size;
+        let n = (extent / cell).round() as usize + 1;
+        let hf0 = heightfield(n, cell, |_, _| 3.0);
+        let spec = PatchSpec {
+            center_m: [0.5 * extent, 0.5 * extent],
+            size_m: size,
+            particle_scale_m: scale,
+            depth_m: depth,
+        };
+        let opts = ToGranulesOptions::default();
+        let t = std::time::Instant::now();
+        let (rt, _, st) = round_trip_with(&hf0, &spec, &opts, SETTLE_FRAMES);
+        println!(
+            "patch {size} m at {scale} m, {depth} m deep, {cell} m cells: rms {:.3} d mean {:+.3} d volume {:+.2}% \
+             ({} live, {} frozen, columns {:?}, {:.1} s)",
+            rt.rms_d,
+            rt.mean_d,
+            rt.volume_pct,
+            st.patch.live,
+            st.patch.frozen,
+            st.patch.columns,
+            t.elapsed().as_secs_f64()
+        );
+    }
+}

@@ -3,25 +3,29 @@
 //!
 //! The targets are an RMS height error of at most 0.1 particle diameters and a volume change
 //! of at most 1%, on flat, sloped (up to 30 degrees) and rough terrain. Measured with 100
-//! settling frames (a 40 x 40 diameter patch, 4 diameters deep, 1 m cells, 0.25 m particles):
-//! flat 0.042 d / +0.14%, 20 degrees 0.078 d / -0.31%, 30 degrees 0.132 d / +0.12%, rough
-//! 0.152 d / -0.35%. The volume holds everywhere; at 30 degrees and on the rough terrain the
-//! settling bed moves sand downhill, so those two tests are ignored known failures of the
-//! height target until that is fixed. On the rough terrain the paper's two 3x3 Gaussians
-//! alone, applied to the terrain itself, give 0.080 d of the 0.152 d.
+//! settling frames (a 40 x 40 diameter patch, 4 diameters deep, 1 m cells, 0.25 m particles)
+//! with the settling drag (`Calibration::settling`: 0.5 / t0 for 40 frames, released over 20)
+//! and the constants re-measured with it: flat 0.055 d / -0.95%, 20 degrees 0.056 d / -0.47%,
+//! 30 degrees 0.061 d / -0.86%, rough 0.135 d / -0.73%. Rough misses the height target (an
+//! ignored known failure): the paper's two 3x3 Gaussians alone, applied to the terrain
+//! itself, give 0.080 d of it; what is left (about 0.11 d, combined in quadrature) still has
+//! hills low and hollows high. The volumes sit near -1% on the flat and 30-degree patches:
+//! the granule count per column changes with the constants in steps that move a run's mean by
+//! +-0.03 d (tests/convert_calibrate.rs, `measure_settling`), so these margins are thin.
 //!
-//! Diagnosis (error maps after 100 frames): the error is not a bias (means +0.015 d at 30
-//! degrees, +0.001 d rough) but a pattern. At 30 degrees the uphill edge of the patch comes
-//! out 0.15-0.25 d low and the interior 0.1-0.2 d high; on the rough terrain what is left
-//! after the Gaussians' share correlates with the terrain's height (-0.81) and its Laplacian
-//! (+0.81): hills come out low, hollows high. Both are sand moving downhill while the bed
-//! settles. The placed bed stands 1.0 d above its settled surface (lattice rounding of the
-//! middle granules and the top granule's clearance) and drops through a quarter of its
-//! 4 d depth, and the sand preset's measured angle of repose (22.9 degrees, docs/STATUS.md) is
-//! below 30. Placing the granules snug (per column, lifted in 0.05 d steps only where they
-//! would touch) halved the drop to 0.54 d and gave 0.105 d at 30 degrees, 0.091 d at 20 and
-//! 0.150 d rough with the old packing constants (means +0.04 d: the snug bed packs looser, so
-//! the constants need re-measuring); not adopted yet.
+//! Before the drag (the same patch, the constants 3.30 d^3 / 0.36 d / 0.34): flat 0.042 d,
+//! 20 degrees 0.078 d, 30 degrees 0.132 d, rough 0.152 d. The diagnosis then: not a bias but
+//! sand moving downhill while the bed settled (at 30 degrees the uphill edge 0.15-0.25 d low
+//! and the interior 0.1-0.2 d high; rough: hills low, hollows high), after the placed bed
+//! dropped 1.0 d of its 4 d (lattice rounding and the top granule's clearance) and hit its
+//! floor with speed. The drag makes that drop quasi-static: under gravity alone a damped
+//! granule sinks at most at 1 / rate = 2 diameters per t0, and the contacts' kinetic energy
+//! is taken out as the bed compacts, so it packs in place. Measured at 30 degrees with the old
+//! constants (RMS about the mean, which the constants cannot fix): no drag 0.128 d (seed 0) and
+//! 0.135 d (seed 1); drag 0.5 / t0 0.088 d and 0.104 d; 1 / t0 0.088-0.094 d; 2, 4, 8 / t0
+//! 0.100, 0.103, 0.106 d (a stiffer drag leaves the bed less time to pack before release).
+//! Snug placement (per column, lifted only where granules would touch) gave 0.105 d at 30
+//! degrees with the old constants; not adopted.
 
 mod convert_support;
 
@@ -42,7 +46,7 @@ fn check(name: &str, rt: RoundTrip, rms_d: f64) {
 }
 
 fn flat() -> granterra_core::heightfield::Heightfield {
-    heightfield(21, 1.0, |_, _| 3.0)
+    flat_terrain()
 }
 
 #[test]
@@ -52,8 +56,7 @@ fn flat_round_trip_keeps_heights_and_volume() {
 }
 
 fn slope(deg: f32) -> granterra_core::heightfield::Heightfield {
-    let t = deg.to_radians().tan();
-    heightfield(21, 1.0, |x, z| 2.0 + t * (0.8 * x + 0.6 * z))
+    slope_terrain(deg)
 }
 
 #[test]
@@ -63,22 +66,15 @@ fn twenty_degree_slope_round_trip_keeps_heights_and_volume() {
 }
 
 #[test]
-#[ignore = "known failure: 0.132 diameters RMS (volume +0.12%)"]
 fn thirty_degree_slope_round_trip_keeps_heights_and_volume() {
     let (rt, _, _) = round_trip(&slope(30.0));
     check("slope 30", rt, 0.1);
 }
 
 #[test]
-#[ignore = "known failure: 0.152 diameters RMS, 0.080 of it the Gaussians (volume -0.35%)"]
+#[ignore = "known failure: 0.135 diameters RMS, 0.080 of it the Gaussians (volume -0.73%)"]
 fn rough_round_trip_keeps_heights_and_volume() {
-    // Bumps and hollows of up to 0.6 m (2.4 diameters) over 12-17 m: slopes up to about 15
-    // degrees, curvature the 3x3 Gaussian keeps (it removes a few percent of such bumps).
-    let hf0 = heightfield(21, 1.0, |x, z| {
-        let tau = std::f32::consts::TAU;
-        3.0 + 0.35 * (tau * x / 13.0 + 0.7).sin() * (tau * z / 17.0 + 0.3).cos()
-            + 0.25 * (tau * (x - 0.6 * z) / 12.0 + 2.0).sin()
-    });
+    let hf0 = rough_terrain();
     // The share of the error that is the pipeline's own smoothing: the same filters applied
     // to the terrain itself.
     let mut smoothed = hf0.clone();

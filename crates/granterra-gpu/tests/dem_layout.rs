@@ -7,7 +7,7 @@ use granterra_gpu::dem::layout::*;
 
 #[test]
 fn sim_params_matches_the_wgsl_uniform() {
-    assert_eq!(size_of::<SimParams>(), 160);
+    assert_eq!(size_of::<SimParams>(), 176);
     assert_eq!(offset_of!(SimParams, inv_cell), 12);
     assert_eq!(offset_of!(SimParams, grid_dims), 16);
     assert_eq!(offset_of!(SimParams, cell_count), 28);
@@ -26,6 +26,7 @@ fn sim_params_matches_the_wgsl_uniform() {
     assert_eq!(offset_of!(SimParams, n_partials), 148);
     assert_eq!(offset_of!(SimParams, mu_roll), 152);
     assert_eq!(offset_of!(SimParams, k_roll), 156);
+    assert_eq!(offset_of!(SimParams, drag), 160);
 }
 
 #[test]

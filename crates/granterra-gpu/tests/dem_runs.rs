@@ -544,3 +544,75 @@ fn gpu_bytes_of_the_default_bench_bed() {
         "{per}"
     );
 }
+
+/// The settling drag on both backends: a thrown bed stepped through the drag's hold and
+/// release in whole frames (the drag's clock), granules damped alike, positions within the
+/// twins' tolerance.
+#[test]
+fn the_settling_drag_damps_granules_as_the_cpu_does() {
+    let Some(ctx) = gpu_test_context("the_settling_drag_damps_granules_as_the_cpu_does") else {
+        return;
+    };
+    use granterra_core::granular::material::SettlingDrag;
+    let lab = lab_box(6.0, 3.0, 5);
+    let mut config = lab.sim().config().clone();
+    config.material.settling = SettlingDrag {
+        rate: 3.0,
+        hold_frames: 2,
+        release_frames: 2,
+    };
+    let mut rng = SplitMix64::new(91);
+    let mut chunk = lab_chunk(&lab);
+    for b in &mut chunk.bodies {
+        if let BodyInit::Granule { velocity, .. } = b {
+            *velocity = Vec3::new(
+                rng.next_f32() - 0.5,
+                rng.next_f32() - 0.5,
+                rng.next_f32() - 0.5,
+            ) * 30.0;
+        }
+    }
+    let run_cpu = |config: &granterra_core::granular::SimConfig, frames: usize| {
+        let mut cpu = CpuBackend::new();
+        cpu.allocate(config.clone()).unwrap();
+        cpu.upload(&chunk).unwrap();
+        for _ in 0..frames {
+            cpu.step_frame().unwrap();
+        }
+        cpu.sim().expect("allocated").clone()
+    };
+    let frames = 5; // two held, two released over, one free
+    let cpu = run_cpu(&config, frames);
+    let mut plain_config = config.clone();
+    plain_config.material.settling = SettlingDrag::OFF;
+    let plain = run_cpu(&plain_config, frames);
+    let mut gpu = GpuDemSim::new(&ctx, &config).expect("gpu sim");
+    gpu.upload(&chunk).unwrap();
+    for _ in 0..frames {
+        gpu.step_frame().unwrap();
+    }
+    gpu.sync().unwrap();
+    let mut bodies: Vec<BodyState> = Vec::new();
+    gpu.read_bodies(&mut bodies).unwrap();
+    let cb = &cpu.state().bodies;
+    let (mut worst, mut worst_v) = (0.0f32, 0.0f32);
+    for (k, b) in bodies.iter().enumerate() {
+        worst = worst.max((Vec3::from(b.position) - cb.position[k]).length());
+        worst_v = worst_v.max((Vec3::from(b.velocity) - cb.velocity[k]).length());
+    }
+    let ke = |s: &granterra_core::granular::GranularSim| s.energy().kinetic;
+    eprintln!(
+        "settling drag, {} granules, {frames} frames: max |dx| {worst:e}, max |dv| {worst_v:e}; \
+         kinetic energy damped {} undamped {}",
+        chunk.bodies.len(),
+        ke(&cpu),
+        ke(&plain)
+    );
+    assert!(
+        ke(&cpu) < 0.5 * ke(&plain),
+        "the drag damps: {} vs {}",
+        ke(&cpu),
+        ke(&plain)
+    );
+    assert!(worst < 1e-3, "positions differ by {worst} diameters");
+}

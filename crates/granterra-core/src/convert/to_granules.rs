@@ -145,6 +145,8 @@ pub struct GranulePatch {
     /// The granules in upload order (frozen ring first, then the live ones bottom-up), split
     /// under [`ToGranulesOptions::chunk_bytes`].
     pub chunks: Vec<GranuleChunk>,
+    /// The settling drag of the patch's simulation (from [`Calibration::settling`]).
+    pub settling: crate::granular::material::SettlingDrag,
 }
 
 impl GranulePatch {
@@ -160,8 +162,13 @@ impl GranulePatch {
     pub fn total_bytes(&self) -> usize {
         self.granules() * GRANULE_RECORD_BYTES
     }
-    /// A sim configuration that holds exactly this patch (standard gravity, no walls).
+    /// A sim configuration that holds exactly this patch (standard gravity, no walls), with
+    /// the calibration's settling drag ([`Calibration::settling`]) in place of the material's.
     pub fn sim_config(&self, material: Material) -> SimConfig {
+        let material = Material {
+            settling: self.settling,
+            ..material
+        };
         SimConfig {
             body_capacity: self.granules(),
             particle_capacity: self.particles(),
@@ -289,6 +296,13 @@ pub fn to_granules(
             field: "calibration.surface_offset",
             value: f64::from(cal.surface_offset),
             reason: "surface_offset, slope_offset and jitter must be finite, jitter not negative",
+        });
+    }
+    if !(cal.settling.rate.is_finite() && cal.settling.rate >= 0.0) {
+        return Err(ConvertError::InvalidParameter {
+            field: "calibration.settling.rate",
+            value: f64::from(cal.settling.rate),
+            reason: "must be finite and not negative",
         });
     }
     if opts.chunk_bytes < GRANULE_RECORD_BYTES {
@@ -557,6 +571,7 @@ pub fn to_granules(
             size_sim + margin,
         ),
         chunks,
+        settling: cal.settling,
     })
 }
 

@@ -13,7 +13,9 @@ use super::boundary::{Bedrock, Walls};
 use super::grid::GridParams;
 use super::material::ContactParams;
 use super::neighbors::NeighbourList;
-use super::state::{HISTORY_SLOTS, NO_PARTNER, PARTNER_BEDROCK, PARTNER_WALL0, ROLL_TAG};
+use super::state::{
+    GRANULE_PARTICLES, HISTORY_SLOTS, NO_PARTNER, PARTNER_BEDROCK, PARTNER_WALL0, ROLL_TAG,
+};
 
 /// Particles per parallel work item.
 pub const PARTICLE_CHUNK: usize = 1024;
@@ -691,6 +693,7 @@ fn advance_free_bodies(
     dt: f32,
     inv_mass: &[f32],
     inv_inertia: &[Mat3],
+    drag: Option<GranuleDrag<'_>>,
     s: BodyArrays<'_>,
     wrench: impl Fn(usize, Vec3) -> (Vec3, Vec3) + Sync,
 ) -> Option<u32> {
@@ -720,7 +723,11 @@ fn advance_free_bodies(
                     v: &mut v[k],
                     w: &mut w[k],
                 };
-                let finite = advance_body(dt, force, torque, im, inv_inertia[b], body);
+                let factor = match drag {
+                    Some(d) if d.particle_count[b] as usize <= GRANULE_PARTICLES => d.factor,
+                    _ => 1.0,
+                };
+                let finite = advance_body(dt, force, torque, factor, im, inv_inertia[b], body);
                 if bad.is_none() && !finite {
                     bad = Some(b as u32);
                 }
@@ -728,6 +735,17 @@ fn advance_free_bodies(
             bad
         })
         .reduce(|| None, |a, b| a.or(b))
+}
+
+/// The settling drag of one substep (see [`super::material::SettlingDrag`]): the factor on
+/// the momenta of the bodies of at most [`GRANULE_PARTICLES`] particles (granules; objects are
+/// exempt), as both backends apply it.
+#[derive(Debug, Clone, Copy)]
+pub struct GranuleDrag<'a> {
+    /// Factor on momentum and angular momentum, `exp(-rate dt)` (below 1).
+    pub factor: f32,
+    /// Particles of each body (which bodies are granules).
+    pub particle_count: &'a [u32],
 }
 
 /// One body's mutable state, as [`advance_body`] updates it.
@@ -742,18 +760,24 @@ struct BodyMut<'a> {
 
 /// Advances one free body by `dt` (semi-implicit Euler, orientation normalised) under `force`
 /// and `torque`; the one integration step [`integrate`] and [`body_reduce_integrate`] share.
-/// Returns whether the new state is finite.
+/// A `drag` factor below 1 (the settling drag) multiplies the new momenta before they move
+/// the body; 1 leaves the step exactly as without it. Returns whether the new state is finite.
 #[inline(always)]
 fn advance_body(
     dt: f32,
     force: Vec3,
     torque: Vec3,
+    drag: f32,
     im: f32,
     inv_inertia: Mat3,
     b: BodyMut<'_>,
 ) -> bool {
     *b.pm += force * dt;
     *b.l += torque * dt;
+    if drag != 1.0 {
+        *b.pm *= drag;
+        *b.l *= drag;
+    }
     *b.v = *b.pm * im;
     *b.x += *b.v * dt;
     let rot = Mat3::from_quat(*b.q);
@@ -797,7 +821,36 @@ pub fn integrate(
         velocity,
         omega,
     };
-    advance_free_bodies(dt, inv_mass, inv_inertia, state, |b, _| {
+    advance_free_bodies(dt, inv_mass, inv_inertia, None, state, |b, _| {
+        (body_force[b], body_torque[b])
+    })
+}
+
+/// [`integrate`] with the settling drag applied to the granules (the CPU twin of the GPU
+/// stage's drag); `drag: None` is exactly [`integrate`].
+pub fn integrate_damped(
+    dt: f32,
+    drag: Option<GranuleDrag<'_>>,
+    body_force: &[Vec3],
+    body_torque: &[Vec3],
+    inv_mass: &[f32],
+    inv_inertia: &[Mat3],
+    position: &mut [Vec3],
+    orientation: &mut [Quat],
+    momentum: &mut [Vec3],
+    angular_momentum: &mut [Vec3],
+    velocity: &mut [Vec3],
+    omega: &mut [Vec3],
+) -> Option<u32> {
+    let state = BodyArrays {
+        position,
+        orientation,
+        momentum,
+        angular_momentum,
+        velocity,
+        omega,
+    };
+    advance_free_bodies(dt, inv_mass, inv_inertia, drag, state, |b, _| {
         (body_force[b], body_torque[b])
     })
 }
@@ -832,7 +885,49 @@ pub fn body_reduce_integrate(
         velocity,
         omega,
     };
-    advance_free_bodies(dt, inv_mass, inv_inertia, state, |b, x| {
+    advance_free_bodies(dt, inv_mass, inv_inertia, None, state, |b, x| {
+        let first = first_particle[b] as usize;
+        let n = particle_count[b] as usize;
+        let (f, t) = body_wrench(
+            x,
+            &particle_pos[first..first + n],
+            &particle_force[first..first + n],
+            &particle_torque[first..first + n],
+        );
+        (f + gravity * mass[b], t)
+    })
+}
+
+/// [`body_reduce_integrate`] with the settling drag applied to the granules; `drag: None` is
+/// exactly [`body_reduce_integrate`].
+pub fn body_reduce_integrate_damped(
+    dt: f32,
+    drag: Option<GranuleDrag<'_>>,
+    gravity: Vec3,
+    first_particle: &[u32],
+    particle_count: &[u32],
+    mass: &[f32],
+    inv_mass: &[f32],
+    inv_inertia: &[Mat3],
+    particle_pos: &[Vec4],
+    particle_force: &[Vec4],
+    particle_torque: &[Vec4],
+    position: &mut [Vec3],
+    orientation: &mut [Quat],
+    momentum: &mut [Vec3],
+    angular_momentum: &mut [Vec3],
+    velocity: &mut [Vec3],
+    omega: &mut [Vec3],
+) -> Option<u32> {
+    let state = BodyArrays {
+        position,
+        orientation,
+        momentum,
+        angular_momentum,
+        velocity,
+        omega,
+    };
+    advance_free_bodies(dt, inv_mass, inv_inertia, drag, state, |b, x| {
         let first = first_particle[b] as usize;
         let n = particle_count[b] as usize;
         let (f, t) = body_wrench(

@@ -171,6 +171,89 @@ pub struct Material {
     pub rest_speed: f32,
     /// See [`MaterialSpec::rest_time_s`].
     pub rest_time_s: f32,
+    /// Viscous damping of the granules while a freshly placed bed packs (off in every preset;
+    /// the heightfield -> granules conversion sets it, see [`SettlingDrag`]).
+    pub settling: SettlingDrag,
+}
+
+/// Global viscous damping of granule velocities and spins while a freshly placed bed packs:
+/// the "packing preparation" damping of DEM practice (LAMMPS `fix viscous`, the linear and
+/// angular damping of rigid-body engines), applied for the first frames after granules are
+/// added and then released linearly to zero, so that the placed bed compacts in place
+/// (quasi-statically) instead of dropping and flowing downhill.
+///
+/// Each substep of frame `k` (counted from 1 after the last granule was added) multiplies
+/// every free granule's momentum and angular momentum, after the contact forces' impulse, by
+/// `exp(-rate(k) dt)`: the exact solution of `dp/dt = -rate p` over the substep. `rate(k)` is
+/// `rate` (in `1 / t0`, natural units; `rate / t0` per second) for `k <= hold_frames`, then
+/// falls linearly to 0 over `release_frames` frames. A body of more than four particles (an
+/// object) is never damped, nor a frozen one. With `rate == 0` (the default) nothing changes,
+/// bit for bit. Under gravity alone a damped granule sinks at most at the terminal speed
+/// `1 / rate` diameters per `t0`.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct SettlingDrag {
+    /// Damping rate, `1 / t0` (0: off).
+    pub rate: f32,
+    /// Frames at the full rate after the last granule was added.
+    pub hold_frames: u32,
+    /// Frames over which the rate then falls linearly to 0.
+    pub release_frames: u32,
+}
+
+impl SettlingDrag {
+    /// No damping.
+    pub const OFF: Self = Self {
+        rate: 0.0,
+        hold_frames: 0,
+        release_frames: 0,
+    };
+
+    /// Whether the drag never acts.
+    pub fn is_off(&self) -> bool {
+        self.rate == 0.0 || (self.hold_frames == 0 && self.release_frames == 0)
+    }
+
+    /// The factor on the granules' momenta per substep of `dt` seconds in frame `frame` (1 is
+    /// the first frame after the last granule was added; 0 or a released frame gives 1), for
+    /// a patch of particle scale `particle_scale_m`. Both backends take the factor from here.
+    pub fn factor(&self, frame: u64, dt: f32, particle_scale_m: f32) -> f32 {
+        if self.is_off() || frame == 0 {
+            return 1.0;
+        }
+        let hold = u64::from(self.hold_frames);
+        let ramp = if frame <= hold {
+            1.0
+        } else {
+            let k = frame - hold;
+            let n = u64::from(self.release_frames);
+            if k >= n {
+                return 1.0;
+            }
+            1.0 - k as f64 / n as f64
+        };
+        // rate / t0 per second, t0 = sqrt(s / g0).
+        let per_s = f64::from(self.rate)
+            * (f64::from(STANDARD_GRAVITY) / f64::from(particle_scale_m)).sqrt();
+        (-(per_s * ramp * f64::from(dt))).exp() as f32
+    }
+
+    /// Checks that the rate is finite and not negative.
+    pub fn validate(&self) -> Result<(), GranularError> {
+        if !(self.rate.is_finite() && self.rate >= 0.0) {
+            return Err(GranularError::InvalidParameter {
+                field: "material.settling.rate".into(),
+                value: self.rate,
+                reason: "must be finite and not negative",
+            });
+        }
+        Ok(())
+    }
+}
+
+impl Default for SettlingDrag {
+    fn default() -> Self {
+        Self::OFF
+    }
 }
 
 impl Default for Material {
@@ -195,6 +278,7 @@ impl Material {
             reference_overlap: 0.02,
             rest_speed: 0.02,
             rest_time_s: 0.5,
+            settling: SettlingDrag::OFF,
         };
         match preset {
             Preset::Sand => sand,
@@ -247,6 +331,7 @@ impl Material {
                 reason: "must be finite and not negative",
             });
         }
+        self.settling.validate()?;
         if self.reference_overlap >= 0.5 {
             return Err(GranularError::InvalidParameter {
                 field: "material.reference_overlap".into(),

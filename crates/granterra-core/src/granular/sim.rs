@@ -109,6 +109,8 @@ pub struct GranularSim {
     // Substeps of the frame in progress (stepped in slices) and their history overflow.
     frame_progress: u32,
     frame_overflow: u64,
+    // Frames begun since the last granule was added (the settling drag's clock).
+    settling_frame: u64,
     // Contact candidates (Verlet lists with a skin) and scratch.
     neighbours: NeighbourList,
 }
@@ -184,6 +186,7 @@ impl GranularSim {
             last_counts: ContactCounts::default(),
             frame_progress: 0,
             frame_overflow: 0,
+            settling_frame: 0,
             neighbours: NeighbourList::new(
                 config.bounds_min,
                 config.bounds_max,
@@ -210,6 +213,7 @@ impl GranularSim {
         let id = self
             .state
             .add_granule(position, orientation, velocity, Vec3::ZERO, frozen)?;
+        self.settling_frame = 0;
         self.resize_scratch();
         self.wake();
         Ok(id)
@@ -448,8 +452,19 @@ impl GranularSim {
         );
         // Body reduce and integrate in one pass (bit-identical to the two stages); frozen
         // bodies (inverse mass 0) are skipped, gravity included.
-        let bad = kernels::body_reduce_integrate(
+        let settling = &self.config.material.settling;
+        let factor = settling.factor(
+            self.settling_frame,
             self.params.dt,
+            self.config.particle_scale_m,
+        );
+        let drag = (factor != 1.0).then_some(kernels::GranuleDrag {
+            factor,
+            particle_count: &b.particle_count,
+        });
+        let bad = kernels::body_reduce_integrate_damped(
+            self.params.dt,
+            drag,
             self.gravity,
             &b.first_particle,
             &b.particle_count,
@@ -513,6 +528,7 @@ impl GranularSim {
         }
         if self.frame_progress == 0 {
             self.frame += 1;
+            self.settling_frame += 1;
         }
         let mut taken = 0;
         if !self.at_rest {

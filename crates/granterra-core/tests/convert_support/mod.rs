@@ -158,27 +158,64 @@ pub fn volume_change(a: &Heightfield, b: &Heightfield, rect: Rect) -> f64 {
 
 /// Heightfield -> granules -> settle -> heightfield on `hf0` with the test patch.
 pub fn round_trip(hf0: &Heightfield) -> (RoundTrip, Heightfield, Settled) {
+    round_trip_with(
+        hf0,
+        &test_spec(),
+        &ToGranulesOptions::default(),
+        SETTLE_FRAMES,
+    )
+}
+
+/// [`round_trip`] with a given patch, conversion options and settling frames.
+pub fn round_trip_with(
+    hf0: &Heightfield,
+    spec: &PatchSpec,
+    opts: &ToGranulesOptions,
+    frames: u32,
+) -> (RoundTrip, Heightfield, Settled) {
     use granterra_core::convert::{ToHeightfieldOptions, to_heightfield};
-    let spec = test_spec();
-    let st = convert_and_settle(hf0, &spec, &ToGranulesOptions::default(), SETTLE_FRAMES);
+    let spec = *spec;
+    let s = spec.particle_scale_m;
+    let st = convert_and_settle(hf0, &spec, opts, frames);
     let mut hf = hf0.clone();
     let r = to_heightfield(
         &mut hf,
         &spec,
         &st.world_positions(),
-        0.5 * S,
+        0.5 * s,
         &ToHeightfieldOptions::default(),
     )
     .unwrap();
     let (rms, mean) = rms_and_mean(hf0, &hf, r.rect);
     let sand = f64::from(spec.depth_m) * f64::from(spec.size_m).powi(2);
     let rt = RoundTrip {
-        rms_d: rms / f64::from(S),
-        mean_d: mean / f64::from(S),
+        rms_d: rms / f64::from(s),
+        mean_d: mean / f64::from(s),
         volume_pct: 100.0 * volume_change(hf0, &hf, r.blended) / sand,
         frames: st.frames,
         granules: st.patch.live,
     };
     println!("{rt:?}");
     (rt, hf, st)
+}
+
+/// The flat test terrain: 20 m of 1 m cells at 3 m.
+pub fn flat_terrain() -> Heightfield {
+    heightfield(21, 1.0, |_, _| 3.0)
+}
+
+/// A plane of `deg` degrees, falling along (0.8, 0.6).
+pub fn slope_terrain(deg: f32) -> Heightfield {
+    let t = deg.to_radians().tan();
+    heightfield(21, 1.0, |x, z| 2.0 + t * (0.8 * x + 0.6 * z))
+}
+
+/// Bumps and hollows of up to 0.6 m (2.4 diameters) over 12-17 m: slopes up to about 15
+/// degrees, curvature the 3x3 Gaussian keeps (it removes a few percent of such bumps).
+pub fn rough_terrain() -> Heightfield {
+    heightfield(21, 1.0, |x, z| {
+        let tau = std::f32::consts::TAU;
+        3.0 + 0.35 * (tau * x / 13.0 + 0.7).sin() * (tau * z / 17.0 + 0.3).cos()
+            + 0.25 * (tau * (x - 0.6 * z) / 12.0 + 2.0).sin()
+    })
 }

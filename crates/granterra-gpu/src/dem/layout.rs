@@ -110,6 +110,12 @@ pub struct SimParams {
     pub mu_roll: f32,
     /// Rolling viscosity.
     pub k_roll: f32,
+    /// Settling drag of this frame: the factor on the momenta of bodies of at most
+    /// [`SMALL_BODY`] particles per substep (1: none), from
+    /// `granterra_core::granular::material::SettlingDrag::factor`.
+    pub drag: f32,
+    /// Padding to the WGSL struct's 16-byte size.
+    pub _pad: [u32; 3],
 }
 
 /// Static data of a particle. Keep in sync with `ParticleStatic` in `common.wgsl`.

@@ -199,6 +199,8 @@ pub struct GpuDemSim {
     stats_skipped: u64,
     frame: u64,
     wake_frame: u64,
+    // Frames begun since the last granule was uploaded (the settling drag's clock).
+    settling_frame: u64,
     time: f64,
     fault: Option<GranularError>,
     clear_rest: bool,
@@ -541,6 +543,8 @@ impl GpuDemSim {
             n_partials: 0,
             mu_roll: contact.mu_roll,
             k_roll: contact.k_roll,
+            drag: 1.0,
+            _pad: [0; 3],
         };
         match &config.bedrock {
             Bedrock::None => {}
@@ -615,6 +619,7 @@ impl GpuDemSim {
             stats_skipped: 0,
             frame: 0,
             wake_frame: 0,
+            settling_frame: 0,
             time: 0.0,
             fault: None,
             clear_rest: false,
@@ -1087,6 +1092,13 @@ impl GpuDemSim {
         self.params.n_bodies = (nb0 + b.len()) as u32;
         self.params.n_particles = (np0 + p.len()) as u32;
         self.params.n_objects = self.objects.len() as u32;
+        if chunk
+            .bodies
+            .iter()
+            .any(|b| matches!(b, BodyInit::Granule { .. }))
+        {
+            self.settling_frame = 0;
+        }
         self.write_params()?;
         self.write_control_stepping();
         self.ctx.check()?;
@@ -1108,6 +1120,8 @@ impl GpuDemSim {
         self.fault = None;
         self.frame = 0;
         self.wake_frame = 0;
+        self.settling_frame = 0;
+        self.params.drag = 1.0;
         self.time = 0.0;
         self.parity = 0;
         let mut contact = self
@@ -1293,7 +1307,21 @@ impl GpuDemSim {
     /// Call [`GpuDemSim::after_submit`] with it once the encoder is submitted.
     pub fn encode_frame(&mut self, encoder: &mut wgpu::CommandEncoder) -> Option<usize> {
         self.frame += 1;
+        self.settling_frame += 1;
         self.time += FRAME_DT as f64;
+        // The settling drag of this frame, as the CPU stepper computes it (a uniform write
+        // only when it changes: never while the drag is off).
+        let drag = self.config.material.settling.factor(
+            self.settling_frame,
+            self.params.dt,
+            self.config.particle_scale_m,
+        );
+        if drag.to_bits() != self.params.drag.to_bits() {
+            self.params.drag = drag;
+            self.ctx
+                .queue
+                .write_buffer(&self.buf.params, 0, bytemuck::bytes_of(&self.params));
+        }
         if self.params.n_bodies == 0 {
             return None;
         }

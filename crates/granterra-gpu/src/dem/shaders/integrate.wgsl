@@ -3,7 +3,8 @@
 // and every body while the patch is at rest or faulted, are copied unchanged. The first
 // non-finite body is recorded in the control block (atomicMin), which stops the patch at the
 // next rest detection. The `w` of the angular momentum accumulates the frame's history
-// overflow count.
+// overflow count. The settling drag (`params.drag` below 1, CPU twin `kernels::integrate_damped`)
+// multiplies the new momenta of the granules (bodies of at most SMALL_BODY particles).
 
 @group(0) @binding(0) var<uniform> params: SimParams;
 @group(0) @binding(1) var<storage, read> body_ft: array<ForceTorque>;
@@ -33,8 +34,12 @@ fn integrate(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg
         return;
     }
     let dt = params.dt;
-    let pm = st.momentum.xyz + ft.force.xyz * dt;
-    let l = st.ang_mom.xyz + ft.torque.xyz * dt;
+    var pm = st.momentum.xyz + ft.force.xyz * dt;
+    var l = st.ang_mom.xyz + ft.torque.xyz * dt;
+    if params.drag != 1.0 && s.count <= SMALL_BODY {
+        pm = pm * params.drag;
+        l = l * params.drag;
+    }
     let v = pm * im;
     let x = st.pos.xyz + v * dt;
     let q = st.q;

@@ -61,6 +61,10 @@ struct SimParams {
     n_partials: u32,
     mu_roll: f32,
     k_roll: f32,
+    drag: f32,
+    _pad0: u32,
+    _pad1: u32,
+    _pad2: u32,
 }
 
 // Keep in sync with layout.rs `ParticleStatic`.
