@@ -27,6 +27,8 @@ struct Setup {
     rough: bool,
     floor: f32,
     recede: f32,
+    /// Frames the column settles inside its walls before they open.
+    settle: u32,
 }
 
 impl Setup {
@@ -39,6 +41,7 @@ impl Setup {
             rough: false,
             floor: 30.0,
             recede: 0.0,
+            settle: 60,
         }
     }
 }
@@ -108,7 +111,7 @@ fn repose_with(set: &Setup) -> Pile {
     for (p, q) in g {
         sim.add_granule(p, q, Vec3::ZERO, false).unwrap();
     }
-    for _ in 0..60 {
+    for _ in 0..set.settle {
         sim.step_frame().unwrap();
     }
     // The walls open: at once, or drawn outwards at `recede` diameters per second.
@@ -157,7 +160,9 @@ fn repose_with(set: &Setup) -> Pile {
 
 /// A poured pile: `n` granules released one by one (`every` frames apart) at random
 /// orientation from `drop` diameters above the top of the pile, within `jitter` diameters of
-/// the axis, onto the flat frictional floor; then stepped to rest (at most 4 s). The angle is
+/// the axis, onto the flat frictional floor (a negative `drop` is a funnel at a fixed height of
+/// `-drop` diameters above the floor, poured until the pile reaches it, as ASTM C1444 pours
+/// until the pile touches the funnel); then stepped to rest (at most 4 s). The angle is
 /// the mean of the flank slopes of eight profiles around the cone ([`flank_angles`]).
 #[allow(clippy::too_many_arguments)]
 fn pour_with(
@@ -179,7 +184,7 @@ fn pour_with(
         origin_m: Vec3::ZERO,
         gravity_m_s2: Vec3::new(0.0, -9.80665, 0.0),
         bounds_min: Vec3::new(-half, -1.0, -half),
-        bounds_max: Vec3::new(half, 40.0, half),
+        bounds_max: Vec3::new(half, 100.0, half),
         bedrock: Bedrock::Flat { height: 0.0 },
         walls: None,
         material: material.resolve().unwrap(),
@@ -188,7 +193,8 @@ fn pour_with(
     let mut frames = 0u32;
     let mut added = 0usize;
     let mut top = 0.0f32;
-    while added < n {
+    // A funnel stops pouring once the pile reaches it (three diameters below the outlet).
+    while added < n && !(drop < 0.0 && top > -drop - 3.0) {
         // Up to `per` release points a frame, each taken only clear of every particle
         // (centroid to sphere surface 1.11 d).
         for _ in 0..per {
@@ -199,7 +205,10 @@ fn pour_with(
                 rng.next_f32() * std::f32::consts::TAU,
                 jitter * rng.next_f32().sqrt(),
             );
-            let p = Vec3::new(r * a.cos(), top + drop, r * a.sin());
+            // A funnel at a fixed height (`drop` < 0: -drop diameters above the floor), or a
+            // release point `drop` diameters above the pile's top.
+            let y = if drop < 0.0 { -drop } else { top + drop };
+            let p = Vec3::new(r * a.cos(), y, r * a.sin());
             let clear = sim
                 .state()
                 .particles
@@ -399,6 +408,7 @@ fn calibrate() {
                 "h" => set.h = x,
                 "floor" => set.floor = x,
                 "recede" => set.recede = x,
+                "settle" => set.settle = x as u32,
                 "rough" => set.rough = x != 0.0,
                 _ => material_key(m, k, x),
             }
