@@ -186,7 +186,30 @@ fn measure_patch_geometry() {
         };
         let opts = ToGranulesOptions::default();
         let t = std::time::Instant::now();
-        let (rt, _, st) = round_trip_with(&hf0, &spec, &opts, SETTLE_FRAMES);
+        let (rt, hf, st) = round_trip_with(&hf0, &spec, &opts, SETTLE_FRAMES);
+        // Mean error (diameters) by distance from the patch's edge, in samples: negative
+        // distances are the border band outside the patch.
+        let rect = spec.rect(&hf0).unwrap();
+        let mut rings: std::collections::BTreeMap<i64, (f64, usize)> = Default::default();
+        for z in rect.z0.saturating_sub(3)..(rect.z1() + 3).min(hf.depth()) {
+            for x in rect.x0.saturating_sub(3)..(rect.x1() + 3).min(hf.width()) {
+                let (xi, zi) = (x as i64, z as i64);
+                let dx = (xi - rect.x0 as i64).min(rect.x1() as i64 - 1 - xi);
+                let dz = (zi - rect.z0 as i64).min(rect.z1() as i64 - 1 - zi);
+                let d = dx.min(dz);
+                let e = rings.entry(d.min(8)).or_default();
+                e.0 += f64::from(hf.get(x, z) - hf0.get(x, z)) / f64::from(scale);
+                e.1 += 1;
+            }
+        }
+        let profile: Vec<String> = rings
+            .iter()
+            .map(|(d, (s, n))| format!("{d}:{:+.3}", s / *n as f64))
+            .collect();
+        println!(
+            "  mean error by samples from the edge: {}",
+            profile.join(" ")
+        );
         println!(
             "patch {size} m at {scale} m, {depth} m deep, {cell} m cells: rms {:.3} d mean {:+.3} d volume {:+.2}% \
              ({} live, {} frozen, columns {:?}, {:.1} s)",
