@@ -207,6 +207,73 @@ fn a_shrunk_world_goes_through_a_whole_cycle_and_keeps_the_dent() {
 }
 
 #[test]
+fn events_are_streamed_so_a_killed_run_keeps_them() {
+    // A run far longer than the test waits: events.jsonl fills while it runs, and after a
+    // kill every line is still a whole JSON object.
+    let dir = temp_dir("stream");
+    let scene = dir.join("small.toml");
+    std::fs::write(
+        &scene,
+        small_scene("").replace("seconds = 12.0", "seconds = 600.0"),
+    )
+    .unwrap();
+    let out = dir.join("out");
+    let mut child = bin()
+        .args([
+            "run",
+            scene.to_str().unwrap(),
+            "--backend",
+            "cpu",
+            "--no-render",
+            "--shrink",
+            "0.5",
+            "--out",
+            out.to_str().unwrap(),
+        ])
+        .current_dir(&dir)
+        .env_remove("DISPLAY")
+        .env_remove("WAYLAND_DISPLAY")
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .expect("the binary starts");
+    let file = out.join("events.jsonl");
+    let start = std::time::Instant::now();
+    // Wait for the object's entry into its patch (a few seconds of simulated time).
+    let mut seen = String::new();
+    while start.elapsed().as_secs() < 120 {
+        seen = std::fs::read_to_string(&file).unwrap_or_default();
+        if seen.contains("object_entered_patch") {
+            break;
+        }
+        if let Ok(Some(status)) = child.try_wait() {
+            panic!("the run ended early ({status}); events: {seen}");
+        }
+        std::thread::sleep(std::time::Duration::from_millis(100));
+    }
+    child.kill().unwrap();
+    child.wait().unwrap();
+    assert!(
+        seen.contains("object_entered_patch"),
+        "no entry in 120 s; events so far: {seen}"
+    );
+    let ev = events(&file);
+    assert_eq!(ev[0]["kind"], "run_started");
+    assert!(ev.iter().any(|e| e["kind"] == "patch_transition"));
+    assert!(ev.iter().any(|e| e["kind"] == "object_entered_patch"));
+    assert!(
+        !ev.iter().any(|e| e["kind"] == "run_finished"),
+        "the run was killed before its end"
+    );
+    // One request for the barrel's patch, not one per frame.
+    let asks = ev
+        .iter()
+        .filter(|e| e["kind"] == "object_patch_requested" || e["kind"] == "patch_merged")
+        .count();
+    assert!(asks <= 4, "{asks} request/merge lines");
+}
+
+#[test]
 fn bad_world_fields_and_flags_give_one_line_errors() {
     let dir = temp_dir("bad");
     let p = dir.join("count.toml");

@@ -15,6 +15,10 @@
 //! - `upload_bytes`: granules uploaded to the simulations, texels to the clipmap, particles
 //!   and transforms to the renderer.
 //!
+//! `events.jsonl` is streamed: each frame's events are appended and flushed at the frame's
+//! end, so the file is complete (every line a JSON object) up to the last frame even if the
+//! process is killed.
+//!
 //! At the end: `summary.json` (with the stutter ratio: the worst frame in which a conversion
 //! ran over the median frame), `heightfield.npy`/`.json` of the final terrain (dents
 //! included), `particles_<patch>.ply` for the patches still live, and `plots/*.png`.
@@ -271,6 +275,7 @@ fn drive(
             .with("pool_capacity_particles", particles)
             .with("compositing", s.render.then_some(s.compositing_name())),
     )?;
+    log.flush()?;
     let frames_dir = if gpu.is_some() && s.frames_every > 0 {
         Some(out.subdir("frames")?)
     } else {
@@ -301,8 +306,13 @@ fn drive(
             sim_bytes: world.sim_bytes(),
             ..Default::default()
         };
+        // Streamed: each frame's events reach the file at the frame's end, so a run that
+        // is killed keeps every event up to its last frame.
         for e in &wf.events {
             log.log(e)?;
+        }
+        if !wf.events.is_empty() {
+            log.flush()?;
         }
         let mut image = None;
         if let Some(g) = &mut gpu {
