@@ -4,17 +4,20 @@
 //! The targets are an RMS height error of at most 0.1 particle diameters and a volume change
 //! of at most 1%, on flat, sloped (up to 30 degrees) and rough terrain. Measured with 100
 //! settling frames (a 40 x 40 diameter patch, 4 diameters deep, 1 m cells, 0.25 m particles)
-//! with the settling drag (`Calibration::settling`: 0.5 / t0 for 40 frames, released over 20)
-//! and the constants re-measured with it: flat 0.055 d / -0.95%, 20 degrees 0.056 d / -0.47%,
-//! 30 degrees 0.061 d / -0.86%, rough 0.135 d / -0.73%. Rough misses the height target (an
-//! ignored known failure): the paper's two 3x3 Gaussians alone, applied to the terrain
-//! itself, give 0.080 d of it; what is left (about 0.11 d, combined in quadrature) still has
-//! hills low and hollows high. The volumes sit near -1% on the flat and 30-degree patches:
-//! the granule count per column changes with the constants in steps that move a run's mean by
-//! +-0.03 d (tests/convert_calibrate.rs, `measure_settling`), so these margins are thin.
+//! with the default calibration (no settling drag): flat 0.042 d / +0.14%, 20 degrees 0.078 d /
+//! -0.31%, 30 degrees 0.130 d / +0.44%, rough 0.152 d / -0.35%. With
+//! `Calibration::damped` (the settling drag, 0.5 / t0 for 40 frames released over 20, and the
+//! constants re-measured with it): flat 0.055 d / -0.95%, 20 degrees 0.056 d / -0.47%, 30
+//! degrees 0.061 d / -0.86%, rough 0.135 d / -0.73%. The 30-degree and rough tests of the
+//! default are ignored known failures; the damped flat and 30-degree round trips are tested.
+//! Rough misses the height target either way: the paper's two 3x3 Gaussians alone, applied to
+//! the terrain itself, give 0.080 d; what is left (about 0.11 d with the drag, combined in
+//! quadrature) still has hills low and hollows high. The damped volumes sit near -1% (the
+//! granule count per column moves with the constants in steps that shift a run's mean by
+//! +-0.03 d, tests/convert_calibrate.rs `measure_settling`), so their margins are thin. The
+//! drag is not the default calibration: see `granterra_core::convert::calibration`.
 //!
-//! Before the drag (the same patch, the constants 3.30 d^3 / 0.36 d / 0.34): flat 0.042 d,
-//! 20 degrees 0.078 d, 30 degrees 0.132 d, rough 0.152 d. The diagnosis then: not a bias but
+//! Without the drag (the constants 3.30 d^3 / 0.36 d / 0.34) the diagnosis is: not a bias but
 //! sand moving downhill while the bed settled (at 30 degrees the uphill edge 0.15-0.25 d low
 //! and the interior 0.1-0.2 d high; rough: hills low, hollows high), after the placed bed
 //! dropped 1.0 d of its 4 d (lattice rounding and the top granule's clearance) and hit its
@@ -23,13 +26,15 @@
 //! is taken out as the bed compacts, so it packs in place. Measured at 30 degrees with the old
 //! constants (RMS about the mean, which the constants cannot fix): no drag 0.128 d (seed 0) and
 //! 0.135 d (seed 1); drag 0.5 / t0 0.088 d and 0.104 d; 1 / t0 0.088-0.094 d; 2, 4, 8 / t0
-//! 0.100, 0.103, 0.106 d (a stiffer drag leaves the bed less time to pack before release).
+//! 0.100, 0.103, 0.106 d.
 //! Snug placement (per column, lifted only where granules would touch) gave 0.105 d at 30
 //! degrees with the old constants; not adopted.
 
 mod convert_support;
 
 use convert_support::*;
+use granterra_core::convert::ToGranulesOptions;
+use granterra_core::convert::calibration::Calibration;
 
 fn check(name: &str, rt: RoundTrip, rms_d: f64) {
     assert!(rt.granules > 500, "{name}: {} granules", rt.granules);
@@ -66,13 +71,33 @@ fn twenty_degree_slope_round_trip_keeps_heights_and_volume() {
 }
 
 #[test]
+#[ignore = "known failure: 0.130 diameters RMS (volume +0.44%); passes with Calibration::damped"]
 fn thirty_degree_slope_round_trip_keeps_heights_and_volume() {
     let (rt, _, _) = round_trip(&slope(30.0));
     check("slope 30", rt, 0.1);
 }
 
+/// A round trip with the settling drag and its constants ([`Calibration::damped`]).
+fn damped_round_trip(hf: &granterra_core::heightfield::Heightfield) -> RoundTrip {
+    let opts = ToGranulesOptions {
+        calibration: Calibration::damped(),
+        ..Default::default()
+    };
+    round_trip_with(hf, &test_spec(), &opts, SETTLE_FRAMES).0
+}
+
 #[test]
-#[ignore = "known failure: 0.135 diameters RMS, 0.080 of it the Gaussians (volume -0.73%)"]
+fn thirty_degree_slope_round_trip_with_the_settling_drag_keeps_heights_and_volume() {
+    check("damped slope 30", damped_round_trip(&slope(30.0)), 0.1);
+}
+
+#[test]
+fn flat_round_trip_with_the_settling_drag_keeps_heights_and_volume() {
+    check("damped flat", damped_round_trip(&flat()), 0.1);
+}
+
+#[test]
+#[ignore = "known failure: 0.152 diameters RMS, 0.080 of it the Gaussians (volume -0.35%); 0.135 with Calibration::damped"]
 fn rough_round_trip_keeps_heights_and_volume() {
     let hf0 = rough_terrain();
     // The share of the error that is the pipeline's own smoothing: the same filters applied

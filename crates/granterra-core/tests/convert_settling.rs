@@ -64,8 +64,6 @@ fn a_falling_granule_reaches_the_terminal_speed_and_an_object_falls_freely() {
         release_frames: 10,
     };
     let mut sim = open_sim(drag);
-    // The object first: a granule added after it starts the drag's clock.
-    let o = add_cube(&mut sim, Vec3::new(6.0, 300.0, 0.0)) as usize;
     let g = sim
         .add_granule(
             Vec3::new(0.0, 300.0, 0.0),
@@ -74,6 +72,7 @@ fn a_falling_granule_reaches_the_terminal_speed_and_an_object_falls_freely() {
             false,
         )
         .unwrap() as usize;
+    let o = add_cube(&mut sim, Vec3::new(6.0, 300.0, 0.0)) as usize;
     let frames = 40; // 0.8 s = 5 t0: within 0.01% of the terminal speed
     for _ in 0..frames {
         sim.step_frame().unwrap();
@@ -97,34 +96,6 @@ fn a_falling_granule_reaches_the_terminal_speed_and_an_object_falls_freely() {
     assert!(
         (vo / free - 1.0).abs() < 1e-4,
         "object at {vo} d/s, free fall {free} d/s: objects are exempt"
-    );
-}
-
-#[test]
-fn an_object_entering_ends_the_drag() {
-    let mut sim = open_sim(SETTLING_DRAG);
-    let g = sim
-        .add_granule(
-            Vec3::new(0.0, 300.0, 0.0),
-            Quat::IDENTITY,
-            Vec3::ZERO,
-            false,
-        )
-        .unwrap() as usize;
-    for _ in 0..5 {
-        sim.step_frame().unwrap();
-    }
-    let v5 = sim.state().bodies.velocity[g].y;
-    add_cube(&mut sim, Vec3::new(6.0, 300.0, 0.0));
-    for _ in 0..10 {
-        sim.step_frame().unwrap();
-    }
-    // Free fall from the object's entry on: 10 frames of g.
-    let dv = v5 - sim.state().bodies.velocity[g].y;
-    let free = STANDARD_GRAVITY / SCALE * 0.2;
-    assert!(
-        (dv / free - 1.0).abs() < 1e-3,
-        "granule gained {dv} d/s in 10 frames after the object entered, free fall {free}"
     );
 }
 
@@ -181,8 +152,6 @@ fn the_drag_is_released_linearly_and_then_nothing_changes() {
 fn a_drag_that_is_off_changes_nothing() {
     let run = |settling: SettlingDrag| {
         let mut sim = open_sim(settling);
-        // The object first (an object added later would end the drag).
-        add_cube(&mut sim, Vec3::new(0.0, 8.0, 0.0));
         for k in 0..3 {
             sim.add_granule(
                 Vec3::new(0.2 * k as f32, 1.0 + 1.5 * k as f32, -0.1 * k as f32),
@@ -192,6 +161,7 @@ fn a_drag_that_is_off_changes_nothing() {
             )
             .unwrap();
         }
+        add_cube(&mut sim, Vec3::new(0.0, 8.0, 0.0));
         for _ in 0..20 {
             sim.step_frame().unwrap();
         }
@@ -220,10 +190,30 @@ fn a_drag_that_is_off_changes_nothing() {
 #[test]
 fn the_conversion_sets_its_drag_and_refuses_a_bad_one() {
     let hf = flat_terrain();
-    let patch = to_granules(&hf, &test_spec(), &ToGranulesOptions::default()).unwrap();
-    let cfg = patch.sim_config(Material::default());
-    assert_eq!(cfg.material.settling, Calibration::default().settling);
-    assert!(!cfg.material.settling.is_off());
+    let plain = to_granules(&hf, &test_spec(), &ToGranulesOptions::default()).unwrap();
+    assert!(
+        plain
+            .sim_config(Material::default())
+            .material
+            .settling
+            .is_off()
+    );
+    let damped = ToGranulesOptions {
+        calibration: Calibration::damped(),
+        ..Default::default()
+    };
+    let patch = to_granules(&hf, &test_spec(), &damped).unwrap();
+    // The calibration's drag replaces the material's.
+    let other = Material {
+        settling: SettlingDrag {
+            rate: 9.0,
+            hold_frames: 1,
+            release_frames: 1,
+        },
+        ..Material::default()
+    };
+    let cfg = patch.sim_config(other);
+    assert_eq!(cfg.material.settling, SETTLING_DRAG);
     assert_eq!(
         Material::default().settling,
         SettlingDrag::OFF,

@@ -7,23 +7,31 @@
 //! `H = volume_per_granule * n / a^2 + surface_offset`; the two runs give both constants.
 //!
 //! Measured (4 and 8 diameters deep, 40 x 40 diameter patch, 1 m cells, 0.25 m particles,
-//! the sand preset with friction 1.0 and rolling resistance 0.3, settled with the drag
-//! [`SETTLING_DRAG`]): after 100 frames 3.174 d^3 and 0.570 d, after 200 frames 3.172 d^3 and
-//! 0.572 d. The damped bed packs denser in the bulk but its top stands higher than the
-//! undamped bed's (without the drag: 3.298 d^3 and 0.356 d, the constants before it; with
-//! the earlier sand, friction 0.5 and no rolling resistance, 3.18 d^3 and 0.36 d). Round
-//! trips (tests/convert_roundtrip.rs) with 3.17 / 0.57 / 0.34 then came out 0.017 d low on
-//! flat ground and 0.036 d low at 30 degrees (the bed render's border band included in the
-//! volume), so [`SURFACE_OFFSET`] and [`SLOPE_OFFSET`] were set to 0.56 and 0.32 (0.55 / 0.31
-//! gave +0.042 d at 20 degrees: the rounded granule counts move a run's mean by a few
-//! hundredths of a diameter).
+//! the sand preset with friction 1.0 and rolling resistance 0.3): after 100 frames
+//! 3.298 d^3 and 0.356 d, after 200 frames 3.292 d^3 and 0.361 d (the surface stops sinking
+//! after about 100 frames). With the earlier sand (friction 0.5, no rolling resistance) the
+//! same runs gave 3.18 d^3 and 0.36 d.
 //!
-//! The settling drag ([`SETTLING_DRAG`], see [`SettlingDrag`]) belongs to the calibration: the
-//! constants hold for a bed settled with it, and a patch's simulation gets it through
-//! [`super::GranulePatch::sim_config`]. Chosen by round trips at 30 degrees (RMS about the
-//! mean, 100 frames, the old constants): none 0.128 / 0.135 d (seeds 0 / 1), 0.5 / t0 0.088 /
-//! 0.104 d, 1 / t0 0.088-0.094 d, 2, 4 and 8 / t0 0.100, 0.103 and 0.106 d (seed 0); printed
-//! by `measure_settling` in tests/convert_calibrate.rs. The constants depend on the material and the stepper:
+//! [`Calibration::damped`]: the same measurement with the settling drag [`SETTLING_DRAG`]
+//! (0.5 / t0 for 40 frames, released over 20; see [`SettlingDrag`]) gave 3.174 d^3 and
+//! 0.570 d after 100 frames, 3.172 d^3 and 0.572 d after 200: the damped bed packs denser in
+//! the bulk but its top stands higher. Round trips (tests/convert_roundtrip.rs) with 3.17 /
+//! 0.57 / 0.34 came out 0.017 d low on flat ground and 0.036 d low at 30 degrees (the border
+//! band included in the volume), so the surface and slope offsets are 0.56 and 0.32 (0.55 /
+//! 0.31 gave +0.042 d at 20 degrees: the rounded granule counts move a run's mean by a few
+//! hundredths of a diameter). With it the 40 d test patch's round trips pass at 30 degrees
+//! (0.061 d, -0.86%; 0.13 d without). The drag was chosen by round trips at 30 degrees (RMS
+//! about the mean, 100 frames, the undamped constants): none 0.128 / 0.135 d (seeds 0 / 1),
+//! 0.5 / t0 0.088 / 0.104 d, 1 / t0 0.088-0.094 d, 2, 4 and 8 / t0 0.100, 0.103 and 0.106 d
+//! (seed 0); printed by `measure_settling` in tests/convert_calibrate.rs.
+//!
+//! It is not the default: the terrain manager's 5 m patches 0.75 m deep (20 d, 3 d) drift
+//! more with it (tests/manager_lifecycle.rs, ten cycles per site: largest change +0.275 m,
+//! mean +0.0331 m, against +0.224 m and +0.0204 m without), because small patches gain sand
+//! at their edge (the live columns next to the frozen ring hang on it and stand high;
+//! docs/STATUS.md, issue 6), which the 40 d patch's constants do not see; how much of the
+//! extra drift the drag itself adds was not measured. The constants depend on the material and
+//! the stepper:
 //! re-measure them when either changes. A material other than sand packs differently; pass
 //! its own [`Calibration`] in [`super::ToGranulesOptions::calibration`].
 
@@ -58,8 +66,8 @@ pub struct Calibration {
     /// (default: [`SLOPE_OFFSET`]).
     pub slope_offset: f32,
     /// The settling drag the converted patch's simulation applies while its bed packs
-    /// (default: [`SETTLING_DRAG`]); [`super::GranulePatch::sim_config`] sets it into the
-    /// material.
+    /// (default: off; [`Calibration::damped`] has [`SETTLING_DRAG`]);
+    /// [`super::GranulePatch::sim_config`] sets it into the material.
     pub settling: SettlingDrag,
 }
 
@@ -70,11 +78,10 @@ pub const COLUMN_SPACING: f32 = 1.5;
 /// above the other at `sqrt 2`; the small gap lets each layer drop into place.
 pub const PLACING_SPACING: f32 = 1.45;
 /// Settled bed volume per granule, diameters^3 (measured, see the module documentation): a
-/// sphere packing fraction of `4 (pi / 6) / 3.17 = 0.66`.
-pub const VOLUME_PER_GRANULE: f32 = 3.17;
-/// Rendered surface above the bulk level, diameters (measured 0.57, set from the round trips;
-/// see the module documentation).
-pub const SURFACE_OFFSET: f32 = 0.56;
+/// sphere packing fraction of `4 (pi / 6) / 3.30 = 0.63`.
+pub const VOLUME_PER_GRANULE: f32 = 3.30;
+/// Rendered surface above the bulk level, diameters (measured).
+pub const SURFACE_OFFSET: f32 = 0.36;
 /// Column jitter, +- diameters.
 pub const COLUMN_JITTER: f32 = 0.03;
 /// Extra rendered surface height per unit of slope, diameters (measured): on a slope the
@@ -83,7 +90,7 @@ pub const COLUMN_JITTER: f32 = 0.03;
 /// Round trips 4 diameters deep left the surface 0.158 d high at 20 degrees and 0.241 d high
 /// at 30 degrees without this term; with 0.42 it stood 0.046 d and 0.044 d low (removing
 /// granules also removes some of the creep), which interpolates to 0.33-0.35.
-pub const SLOPE_OFFSET: f32 = 0.32;
+pub const SLOPE_OFFSET: f32 = 0.34;
 
 impl Default for Calibration {
     fn default() -> Self {
@@ -94,12 +101,23 @@ impl Default for Calibration {
             surface_offset: SURFACE_OFFSET,
             jitter: COLUMN_JITTER,
             slope_offset: SLOPE_OFFSET,
-            settling: SETTLING_DRAG,
+            settling: SettlingDrag::OFF,
         }
     }
 }
 
 impl Calibration {
+    /// The calibration of a bed settled with the settling drag [`SETTLING_DRAG`] and its
+    /// constants (see the module documentation): 3.17 d^3, surface 0.56 d, slope 0.32.
+    pub fn damped() -> Self {
+        Self {
+            volume_per_granule: 3.17,
+            surface_offset: 0.56,
+            slope_offset: 0.32,
+            settling: SETTLING_DRAG,
+            ..Self::default()
+        }
+    }
     /// Granules in a column of `height` diameters (bedrock to surface) on flat ground,
     /// fractional.
     pub fn granules_per_column(&self, height: f32) -> f32 {

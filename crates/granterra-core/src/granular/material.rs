@@ -187,8 +187,7 @@ pub struct Material {
 /// `exp(-rate(k) dt)`: the exact solution of `dp/dt = -rate p` over the substep. `rate(k)` is
 /// `rate` (in `1 / t0`, natural units; `rate / t0` per second) for `k <= hold_frames`, then
 /// falls linearly to 0 over `release_frames` frames. A body of more than four particles (an
-/// object) is never damped, nor a frozen one, and an object added to the patch ends the drag
-/// at once (the patch is live from then on; both backends). With `rate == 0` (the default) nothing changes,
+/// object) is never damped, nor a frozen one. With `rate == 0` (the default) nothing changes,
 /// bit for bit. Under gravity alone a damped granule sinks at most at the terminal speed
 /// `1 / rate` diameters per `t0`.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
@@ -208,9 +207,6 @@ impl SettlingDrag {
         hold_frames: 0,
         release_frames: 0,
     };
-
-    /// The drag clock's value once an object has entered: released for good.
-    pub const RELEASED: u64 = u64::MAX;
 
     /// Whether the drag never acts.
     pub fn is_off(&self) -> bool {

@@ -254,8 +254,6 @@ impl GranularSim {
                 self.params.dt = FRAME_DT / sub as f32;
             }
         }
-        // An object entering makes the patch live: the settling drag ends.
-        self.settling_frame = super::material::SettlingDrag::RELEASED;
         self.resize_scratch();
         self.wake();
         Ok(id)
@@ -530,7 +528,7 @@ impl GranularSim {
         }
         if self.frame_progress == 0 {
             self.frame += 1;
-            self.settling_frame = self.settling_frame.saturating_add(1);
+            self.settling_frame += 1;
         }
         let mut taken = 0;
         if !self.at_rest {

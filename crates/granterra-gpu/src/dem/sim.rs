@@ -8,7 +8,7 @@ use bytemuck::Pod;
 use glam::{Mat3, Vec3, Vec4};
 use granterra_core::granular::backend::{BodyInit, BodyState, UploadChunk};
 use granterra_core::granular::grid::GridParams;
-use granterra_core::granular::material::{ContactParams, SettlingDrag};
+use granterra_core::granular::material::ContactParams;
 use granterra_core::granular::sim::{FrameStats, SimConfig};
 use granterra_core::granular::state::{
     BodyKind, GRANULE_PARTICLES, HISTORY_SLOTS, NO_PARTNER, State,
@@ -1092,13 +1092,12 @@ impl GpuDemSim {
         self.params.n_bodies = (nb0 + b.len()) as u32;
         self.params.n_particles = (np0 + p.len()) as u32;
         self.params.n_objects = self.objects.len() as u32;
-        // The settling drag's clock, as the CPU stepper keeps it: a granule restarts it, an
-        // object ends the drag.
-        for b in &chunk.bodies {
-            self.settling_frame = match b {
-                BodyInit::Granule { .. } => 0,
-                BodyInit::Object { .. } => SettlingDrag::RELEASED,
-            };
+        if chunk
+            .bodies
+            .iter()
+            .any(|b| matches!(b, BodyInit::Granule { .. }))
+        {
+            self.settling_frame = 0;
         }
         self.write_params()?;
         self.write_control_stepping();
@@ -1308,7 +1307,7 @@ impl GpuDemSim {
     /// Call [`GpuDemSim::after_submit`] with it once the encoder is submitted.
     pub fn encode_frame(&mut self, encoder: &mut wgpu::CommandEncoder) -> Option<usize> {
         self.frame += 1;
-        self.settling_frame = self.settling_frame.saturating_add(1);
+        self.settling_frame += 1;
         self.time += FRAME_DT as f64;
         // The settling drag of this frame, as the CPU stepper computes it (a uniform write
         // only when it changes: never while the drag is off).
