@@ -393,3 +393,64 @@ fn cpu_backend_through_the_trait() {
     assert_eq!((st.particles, st.bodies), (8, 2));
     assert!(st.substeps_per_frame > 1 && st.bytes > 0);
 }
+
+/// An uploaded chunk goes in with one wake per run of granules (waking clears every body's
+/// rest timer, so once per granule made uploads quadratic), and ends in the state of adding
+/// its granules one by one: bit for bit after 30 frames, including the settling drag's clock
+/// and the rest detection, also when the chunk lands on a bed that is at rest.
+#[test]
+fn a_chunk_upload_equals_adding_its_granules_one_by_one() {
+    let mut rng = SplitMix64::new(5);
+    let place = |k: usize, layer: f32| {
+        let (i, j) = ((k % 5) as f32, (k / 5) as f32);
+        Vec3::new(-4.0 + 2.5 * i, 1.3 + layer, -4.0 + 2.5 * j)
+    };
+    let first: Vec<(Vec3, Quat)> = (0..25).map(|k| (place(k, 0.0), rng.rotation())).collect();
+    let second: Vec<(Vec3, Quat)> = (0..25).map(|k| (place(k, 2.4), rng.rotation())).collect();
+    let mut cfg = free_sim(Bedrock::Flat { height: 0.0 }, 50).config().clone();
+    cfg.bounds_min = Vec3::new(-6.0, -1.0, -6.0);
+    cfg.bounds_max = Vec3::new(6.0, 8.0, 6.0);
+    let chunk = |gs: &[(Vec3, Quat)]| UploadChunk {
+        bodies: gs
+            .iter()
+            .map(|&(position, orientation)| BodyInit::Granule {
+                position,
+                orientation,
+                velocity: Vec3::ZERO,
+                frozen: false,
+            })
+            .collect(),
+    };
+    let mut be = CpuBackend::new();
+    be.allocate(cfg.clone()).unwrap();
+    let mut one = GranularSim::new(cfg).unwrap();
+    be.upload(&chunk(&first)).unwrap();
+    for &(p, q) in &first {
+        one.add_granule(p, q, Vec3::ZERO, false).unwrap();
+    }
+    // Let the first layer come to rest, then add the second on top of it.
+    let mut rested = false;
+    for _ in 0..200 {
+        let a = be.step_frame().unwrap();
+        let b = one.step_frame().unwrap();
+        assert_eq!(a.at_rest, b.at_rest);
+        if a.at_rest {
+            rested = true;
+            break;
+        }
+    }
+    assert!(rested, "the first layer came to rest");
+    be.upload(&chunk(&second)).unwrap();
+    for &(p, q) in &second {
+        one.add_granule(p, q, Vec3::ZERO, false).unwrap();
+    }
+    assert!(!be.stats().at_rest && !one.at_rest());
+    for _ in 0..30 {
+        let a = be.step_frame().unwrap();
+        let b = one.step_frame().unwrap();
+        assert_eq!(a.at_rest, b.at_rest);
+    }
+    let (sa, sb) = (be.sim().unwrap().state(), one.state());
+    assert_eq!(sa.particles.position, sb.particles.position);
+    assert_eq!(sa.bodies.rest_time, sb.bodies.rest_time);
+}

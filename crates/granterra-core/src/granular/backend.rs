@@ -179,6 +179,8 @@ impl GranularBackend for CpuBackend {
                 requested: np,
             });
         }
+        // Runs of granules go in together (one wake per run, not per granule).
+        let mut run: Vec<(Vec3, Quat, Vec3, bool)> = Vec::new();
         for b in &chunk.bodies {
             match b {
                 BodyInit::Granule {
@@ -187,7 +189,7 @@ impl GranularBackend for CpuBackend {
                     velocity,
                     frozen,
                 } => {
-                    sim.add_granule(*position, *orientation, *velocity, *frozen)?;
+                    run.push((*position, *orientation, *velocity, *frozen));
                 }
                 BodyInit::Object {
                     offsets,
@@ -198,6 +200,8 @@ impl GranularBackend for CpuBackend {
                     velocity_m_s,
                     angular_velocity,
                 } => {
+                    sim.add_granules(&run)?;
+                    run.clear();
                     sim.add_object(
                         offsets,
                         *mass,
@@ -210,7 +214,7 @@ impl GranularBackend for CpuBackend {
                 }
             }
         }
-        Ok(())
+        sim.add_granules(&run)
     }
 
     fn step_frame(&mut self) -> Result<FrameStats, GranularError> {

@@ -219,6 +219,35 @@ impl GranularSim {
         Ok(id)
     }
 
+    /// Adds granules `(position, orientation, velocity, frozen)` in order: the state of
+    /// [`Self::add_granule`] for each in turn, with the neighbour lists invalidated and the
+    /// patch woken once for all (waking clears every body's rest timer, so waking per granule
+    /// made an upload quadratic in the patch's size). Stops at the first refused granule; the
+    /// ones before it stay.
+    pub fn add_granules(
+        &mut self,
+        granules: &[(Vec3, Quat, Vec3, bool)],
+    ) -> Result<(), GranularError> {
+        let mut result = Ok(());
+        let mut added = 0usize;
+        for &(position, orientation, velocity, frozen) in granules {
+            if let Err(e) =
+                self.state
+                    .add_granule(position, orientation, velocity, Vec3::ZERO, frozen)
+            {
+                result = Err(e);
+                break;
+            }
+            added += 1;
+        }
+        if added > 0 {
+            self.settling_frame = 0;
+            self.resize_scratch();
+            self.wake();
+        }
+        result
+    }
+
     /// Adds an object (one rigid body of many particles) with mass and body-frame inertia in
     /// sim units (particle mass 1), entering with a world velocity in m/s (divided by `s`);
     /// wakes the patch. If its particles are lighter than 1 the substep shrinks accordingly.
