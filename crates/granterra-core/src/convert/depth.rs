@@ -127,6 +127,74 @@ pub(crate) fn check_size(width: u32, height: u32) -> Result<(), ConvertError> {
 /// Rows of the image one parallel task draws.
 const BAND_ROWS: usize = 8;
 
+/// The particle indices sorted by z and their z in that order, so that a band of rows finds
+/// its particles by binary search ([`rasterise_rows`]).
+pub(crate) fn sorted_by_z(positions: &[Vec3]) -> (Vec<u32>, Vec<f32>) {
+    let mut order: Vec<u32> = (0..positions.len() as u32).collect();
+    order.sort_by(|&a, &b| positions[a as usize].z.total_cmp(&positions[b as usize].z));
+    let zs = order.iter().map(|&i| positions[i as usize].z).collect();
+    (order, zs)
+}
+
+/// Draws the spheres (radius `r`) that reach rows `j0..` of a `w`-wide depth image into
+/// `rows` (those rows, row-major, depth 1 where nothing was drawn yet): each pixel keeps the
+/// highest sphere surface point above its centre. `order`/`zs` from [`sorted_by_z`]. Shared by
+/// [`depth_render`] and the manager's sliced render, which are bit-identical through it.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn rasterise_rows(
+    camera: &OrthoCamera,
+    [dx, dz]: [f32; 2],
+    r: f32,
+    positions: &[Vec3],
+    order: &[u32],
+    zs: &[f32],
+    w: usize,
+    j0: usize,
+    rows: &mut [f32],
+) {
+    let r2 = r * r;
+    let inv_range = 1.0 / (camera.far - camera.near);
+    let j1 = j0 + rows.len() / w;
+    let z_lo = camera.min_xz[1] + j0 as f32 * dz - r;
+    let z_hi = camera.min_xz[1] + j1 as f32 * dz + r;
+    let start = zs.partition_point(|&z| z < z_lo);
+    let end = zs.partition_point(|&z| z <= z_hi);
+    for &pi in &order[start..end] {
+        let p = positions[pi as usize];
+        // Pixels whose centres may lie within r: centre i at min_x + (i + 1/2) dx.
+        let i_lo = ((p.x - r - camera.min_xz[0]) / dx - 0.5).ceil().max(0.0) as usize;
+        let i_hi = ((p.x + r - camera.min_xz[0]) / dx - 0.5).floor();
+        if i_hi < 0.0 {
+            continue;
+        }
+        let i_hi = (i_hi as usize).min(w - 1);
+        let jj_lo = ((p.z - r - camera.min_xz[1]) / dz - 0.5)
+            .ceil()
+            .max(j0 as f32) as usize;
+        let jj_hi = ((p.z + r - camera.min_xz[1]) / dz - 0.5).floor();
+        if jj_hi < j0 as f32 {
+            continue;
+        }
+        let jj_hi = (jj_hi as usize).min(j1 - 1);
+        for j in jj_lo..=jj_hi {
+            let cz = camera.min_xz[1] + (j as f32 + 0.5) * dz - p.z;
+            let row = &mut rows[(j - j0) * w..(j - j0 + 1) * w];
+            for (i, px) in row.iter_mut().enumerate().take(i_hi + 1).skip(i_lo) {
+                let cx = camera.min_xz[0] + (i as f32 + 0.5) * dx - p.x;
+                let d2 = cx * cx + cz * cz;
+                if d2 > r2 {
+                    continue;
+                }
+                let top = p.y + (r2 - d2).sqrt();
+                let z = ((camera.y_camera - camera.near - top) * inv_range).max(0.0);
+                if z < *px {
+                    *px = z;
+                }
+            }
+        }
+    }
+}
+
 /// Renders particles (world positions, metres, all of radius `radius_m`) into a `width` x
 /// `height` depth image seen by `camera`: for each pixel the highest sphere surface point above
 /// its centre. Errors: a bad camera or size, a non-positive radius, a non-finite position.
@@ -146,57 +214,23 @@ pub fn depth_render(
     let (w, h) = (width as usize, height as usize);
     let [dx, dz] = camera.pixel_size(width, height);
     let r = radius_m;
-    let r2 = r * r;
-    // Particles sorted by z, so a band of rows finds its particles by binary search.
-    let mut order: Vec<u32> = (0..positions.len() as u32).collect();
-    order.sort_by(|&a, &b| positions[a as usize].z.total_cmp(&positions[b as usize].z));
-    let zs: Vec<f32> = order.iter().map(|&i| positions[i as usize].z).collect();
-    let inv_range = 1.0 / (camera.far - camera.near);
+    let (order, zs) = sorted_by_z(positions);
     let mut depth = vec![1.0f32; w * h];
     depth
         .par_chunks_mut(w * BAND_ROWS)
         .enumerate()
         .for_each(|(band, rows)| {
-            let j0 = band * BAND_ROWS;
-            let j1 = j0 + rows.len() / w;
-            let z_lo = camera.min_xz[1] + j0 as f32 * dz - r;
-            let z_hi = camera.min_xz[1] + j1 as f32 * dz + r;
-            let start = zs.partition_point(|&z| z < z_lo);
-            let end = zs.partition_point(|&z| z <= z_hi);
-            for &pi in &order[start..end] {
-                let p = positions[pi as usize];
-                // Pixels whose centres may lie within r: centre i at min_x + (i + 1/2) dx.
-                let i_lo = ((p.x - r - camera.min_xz[0]) / dx - 0.5).ceil().max(0.0) as usize;
-                let i_hi = ((p.x + r - camera.min_xz[0]) / dx - 0.5).floor();
-                if i_hi < 0.0 {
-                    continue;
-                }
-                let i_hi = (i_hi as usize).min(w - 1);
-                let jj_lo = ((p.z - r - camera.min_xz[1]) / dz - 0.5)
-                    .ceil()
-                    .max(j0 as f32) as usize;
-                let jj_hi = ((p.z + r - camera.min_xz[1]) / dz - 0.5).floor();
-                if jj_hi < j0 as f32 {
-                    continue;
-                }
-                let jj_hi = (jj_hi as usize).min(j1 - 1);
-                for j in jj_lo..=jj_hi {
-                    let cz = camera.min_xz[1] + (j as f32 + 0.5) * dz - p.z;
-                    let row = &mut rows[(j - j0) * w..(j - j0 + 1) * w];
-                    for (i, px) in row.iter_mut().enumerate().take(i_hi + 1).skip(i_lo) {
-                        let cx = camera.min_xz[0] + (i as f32 + 0.5) * dx - p.x;
-                        let d2 = cx * cx + cz * cz;
-                        if d2 > r2 {
-                            continue;
-                        }
-                        let top = p.y + (r2 - d2).sqrt();
-                        let z = ((camera.y_camera - camera.near - top) * inv_range).max(0.0);
-                        if z < *px {
-                            *px = z;
-                        }
-                    }
-                }
-            }
+            rasterise_rows(
+                camera,
+                [dx, dz],
+                r,
+                positions,
+                &order,
+                &zs,
+                w,
+                band * BAND_ROWS,
+                rows,
+            );
         });
     Ok(DepthImage {
         width,

@@ -25,6 +25,7 @@ mod to_granules;
 mod to_heightfield;
 
 pub use depth::{DepthImage, OrthoCamera, depth_render, height_from_depth};
+pub(crate) use depth::{rasterise_rows, sorted_by_z};
 pub use particles::{ParticleFileError, ParticleSet, read_particles, write_particles};
 pub use patch::{PatchFrame, PatchSpec};
 pub use to_granules::{

@@ -813,17 +813,20 @@ pub fn integrate(
     velocity: &mut [Vec3],
     omega: &mut [Vec3],
 ) -> Option<u32> {
-    let state = BodyArrays {
+    integrate_damped(
+        dt,
+        None,
+        body_force,
+        body_torque,
+        inv_mass,
+        inv_inertia,
         position,
         orientation,
         momentum,
         angular_momentum,
         velocity,
         omega,
-    };
-    advance_free_bodies(dt, inv_mass, inv_inertia, None, state, |b, _| {
-        (body_force[b], body_torque[b])
-    })
+    )
 }
 
 /// [`integrate`] with the settling drag applied to the granules (the CPU twin of the GPU
@@ -877,25 +880,25 @@ pub fn body_reduce_integrate(
     velocity: &mut [Vec3],
     omega: &mut [Vec3],
 ) -> Option<u32> {
-    let state = BodyArrays {
+    body_reduce_integrate_damped(
+        dt,
+        None,
+        gravity,
+        first_particle,
+        particle_count,
+        mass,
+        inv_mass,
+        inv_inertia,
+        particle_pos,
+        particle_force,
+        particle_torque,
         position,
         orientation,
         momentum,
         angular_momentum,
         velocity,
         omega,
-    };
-    advance_free_bodies(dt, inv_mass, inv_inertia, None, state, |b, x| {
-        let first = first_particle[b] as usize;
-        let n = particle_count[b] as usize;
-        let (f, t) = body_wrench(
-            x,
-            &particle_pos[first..first + n],
-            &particle_force[first..first + n],
-            &particle_torque[first..first + n],
-        );
-        (f + gravity * mass[b], t)
-    })
+    )
 }
 
 /// [`body_reduce_integrate`] with the settling drag applied to the granules; `drag: None` is

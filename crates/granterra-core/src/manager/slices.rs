@@ -10,7 +10,8 @@ use rayon::prelude::*;
 
 use super::settings::ConversionBudget;
 use crate::convert::{
-    ConvertError, DepthImage, GranulePatch, OrthoCamera, PatchSpec, ToGranulesOptions, to_granules,
+    ConvertError, DepthImage, GranulePatch, OrthoCamera, PatchSpec, ToGranulesOptions,
+    rasterise_rows, sorted_by_z, to_granules,
 };
 use crate::heightfield::Heightfield;
 
@@ -70,9 +71,7 @@ impl SlicedDepthRender {
         if let Some(index) = positions.iter().position(|p| !p.is_finite()) {
             return Err(ConvertError::NonFiniteParticle { index });
         }
-        let mut order: Vec<u32> = (0..positions.len() as u32).collect();
-        order.sort_by(|&a, &b| positions[a as usize].z.total_cmp(&positions[b as usize].z));
-        let zs = order.iter().map(|&i| positions[i as usize].z).collect();
+        let (order, zs) = sorted_by_z(&positions);
         let (w, h) = (width as usize, height as usize);
         Ok(Self {
             positions,
@@ -114,54 +113,15 @@ impl SlicedDepthRender {
         let row0 = first * DEPTH_BAND_ROWS;
         let row1 = (end * DEPTH_BAND_ROWS).min(self.height);
         let camera = &self.camera;
-        let [dx, dz] = camera.pixel_size(self.width as u32, self.height as u32);
+        let px = camera.pixel_size(self.width as u32, self.height as u32);
         let r = self.radius_m;
-        let r2 = r * r;
-        let inv_range = 1.0 / (camera.far - camera.near);
         let (positions, order, zs) = (&self.positions, &self.order, &self.zs);
         self.depth[row0 * w..row1 * w]
             .par_chunks_mut(band_px)
             .enumerate()
             .for_each(|(k, rows)| {
                 let j0 = (first + k) * DEPTH_BAND_ROWS;
-                let j1 = j0 + rows.len() / w;
-                let z_lo = camera.min_xz[1] + j0 as f32 * dz - r;
-                let z_hi = camera.min_xz[1] + j1 as f32 * dz + r;
-                let start = zs.partition_point(|&z| z < z_lo);
-                let stop = zs.partition_point(|&z| z <= z_hi);
-                for &pi in &order[start..stop] {
-                    let p = positions[pi as usize];
-                    let i_lo = ((p.x - r - camera.min_xz[0]) / dx - 0.5).ceil().max(0.0) as usize;
-                    let i_hi = ((p.x + r - camera.min_xz[0]) / dx - 0.5).floor();
-                    if i_hi < 0.0 {
-                        continue;
-                    }
-                    let i_hi = (i_hi as usize).min(w - 1);
-                    let jj_lo = ((p.z - r - camera.min_xz[1]) / dz - 0.5)
-                        .ceil()
-                        .max(j0 as f32) as usize;
-                    let jj_hi = ((p.z + r - camera.min_xz[1]) / dz - 0.5).floor();
-                    if jj_hi < j0 as f32 {
-                        continue;
-                    }
-                    let jj_hi = (jj_hi as usize).min(j1 - 1);
-                    for j in jj_lo..=jj_hi {
-                        let cz = camera.min_xz[1] + (j as f32 + 0.5) * dz - p.z;
-                        let row = &mut rows[(j - j0) * w..(j - j0 + 1) * w];
-                        for (i, px) in row.iter_mut().enumerate().take(i_hi + 1).skip(i_lo) {
-                            let cx = camera.min_xz[0] + (i as f32 + 0.5) * dx - p.x;
-                            let d2 = cx * cx + cz * cz;
-                            if d2 > r2 {
-                                continue;
-                            }
-                            let top = p.y + (r2 - d2).sqrt();
-                            let z = ((camera.y_camera - camera.near - top) * inv_range).max(0.0);
-                            if z < *px {
-                                *px = z;
-                            }
-                        }
-                    }
-                }
+                rasterise_rows(camera, px, r, positions, order, zs, w, j0, rows);
             });
         self.next_band = end;
         row1 - row0
