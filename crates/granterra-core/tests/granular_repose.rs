@@ -127,20 +127,9 @@ fn repose_with(set: &Setup) -> Pile {
         frames += 1;
     }
     sim.set_walls(None);
-    for _ in 0..200 {
-        frames += 1;
-        if sim.step_frame().unwrap().at_rest {
-            break;
-        }
-    }
+    frames += step_to_rest(&mut sim);
+    let pos = free_positions_m(&sim, s);
     let st = sim.state();
-    let pos: Vec<[f32; 3]> = st
-        .particles
-        .position
-        .iter()
-        .filter(|p| !st.bodies.frozen[p.w as usize])
-        .map(|p| (p.truncate() * s).to_array())
-        .collect();
     // The floor's top: the highest frozen particle top.
     let base_m = st
         .particles
@@ -156,6 +145,29 @@ fn repose_with(set: &Setup) -> Pile {
         s,
         frames,
     }
+}
+
+/// Steps until the patch is at rest, at most 200 frames (4 s); returns the frames stepped.
+fn step_to_rest(sim: &mut GranularSim) -> u32 {
+    let mut frames = 0;
+    for _ in 0..200 {
+        frames += 1;
+        if sim.step_frame().unwrap().at_rest {
+            break;
+        }
+    }
+    frames
+}
+
+/// Positions (metres) of the particles of the bodies that are not frozen.
+fn free_positions_m(sim: &GranularSim, s: f32) -> Vec<[f32; 3]> {
+    let st = sim.state();
+    st.particles
+        .position
+        .iter()
+        .filter(|p| !st.bodies.frozen[p.w as usize])
+        .map(|p| (p.truncate() * s).to_array())
+        .collect()
 }
 
 /// A poured pile: `n` granules released one by one (`every` frames apart) at random
@@ -235,20 +247,8 @@ fn pour_with(
             .map(|p| p.y + 0.5)
             .fold(0.0f32, f32::max);
     }
-    let mut after = 0;
-    for _ in 0..200 {
-        after += 1;
-        if sim.step_frame().unwrap().at_rest {
-            break;
-        }
-    }
-    let st = sim.state();
-    let pos: Vec<[f32; 3]> = st
-        .particles
-        .position
-        .iter()
-        .map(|p| (p.truncate() * s).to_array())
-        .collect();
+    let after = step_to_rest(&mut sim);
+    let pos = free_positions_m(&sim, s);
     let dirs: Vec<f32> = (0..8).map(|k| k as f32 * 45.0).collect();
     let angles = flank_angles(&pos, [0.0, 0.0], s, 0.0, &dirs);
     if std::env::var("GRANTERRA_REPOSE_PROFILE").is_ok() {
