@@ -34,7 +34,7 @@ pub use backend::{BackendStats, BodyInit, BodyState, CpuBackend, GranularBackend
 pub use boundary::{Bedrock, Walls};
 pub use lab::{BlockSpec, Ground, GroundSurface, LabEvent, LabSim};
 pub use material::{Material, MaterialSpec, Preset, ShearModel};
-pub use sim::{Energy, FrameStats, GranularSim, SimConfig};
+pub use sim::{Energy, FrameStats, GranularSim, SimConfig, SubstepSlice};
 pub use state::{BodyKind, State};
 
 /// Seconds the world advances per frame (the paper's fixed 20 ms step).
