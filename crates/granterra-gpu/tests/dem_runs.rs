@@ -616,3 +616,107 @@ fn the_settling_drag_damps_granules_as_the_cpu_does() {
     );
     assert!(worst < 1e-3, "positions differ by {worst} diameters");
 }
+
+/// Removing bodies from a running GPU patch (an object leaving it, and a granule in the middle
+/// of the body list) leaves the same simulation as the CPU stepper's removal: the counts
+/// match, and the bodies left follow the CPU's for 100 more substeps, contact histories
+/// with the removed particles dropped and the later ones renumbered.
+#[test]
+fn removing_bodies_on_the_gpu_follows_the_cpu() {
+    let Some(ctx) = gpu_test_context("removing_bodies_on_the_gpu_follows_the_cpu") else {
+        return;
+    };
+    let mut lab = lab_box(6.0, 3.0, 5);
+    // A settled bed (fresh lattice beds still fall), so the cube lands on it at once.
+    for _ in 0..40 {
+        lab.step_frame().expect("settling");
+    }
+    let mut config = lab.sim().config().clone();
+    config.bounds_max.y += 4.0;
+    config.body_capacity += 1;
+    config.particle_capacity += 8;
+    let top = lab
+        .sim()
+        .state()
+        .particles
+        .position
+        .iter()
+        .map(|p| p.y)
+        .fold(f32::NEG_INFINITY, f32::max);
+    let mut chunk = lab_chunk(&lab);
+    // A cube of 8 particles resting its lower face just above the bed's top, moving down.
+    let offsets: Vec<Vec3> = (0..8)
+        .map(|i| {
+            Vec3::new(
+                (i & 1) as f32 - 0.5,
+                ((i >> 1) & 1) as f32 - 0.5,
+                ((i >> 2) & 1) as f32 - 0.5,
+            )
+        })
+        .collect();
+    let c = (config.bounds_min + config.bounds_max) * 0.5;
+    chunk.bodies.push(BodyInit::Object {
+        offsets,
+        mass: 8.0,
+        inertia: glam::Mat3::from_diagonal(Vec3::splat(4.0)),
+        position: Vec3::new(c.x, top + 1.6, c.z),
+        orientation: glam::Quat::IDENTITY,
+        velocity_m_s: Vec3::new(0.0, -0.5, 0.0),
+        angular_velocity: Vec3::ZERO,
+    });
+    let n = chunk.bodies.len();
+    let mut cpu = CpuBackend::new();
+    cpu.allocate(config.clone()).unwrap();
+    cpu.upload(&chunk).unwrap();
+    let mut cpu_sim = cpu.sim().expect("allocated").clone();
+    let mut gpu = GpuDemSim::new(&ctx, &config).expect("gpu sim");
+    gpu.upload(&chunk).unwrap();
+    // Step until the cube has been in contact with the bed for a while (its particles named
+    // in the bed's contact histories), then the GPU as many substeps.
+    let object_first = cpu_sim.state().bodies.first_particle[n - 1];
+    let touching = |sim: &granterra_core::granular::GranularSim| {
+        sim.state()
+            .particles
+            .hist_partner
+            .iter()
+            .filter(|&&q| (object_first..object_first + 8).contains(&q))
+            .count()
+    };
+    let (mut steps, mut in_contact) = (0u32, 0u32);
+    while in_contact < 20 && steps < 3000 {
+        cpu_sim.substep().expect("cpu substep");
+        steps += 1;
+        in_contact = if touching(&cpu_sim) > 0 {
+            in_contact + 1
+        } else {
+            0
+        };
+    }
+    assert_eq!(
+        in_contact, 20,
+        "the cube never rested on the bed in {steps} substeps"
+    );
+    gpu.step_substeps(steps).unwrap();
+    for body in [(n - 1) as u32, 7] {
+        let a = cpu_sim.remove_body(body).expect("cpu removal");
+        let b = gpu.remove_body(body).expect("gpu removal");
+        assert_eq!(a, b, "removed particles of body {body}");
+    }
+    assert_eq!(gpu.bodies(), n - 2);
+    assert_eq!(gpu.particles(), cpu_sim.state().particles.len());
+    for _ in 0..100 {
+        cpu_sim.substep().expect("cpu substep");
+    }
+    gpu.step_substeps(100).unwrap();
+    let mut bodies: Vec<BodyState> = Vec::new();
+    gpu.read_bodies(&mut bodies).unwrap();
+    let cb = &cpu_sim.state().bodies;
+    assert_eq!(bodies.len(), cb.len());
+    let worst = bodies
+        .iter()
+        .enumerate()
+        .map(|(k, b)| (Vec3::from(b.position) - cb.position[k]).length())
+        .fold(0.0f32, f32::max);
+    eprintln!("after removing two bodies: max |dx| = {worst:e} diameters");
+    assert!(worst < 1e-3, "positions differ by {worst} diameters");
+}

@@ -205,6 +205,24 @@ pub struct State {
     pub particles: Particles,
 }
 
+/// A contact-history partner key once particles `lo..hi` were removed: `None` for a removed
+/// partner, particle ids above them moved down by `hi - lo`, boundary ids kept; a rolling
+/// angle's key (tagged with [`ROLL_TAG`]) stays tagged. Shared by the CPU stepper's and the
+/// GPU backend's body removal.
+pub fn renumber_partner(q: u32, lo: u32, hi: u32) -> Option<u32> {
+    let roll = is_roll_key(q);
+    let key = if roll { q ^ ROLL_TAG } else { q };
+    let key = if key < (1 << 24) {
+        if (lo..hi).contains(&key) {
+            return None;
+        }
+        if key >= hi { key - (hi - lo) } else { key }
+    } else {
+        key
+    };
+    Some(if roll { key ^ ROLL_TAG } else { key })
+}
+
 impl State {
     /// Empty state with fixed capacities.
     pub fn with_capacity(bodies: usize, particles: usize) -> Result<Self, GranularError> {
@@ -411,17 +429,10 @@ impl State {
                 if q == NO_PARTNER {
                     break;
                 }
-                let roll = is_roll_key(q);
-                let key = if roll { q ^ ROLL_TAG } else { q };
-                let key = if key < (1 << 24) {
-                    if (lo..hi).contains(&key) {
-                        continue;
-                    }
-                    if key >= hi { key - count as u32 } else { key }
-                } else {
-                    key
+                let Some(key) = renumber_partner(q, lo, hi) else {
+                    continue;
                 };
-                slots[kept] = if roll { key ^ ROLL_TAG } else { key };
+                slots[kept] = key;
                 disp[kept] = disp[s];
                 kept += 1;
             }

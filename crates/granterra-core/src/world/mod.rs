@@ -49,9 +49,10 @@
 //!    (`travelling_from`, `ahead_of`), `object_entered_patch` (`travelled_from`). A refusal
 //!    (full pool, overlap, capacity) is the usual `object_on_heightfield` and the object
 //!    stays a rigid body (asking again after `retry_after_s` while it moves); a patch ahead
-//!    that would leave the heightfield ends the travel. A backend that cannot remove bodies
-//!    (the default of the trait, the GPU backend today) keeps the object in its patch, where
-//!    it meets the walls at the grid's sides as before (one `object_stays_in_patch` event).
+//!    that would leave the heightfield ends the travel. Both backends remove bodies (the GPU
+//!    one through a read-back, `GpuDemSim::remove_body`); a backend that cannot (the trait's
+//!    default) keeps the object in its patch, where it meets the walls at the grid's sides as
+//!    before (one `object_stays_in_patch` event).
 //!
 //! [`WorldOptions::shrink`] runs a scene at a fraction of its particle count (the way to run
 //! the paper's scenes on the CPU): every patch's particle scale grows by `shrink^(-1/3)`, so a

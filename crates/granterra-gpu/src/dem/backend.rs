@@ -67,6 +67,13 @@ impl GranularBackend for GpuBackend {
         Ok(s)
     }
 
+    fn remove_body(&mut self, body: u32) -> Result<(), GranularError> {
+        self.sim_mut()?
+            .remove_body(body)
+            .map_err(DemError::into_granular)?;
+        Ok(())
+    }
+
     fn wake(&mut self) -> Result<(), GranularError> {
         self.sim_mut()?.wake().map_err(DemError::into_granular)
     }

@@ -11,7 +11,7 @@ use granterra_core::granular::grid::GridParams;
 use granterra_core::granular::material::ContactParams;
 use granterra_core::granular::sim::{FrameStats, SimConfig};
 use granterra_core::granular::state::{
-    BodyKind, GRANULE_PARTICLES, HISTORY_SLOTS, NO_PARTNER, State,
+    BodyKind, GRANULE_PARTICLES, HISTORY_SLOTS, NO_PARTNER, State, renumber_partner,
 };
 use granterra_core::granular::{Bedrock, FRAME_DT, GranularError};
 
@@ -1179,6 +1179,107 @@ impl GpuDemSim {
         }
         self.write_control_stepping();
         Ok(())
+    }
+
+    /// Removes body `body` and its particles (an object leaving the patch), as the CPU
+    /// stepper's `State::remove_body` does: the bodies after it move down one id and their
+    /// particles down by the removed count, contact histories follow
+    /// (`state::renumber_partner`; slots of removed partners dropped, the rest kept in order and
+    /// compact), and the patch wakes (rest times are cleared at the next frame). Waits for the
+    /// queue and reads the bodies, particles and histories back: a rare event's cost, never a
+    /// frame's. Returns the removed body's first particle and particle count.
+    pub fn remove_body(&mut self, body: u32) -> Result<(usize, usize), DemError> {
+        if let Some(f) = &self.fault {
+            return Err(GranularError::Faulted(Box::new(f.clone())).into());
+        }
+        let k = body as usize;
+        if k >= self.params.n_bodies as usize {
+            return Err(GranularError::NoSuchBody(body).into());
+        }
+        self.ctx.wait_idle()?;
+        self.collect_stats();
+        let mut bs: Vec<BodyStatic> = self.read_buffer(DemBuffer::BodyStatic)?;
+        let mut bd: Vec<BodyDyn> = self.read_buffer(DemBuffer::BodyDyn)?;
+        let mut ps: Vec<ParticleStatic> = self.read_buffer(DemBuffer::ParticleStatic)?;
+        let mut pos: Vec<Vec4> = self.read_buffer(DemBuffer::Positions)?;
+        let spring = self.contact.spring != 0;
+        let mut hist: Vec<HistorySlot> = if spring {
+            self.read_buffer(DemBuffer::History)?
+        } else {
+            Vec::new()
+        };
+        let (first, count) = (bs[k].first as usize, bs[k].count as usize);
+        bs.remove(k);
+        bd.remove(k);
+        for b in &mut bs[k..] {
+            b.first -= count as u32;
+        }
+        ps.drain(first..first + count);
+        pos.drain(first..first + count);
+        for (p, x) in ps.iter_mut().zip(&mut pos) {
+            if p.body > body {
+                p.body -= 1;
+                x.w = p.body as f32;
+            }
+        }
+        if spring {
+            hist.drain(first * HISTORY_SLOTS..(first + count) * HISTORY_SLOTS);
+            let (lo, hi) = (first as u32, (first + count) as u32);
+            for slots in hist.chunks_exact_mut(HISTORY_SLOTS) {
+                let mut kept = 0;
+                for s in 0..HISTORY_SLOTS {
+                    let q = slots[s].partner;
+                    if q == NO_PARTNER {
+                        break;
+                    }
+                    let Some(key) = renumber_partner(q, lo, hi) else {
+                        continue;
+                    };
+                    slots[kept] = HistorySlot {
+                        disp: slots[s].disp,
+                        partner: key,
+                    };
+                    kept += 1;
+                }
+                for slot in slots.iter_mut().skip(kept) {
+                    if slot.partner == NO_PARTNER {
+                        break;
+                    }
+                    *slot = HistorySlot {
+                        disp: [0.0; 3],
+                        partner: NO_PARTNER,
+                    };
+                }
+            }
+        }
+        self.kinds.remove(k);
+        self.frozen.remove(k);
+        self.objects.retain(|&o| o != body);
+        for o in &mut self.objects {
+            if *o > body {
+                *o -= 1;
+            }
+        }
+        // The used sizes follow the counts: shrink them first, then write what is left.
+        self.params.n_bodies -= 1;
+        self.params.n_particles -= count as u32;
+        self.params.n_objects = self.objects.len() as u32;
+        self.write_buffer(DemBuffer::BodyStatic, &bs)?;
+        self.write_buffer(DemBuffer::BodyDyn, &bd)?;
+        self.write_buffer(DemBuffer::ParticleStatic, &ps)?;
+        self.write_buffer(DemBuffer::Positions, &pos)?;
+        if spring {
+            self.write_buffer(DemBuffer::History, &hist)?;
+        }
+        if !self.objects.is_empty() {
+            self.ctx
+                .queue
+                .write_buffer(&self.buf.objects, 0, bytemuck::cast_slice(&self.objects));
+        }
+        self.write_params()?;
+        self.write_control_stepping();
+        self.ctx.check()?;
+        Ok((first, count))
     }
 
     fn dispatch_slot(
