@@ -14,41 +14,18 @@ use granterra_core::granular::{
     BackendStats, BodyState, CpuBackend, FrameStats, GranularBackend, GranularError, SimConfig,
     UploadChunk,
 };
-use granterra_core::heightfield::Heightfield;
 use granterra_core::manager::*;
 use granterra_core::scene::Scene;
 
-const SURFACE: f32 = 3.0;
-const S: f32 = 0.25;
-const DT: f64 = 0.02;
-const CENTRE: [f32; 2] = [6.0, 6.0];
+mod manager_support;
 
-/// A gently rolling heightfield (so a restore has something to get wrong).
-fn rolling() -> Heightfield {
-    let mut d = Vec::with_capacity(24 * 24);
-    for z in 0..24 {
-        for x in 0..24 {
-            d.push(SURFACE + 0.1 * (x as f32 * 0.7).sin() + 0.07 * (z as f32 * 0.45).cos());
-        }
-    }
-    Heightfield::from_vec(24, 24, 0.5, d).unwrap()
-}
+use manager_support::*;
 
 fn settings(budget: ConversionBudget) -> ManagerSettings {
     ManagerSettings {
-        pool_size: 1,
-        patch_size_m: 5.0,
-        patch_depth_m: 0.75,
-        particle_scale_m: S,
-        settle_frames: 20,
-        fade_in_s: 0.2,
         revert_after_s: 1.0,
-        revert_resolution: [128, 128],
-        grid_height_m: 2.5,
-        rest_speed: Some(0.05),
-        rest_time_s: Some(0.2),
         conversion_budget: budget,
-        ..Default::default()
+        ..small_patches()
     }
 }
 
@@ -100,76 +77,14 @@ impl GranularBackend for SliceBackend {
     }
 }
 
-/// Drives a manager frame by frame, keeping every event and report.
-struct Run {
-    m: TerrainManager<SliceBackend>,
-    hf: Heightfield,
-    now: f64,
-    events: Vec<ManagerEvent>,
-    reports: Vec<FrameReport>,
-}
-
-impl Run {
-    fn new(settings: ManagerSettings, backend: SliceBackend) -> Self {
-        Self {
-            m: TerrainManager::new(settings, vec![backend]).unwrap(),
-            hf: rolling(),
-            now: 0.0,
-            events: Vec::new(),
-            reports: Vec::new(),
-        }
-    }
-    fn frame(&mut self) {
-        self.now += DT;
-        let r = self.m.update(&mut self.hf, self.now, DT);
-        self.events.extend(self.m.events_drain());
-        self.reports.push(r);
-    }
-    fn state(&self, id: PatchId) -> Option<PatchState> {
-        self.m.patch(id).map(|p| p.state)
-    }
-    /// Steps until `id` is in `state` (or gone, for `Free`). A worker thread may still be
-    /// converting, so a frame that waits on it sleeps a moment; panics after `max` frames.
-    fn until(&mut self, id: PatchId, state: PatchState, max: u32) {
-        for _ in 0..max {
-            let s = self.state(id);
-            if s == Some(state) || (state == PatchState::Free && s.is_none()) {
-                return;
-            }
-            if s == Some(PatchState::Staging) && self.m.patch(id).unwrap().region.is_none() {
-                std::thread::sleep(std::time::Duration::from_millis(2));
-            }
-            self.frame();
-        }
-        panic!(
-            "{id} not {state:?} after {max} frames: {:?}; events {:?}",
-            self.m.patch(id),
-            self.events
-        );
-    }
-    fn positions(&mut self, id: PatchId) -> Vec<[u32; 3]> {
-        let mut p = Vec::new();
-        self.m.read_positions(id, &mut p).unwrap();
-        p.iter().map(|v| v.map(f32::to_bits)).collect()
-    }
-    fn last_transition(&self, id: PatchId) -> (PatchState, PatchState, Reason) {
-        let e = self
-            .events
-            .iter()
-            .rev()
-            .find(|e| e.patch == Some(id) && e.kind == EventKind::Transition)
-            .unwrap();
-        (e.from.unwrap(), e.to.unwrap(), e.reason)
-    }
-}
-
-fn bits(hf: &Heightfield) -> Vec<u32> {
-    hf.data().iter().map(|h| h.to_bits()).collect()
+/// A manager of one sliced backend on the rolling terrain.
+fn sliced_run(settings: ManagerSettings, backend: SliceBackend) -> Run<SliceBackend> {
+    Run::new(settings, vec![backend], rolling())
 }
 
 /// Settles, rests and reverts one patch; the positions right after the settle and the
 /// heightfield after the revert.
-fn cycle(run: &mut Run) -> (Vec<[u32; 3]>, Vec<u32>) {
+fn cycle(run: &mut Run<SliceBackend>) -> (Vec<[u32; 3]>, Vec<u32>) {
     let id = run.m.request_patch(CENTRE, 0.0).unwrap();
     run.until(id, PatchState::FadingIn, 2000);
     let settled = run.positions(id);
@@ -184,7 +99,7 @@ fn cycle(run: &mut Run) -> (Vec<[u32; 3]>, Vec<u32>) {
 
 #[test]
 fn sliced_conversions_keep_to_the_budget_and_match_the_unsliced_patch_bit_for_bit() {
-    let mut whole = Run::new(
+    let mut whole = sliced_run(
         settings(ConversionBudget::unlimited()),
         SliceBackend::default(),
     );
@@ -211,7 +126,7 @@ fn sliced_conversions_keep_to_the_budget_and_match_the_unsliced_patch_bit_for_bi
     // Sliced: four substeps of the patch per update, two bands of rows, the conversion to
     // granules on a worker thread.
     let budget = 4 * particles as u64;
-    let mut sliced = Run::new(
+    let mut sliced = sliced_run(
         settings(ConversionBudget {
             settle_particle_substeps: Some(budget),
             revert_rows: Some(16),
@@ -250,7 +165,8 @@ fn sliced_conversions_keep_to_the_budget_and_match_the_unsliced_patch_bit_for_bi
     // the unsliced run's.
     let revert_updates = sliced.reports.iter().filter(|r| r.revert_rows > 0).count();
     assert_eq!(revert_updates, 8);
-    let settle_updates = |run: &Run| run.reports.iter().filter(|r| r.settle_substeps > 0).count();
+    let settle_updates =
+        |run: &Run<SliceBackend>| run.reports.iter().filter(|r| r.settle_substeps > 0).count();
     assert!(
         settle_updates(&sliced) >= settle_updates(&whole) * (spf as usize / 4),
         "{} sliced vs {} whole settle updates",
@@ -274,7 +190,7 @@ fn sliced_conversions_keep_to_the_budget_and_match_the_unsliced_patch_bit_for_bi
 #[test]
 fn a_fault_in_the_middle_of_a_sliced_settle_restores_the_lease_bit_for_bit() {
     let particles_guess = 2000u64;
-    let mut run = Run::new(
+    let mut run = sliced_run(
         settings(ConversionBudget {
             settle_particle_substeps: Some(3 * particles_guess),
             ..Default::default()
@@ -317,7 +233,7 @@ fn a_failing_worker_conversion_and_a_bad_read_back_abort_with_the_lease_restored
         ..Default::default()
     });
     s.calibration.jitter = -1.0;
-    let mut run = Run::new(s, SliceBackend::default());
+    let mut run = sliced_run(s, SliceBackend::default());
     let id = run.m.request_patch(CENTRE, 0.0).unwrap();
     run.until(id, PatchState::Free, 500);
     assert_eq!(
@@ -338,7 +254,7 @@ fn a_failing_worker_conversion_and_a_bad_read_back_abort_with_the_lease_restored
     assert_eq!(run.m.free_slots(), 1);
 
     // A NaN read back at the start of a sliced revert: nothing spliced, the lease restored.
-    let mut run = Run::new(
+    let mut run = sliced_run(
         settings(ConversionBudget {
             revert_rows: Some(8),
             ..Default::default()
@@ -359,7 +275,7 @@ fn a_failing_worker_conversion_and_a_bad_read_back_abort_with_the_lease_restored
 
 #[test]
 fn a_contact_during_a_sliced_revert_cancels_it_and_the_patch_reverts_later() {
-    let mut run = Run::new(
+    let mut run = sliced_run(
         settings(ConversionBudget {
             revert_rows: Some(8),
             ..Default::default()

@@ -13,40 +13,14 @@ use granterra_core::granular::{
 use granterra_core::heightfield::Heightfield;
 use granterra_core::manager::*;
 
-const SURFACE: f32 = 3.0;
-const S: f32 = 0.25;
-const DT: f64 = 0.02;
-const CENTRE: [f32; 2] = [6.0, 6.0];
+mod manager_support;
 
-fn flat() -> Heightfield {
-    Heightfield::from_vec(24, 24, 0.5, vec![SURFACE; 24 * 24]).unwrap()
-}
-
-/// A gently rolling heightfield (so a restore has something to get wrong).
-fn rolling() -> Heightfield {
-    let mut d = Vec::with_capacity(24 * 24);
-    for z in 0..24 {
-        for x in 0..24 {
-            d.push(SURFACE + 0.1 * (x as f32 * 0.7).sin() + 0.07 * (z as f32 * 0.45).cos());
-        }
-    }
-    Heightfield::from_vec(24, 24, 0.5, d).unwrap()
-}
+use manager_support::*;
 
 fn settings(pool: usize) -> ManagerSettings {
     ManagerSettings {
         pool_size: pool,
-        patch_size_m: 5.0,
-        patch_depth_m: 0.75,
-        particle_scale_m: S,
-        settle_frames: 20,
-        fade_in_s: 0.2,
-        revert_after_s: 60.0,
-        revert_resolution: [128, 128],
-        grid_height_m: 2.5,
-        rest_speed: Some(0.05),
-        rest_time_s: Some(0.2),
-        ..Default::default()
+        ..small_patches()
     }
 }
 
@@ -116,59 +90,6 @@ impl GranularBackend for TestBackend {
     }
 }
 
-/// Drives a manager frame by frame, keeping every event and report.
-struct Run<B: GranularBackend> {
-    m: TerrainManager<B>,
-    hf: Heightfield,
-    now: f64,
-    events: Vec<ManagerEvent>,
-    reports: Vec<FrameReport>,
-}
-
-impl<B: GranularBackend> Run<B> {
-    fn new(settings: ManagerSettings, pool: Vec<B>, hf: Heightfield) -> Self {
-        Self {
-            m: TerrainManager::new(settings, pool).unwrap(),
-            hf,
-            now: 0.0,
-            events: Vec::new(),
-            reports: Vec::new(),
-        }
-    }
-    fn frame(&mut self) -> &FrameReport {
-        self.now += DT;
-        let r = self.m.update(&mut self.hf, self.now, DT);
-        self.events.extend(self.m.events_drain());
-        self.reports.push(r);
-        self.reports.last().unwrap()
-    }
-    /// Steps until `id` is in `state` (or gone, for `Free`); panics after `max` frames.
-    fn until(&mut self, id: PatchId, state: PatchState, max: u32) {
-        for _ in 0..max {
-            let s = self.m.patch(id).map(|p| p.state);
-            if s == Some(state) || (state == PatchState::Free && s.is_none()) {
-                return;
-            }
-            self.frame();
-        }
-        panic!(
-            "{id} not {state:?} after {max} frames: {:?}; events {:?}",
-            self.m.patch(id),
-            self.events
-        );
-    }
-    fn state(&self, id: PatchId) -> Option<PatchState> {
-        self.m.patch(id).map(|p| p.state)
-    }
-    fn transitions(&self, id: PatchId) -> Vec<(PatchState, PatchState, Reason)> {
-        self.events
-            .iter()
-            .filter(|e| e.patch == Some(id) && e.kind == EventKind::Transition)
-            .map(|e| (e.from.unwrap(), e.to.unwrap(), e.reason))
-            .collect()
-    }
-}
-
 fn rms_over(a: &Heightfield, b: &Heightfield, r: granterra_core::heightfield::Rect) -> (f64, f64) {
     let (mut s2, mut s1, mut n) = (0.0, 0.0, 0.0);
     for z in r.z0..r.z1() {
@@ -180,10 +101,6 @@ fn rms_over(a: &Heightfield, b: &Heightfield, r: granterra_core::heightfield::Re
         }
     }
     ((s2 / n).sqrt(), s1 / n)
-}
-
-fn bits(hf: &Heightfield) -> Vec<u32> {
-    hf.data().iter().map(|h| h.to_bits()).collect()
 }
 
 #[test]
