@@ -34,23 +34,44 @@ fn body_positions(s: &GranularSim) -> Vec<Vec3> {
 /// elastic-plastic rolling spring with history) holds the stack; with the earlier
 /// viscous-capped rolling torque a few granules kept creeping (largest drift 0.048 diameters).
 /// Measured: median 0, 99th percentile 0.0005, largest 0.0055 diameters (docs/dem-repose.md).
+///
+/// For calibration, `GRANTERRA_SETTLE_MATERIAL="friction=0.6,rolling=0.15,damping=50"` runs it
+/// with a candidate material (keys `friction`, `rolling`, `kroll`, `damping`, `stiffness`,
+/// `shear_stiffness`, `shear_viscosity`); the older `GRANTERRA_FRICTION` and `GRANTERRA_ROLL`
+/// set the friction and the rolling resistance alone.
 #[test]
 fn settled_stack_stays_put_for_ten_seconds() {
-    let roll: Option<f32> = std::env::var("GRANTERRA_ROLL")
-        .ok()
-        .map(|v| v.parse().unwrap());
-    let friction: Option<f32> = std::env::var("GRANTERRA_FRICTION")
-        .ok()
-        .map(|v| v.parse().unwrap());
-    let mut lab = small_box_lab_with(
-        MaterialSpec {
-            rolling_friction: roll,
-            friction,
-            ..MaterialSpec::default()
-        },
-        true,
-        3,
-    );
+    let mut material = MaterialSpec::default();
+    let var = |name: &str| -> Option<f32> {
+        std::env::var(name).ok().map(|v| {
+            v.parse()
+                .unwrap_or_else(|_| panic!("{name}={v}: not a number"))
+        })
+    };
+    material.rolling_friction = var("GRANTERRA_ROLL");
+    material.friction = var("GRANTERRA_FRICTION");
+    if let Ok(list) = std::env::var("GRANTERRA_SETTLE_MATERIAL") {
+        for kv in list.split(',').filter(|s| !s.is_empty()) {
+            let (k, v) = kv
+                .split_once('=')
+                .unwrap_or_else(|| panic!("GRANTERRA_SETTLE_MATERIAL: {kv:?} is not key=value"));
+            let x: f32 = v
+                .parse()
+                .unwrap_or_else(|_| panic!("GRANTERRA_SETTLE_MATERIAL: {k}={v}: not a number"));
+            let slot = match k {
+                "friction" => &mut material.friction,
+                "rolling" => &mut material.rolling_friction,
+                "kroll" => &mut material.rolling_viscosity,
+                "damping" => &mut material.damping,
+                "stiffness" => &mut material.stiffness,
+                "shear_stiffness" => &mut material.shear_stiffness,
+                "shear_viscosity" => &mut material.shear_viscosity,
+                _ => panic!("GRANTERRA_SETTLE_MATERIAL: unknown key {k:?}"),
+            };
+            *slot = Some(x);
+        }
+    }
+    let mut lab = small_box_lab_with(material, true, 3);
     let n = lab.sim().state().bodies.len();
     assert!(n > 100, "{n} granules");
     // Settle for 10 s, then watch 10 s more, stepping even if the patch reports rest.
