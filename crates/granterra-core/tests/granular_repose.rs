@@ -298,30 +298,88 @@ fn flank_angles(pos: &[[f32; 3]], c: [f32; 2], d: f32, base: f32, dirs: &[f32]) 
                 }
             }
         }
-        let peak = top.iter().copied().fold(f32::NEG_INFINITY, f32::max);
-        let kpeak = top.iter().position(|&h| h == peak).unwrap();
-        let kend = (kpeak..bins).find(|&k| top[k] <= 3.0 * d).unwrap_or(bins);
-        let (lo, hi) = (
-            3.0 * d + 0.15 * (peak - 3.0 * d),
-            3.0 * d + 0.85 * (peak - 3.0 * d),
-        );
-        let (mut sx, mut sy, mut sxx, mut sxy, mut n) = (0.0f64, 0.0f64, 0.0f64, 0.0f64, 0.0f64);
-        for (k, &h) in top.iter().enumerate().take(kend).skip(kpeak) {
-            if h > lo && h < hi {
-                let r = (k as f64 + 0.5) * d as f64;
-                sx += r;
-                sy += h as f64;
-                sxx += r * r;
-                sxy += r * h as f64;
-                n += 1.0;
-            }
-        }
-        if n >= 3.0 {
-            let slope = (n * sxy - sx * sy) / (n * sxx - sx * sx);
-            angles.push((-slope).atan().to_degrees() as f32);
+        if let Some(angle) = flank_fit(&top, d) {
+            angles.push(angle);
         }
     }
     angles
+}
+
+/// The flank angle (degrees) of one profile `top` (heights above the floor in bins of one
+/// diameter `d` outwards from the axis): the least-squares slope from the profile's peak
+/// outwards up to the first bin lower than three diameters, between 15% and 85% of the way
+/// from three diameters up to the peak; `None` with fewer than three bins in that range.
+fn flank_fit(top: &[f32], d: f32) -> Option<f32> {
+    let peak = top.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+    let kpeak = top.iter().position(|&h| h == peak)?;
+    let kend = (kpeak..top.len())
+        .find(|&k| top[k] <= 3.0 * d)
+        .unwrap_or(top.len());
+    let (lo, hi) = (
+        3.0 * d + 0.15 * (peak - 3.0 * d),
+        3.0 * d + 0.85 * (peak - 3.0 * d),
+    );
+    let (mut sx, mut sy, mut sxx, mut sxy, mut n) = (0.0f64, 0.0f64, 0.0f64, 0.0f64, 0.0f64);
+    for (k, &h) in top.iter().enumerate().take(kend).skip(kpeak) {
+        if h > lo && h < hi {
+            let r = (k as f64 + 0.5) * d as f64;
+            sx += r;
+            sy += h as f64;
+            sxx += r * r;
+            sxy += r * h as f64;
+            n += 1.0;
+        }
+    }
+    (n >= 3.0).then(|| {
+        let slope = (n * sxy - sx * sy) / (n * sxx - sx * sx);
+        (-slope).atan().to_degrees() as f32
+    })
+}
+
+/// The angle (degrees) of a poured cone from its ring profile: a height map of the highest
+/// particle top (above the floor top `base`) in square cells of one diameter `d`, empty cells
+/// at 0, is averaged over rings one diameter wide about the pile's centroid (horizontal mean
+/// of the particles), and the mean profile is fitted as a flank ([`flank_fit`]). Averaging
+/// every cell of a ring, instead of taking the highest top in a strip as [`flank_angles`]
+/// does, removes the upward bias of a maximum over a rough surface, which is larger on the
+/// flank than at the peak and so flattens the strip profiles of small piles.
+fn cone_angle(pos: &[[f32; 3]], d: f32, base: f32) -> Option<f32> {
+    let rings = 60usize;
+    let half = rings as i32;
+    let n = pos.len().max(1) as f32;
+    let c = [
+        pos.iter().map(|p| p[0]).sum::<f32>() / n,
+        pos.iter().map(|p| p[2]).sum::<f32>() / n,
+    ];
+    let side = 2 * half as usize;
+    let mut cells = vec![0.0f32; side * side];
+    for p in pos {
+        let (i, k) = (
+            ((p[0] - c[0]) / d).floor() as i32 + half,
+            ((p[2] - c[1]) / d).floor() as i32 + half,
+        );
+        if (0..2 * half).contains(&i) && (0..2 * half).contains(&k) {
+            let cell = &mut cells[k as usize * side + i as usize];
+            *cell = cell.max(p[1] + 0.5 * d - base);
+        }
+    }
+    let (mut sum, mut count) = (vec![0.0f64; rings], vec![0u32; rings]);
+    for k in 0..side {
+        for i in 0..side {
+            let (x, z) = (i as f32 + 0.5 - half as f32, k as f32 + 0.5 - half as f32);
+            let ring = (x * x + z * z).sqrt() as usize;
+            if ring < rings {
+                sum[ring] += f64::from(cells[k * side + i]);
+                count[ring] += 1;
+            }
+        }
+    }
+    let top: Vec<f32> = sum
+        .iter()
+        .zip(&count)
+        .map(|(s, &c)| (s / f64::from(c.max(1))) as f32)
+        .collect();
+    flank_fit(&top, d)
 }
 
 /// Poured piles: `GRANTERRA_POUR_RUNS="key=value,...;..."` (keys: `seed`, `n`, `every`,
@@ -360,8 +418,9 @@ fn calibrate_pour() {
             )
             .unwrap();
         }
+        let cone = cone_angle(&p.pos, p.s, p.base).unwrap_or(f32::NAN);
         println!(
-            "POUR {item}: {:.1} degrees ({} granules, {} frames, {:.0} s)",
+            "POUR {item}: {:.1} degrees (strips), {cone:.1} degrees (rings) ({} granules, {} frames, {:.0} s)",
             p.angle,
             p.pos.len() / 4,
             p.frames,
