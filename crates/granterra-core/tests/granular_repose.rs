@@ -10,7 +10,10 @@
 //! `kroll`, `shear_stiffness`, `shear_viscosity`, `damping`, `stiffness`, `bell`);
 //! `GRANTERRA_REPOSE_DUMP=dir` writes each run's particle positions there.
 //! `GRANTERRA_POUR_RUNS="key=value,...;..."` runs `calibrate_pour`: poured piles (keys `seed`,
-//! `n`, `every`, `per`, `drop`, `jitter` and the material keys), docs/dem-repose.md.
+//! `n`, `every`, `per`, `drop`, `jitter` and the material keys), docs/dem-repose.md; it prints
+//! two angles of each cone, the mean of eight strip profiles ([`flank_angles`]) and the ring
+//! profile ([`cone_angle`]). `GRANTERRA_INCLINE_RUNS="angle=30,key=value,...;..."` runs
+//! `calibrate_incline`: the face-down granule of `granular_incline.rs` with a candidate material.
 
 use glam::Vec3;
 use granterra_core::granular::lab::{SplitMix64, fill_lattice};
@@ -560,6 +563,28 @@ fn calibrate() {
             t.elapsed().as_secs_f32()
         );
     }
+}
+
+/// The issue's target for a poured pile: the standard pour (800 granules released 4 diameters
+/// above the pile's top, `pour_with`) stands at 30-35 degrees by the ring profile
+/// ([`cone_angle`]), as the mean over three seeds. Open: the sand preset stands at 44.0
+/// degrees (seeds 11, 12, 13: 41.3, 49.2, 41.5), and no setting of the preset's parameters
+/// was found that pours inside 30-35 while a lone granule still holds face-down on 30 degrees
+/// (`granular_incline.rs`), docs/dem-repose.md. Three pours take about 3 minutes of one core.
+#[test]
+#[ignore = "open: poured, the sand preset stands at 44.0 degrees (rings), not 30-35; no preset found that also holds granular_incline's 30 degrees (docs/dem-repose.md)"]
+fn poured_sand_stands_at_thirty_to_thirty_five_degrees() {
+    let m = MaterialSpec::default();
+    let angles: Vec<f32> = [11, 12, 13]
+        .into_iter()
+        .map(|seed| {
+            let p = pour_with(&m, seed, 800, 1, 10, 4.0, 2.5);
+            cone_angle(&p.pos, p.s, p.base).expect("a poured cone has a flank to fit")
+        })
+        .collect();
+    let mean = angles.iter().sum::<f32>() / angles.len() as f32;
+    println!("poured sand: ring-profile angles {angles:?}, mean {mean:.1} degrees");
+    assert!((30.0..=35.0).contains(&mean), "poured angle {mean}");
 }
 
 /// The target of the issue: 30-35 degrees, as the mean over three seeds. Open: the sand
