@@ -25,13 +25,31 @@
 //! 0.5 / t0 0.088 / 0.104 d, 1 / t0 0.088-0.094 d, 2, 4 and 8 / t0 0.100, 0.103 and 0.106 d
 //! (seed 0); printed by `measure_settling` in tests/convert_calibrate.rs.
 //!
-//! It is not the default: the terrain manager's 5 m patches 0.75 m deep (20 d, 3 d) drift
+//! Since the frozen ring is placed after the live granules (below), its surface offset is
+//! 0.53 (0.56 gave the flat round trip -1.17%; 0.53 gives flat 0.056 d / -0.59% and 30
+//! degrees 0.078 d / +0.68%).
+//!
+//! It is not the default: the terrain manager's 5 m patches 0.75 m deep (20 d, 3 d) drifted
 //! more with it (tests/manager_lifecycle.rs, ten cycles per site: largest change +0.275 m,
-//! mean +0.0331 m, against +0.224 m and +0.0204 m without), because small patches gain sand
-//! at their edge (the live columns next to the frozen ring hang on it and stand high;
-//! docs/STATUS.md, issue 6), which the 40 d patch's constants do not see; how much of the
-//! extra drift the drag itself adds was not measured. The constants depend on the material and
-//! the stepper:
+//! mean +0.0331 m, against +0.224 m and +0.0204 m without). With the ring placed last and the
+//! edge correction the same test gives +0.250 m / +0.0183 m damped and +0.239 m / +0.0212 m
+//! without (the largest change on its 0.25 m bound).
+//!
+//! The edge (`edge_lift`, docs/STATUS.md issue 6): small patches gained sand next to the
+//! frozen ring (5 m at 0.25 m, 1 m deep, 0.25 m cells: +3.11%, samples 1-5 from the edge
+//! +0.07..+0.27 d). Measured cause: the ring, placed before the live granules, lifted every
+//! live granule next to it that it would have touched by a lattice step (at 1 m deep the
+//! first live column band started 1.0 d higher than the interior, at 2 m deep 4.8 d), and those
+//! columns hung on the frozen ring by friction as they dropped (a ring without friction,
+//! an experiment in the contact law, gave +0.88% instead of +3.30%, seeds 0-2). The ring is
+//! now placed last, each granule turned clear of the live ones (with its top still 0.85 d
+//! below the surface: +0.41% at 1 m deep, +0.58% for a 10 m patch, -2.08% instead of
+//! +14.08% at 2 m deep); what remains is a hang of the second to fourth column bands of
+//! +0.05..+0.10 d over the interior, taken off their granule counts by [`EDGE_LIFT`]
+//! (`measure_edge_band` in tests/convert_calibrate.rs prints the bands and the lift that
+//! would level them), and the ring's top raised to 0.6 d below the surface (see
+//! `RING_TOP_BELOW_SURFACE` in to_granules.rs). With all three, seeds 0-2: 5 m 1 m deep
+//! -0.58% (0.85 d ring top) / +0.55% (0.6), samples 1-5 from the edge within +-0.04 d. The constants depend on the material and the stepper:
 //! re-measure them when either changes. A material other than sand packs differently; pass
 //! its own [`Calibration`] in [`super::ToGranulesOptions::calibration`].
 
@@ -69,7 +87,18 @@ pub struct Calibration {
     /// (default: off; [`Calibration::damped`] has [`SETTLING_DRAG`]);
     /// [`super::GranulePatch::sim_config`] sets it into the material.
     pub settling: SettlingDrag,
+    /// Height taken off the live columns next to the frozen ring, by column band (`k`: the
+    /// columns between it and the ring), diameters (default: [`EDGE_LIFT`]): the bed hangs a
+    /// little on the ring as it compacts, so those columns stand higher than the interior.
+    pub edge_lift: [f32; EDGE_BANDS],
 }
+
+/// Column bands next to the frozen ring that [`Calibration::edge_lift`] corrects.
+pub const EDGE_BANDS: usize = 4;
+/// The edge correction by column band from the ring, diameters (measured, see the module
+/// documentation). The first band is not corrected: it stands low, next to the ring, and
+/// more granules there hang on it and raise the bands behind it.
+pub const EDGE_LIFT: [f32; EDGE_BANDS] = [0.0, 0.05, 0.07, 0.03];
 
 /// Horizontal spacing of the columns, diameters. Above the `sqrt 2` at which two granules of
 /// the reference orientation touch side by side, with room for the jitter.
@@ -102,6 +131,7 @@ impl Default for Calibration {
             jitter: COLUMN_JITTER,
             slope_offset: SLOPE_OFFSET,
             settling: SettlingDrag::OFF,
+            edge_lift: EDGE_LIFT,
         }
     }
 }
@@ -112,7 +142,7 @@ impl Calibration {
     pub fn damped() -> Self {
         Self {
             volume_per_granule: 3.17,
-            surface_offset: 0.56,
+            surface_offset: 0.53,
             slope_offset: 0.32,
             settling: SETTLING_DRAG,
             ..Self::default()

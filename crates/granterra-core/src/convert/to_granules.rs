@@ -23,13 +23,30 @@ const REFERENCE_HALF_EXTENT: f32 = 0.353_553_4 + 0.5;
 /// Farthest point of a granule from its centroid in any orientation, diameters
 /// (`sqrt(3/8)` plus the radius).
 const ANY_HALF_EXTENT: f32 = 0.612_372_4 + 0.5;
-/// Depth of a settled bed's top granule centroids below its rendered surface, diameters (the
-/// highest sphere of a randomly oriented granule reaches about this far above its centroid).
-const RING_TOP_BELOW_SURFACE: f32 = 0.85;
+/// Depth of the frozen ring's top granule centroids below the surface, diameters. A settled
+/// bed's top centroids (the highest in each column) sit 0.35-0.45 d below its rendered
+/// surface (4 and 8 d deep); 0.6 is what the round trips measured best with the ring placed
+/// last (40 d flat patch on 1 m cells: 0.85 gave -2.19% volume, 0.5 -0.33%; 5 m patch on
+/// 0.25 m cells: 0.85 -0.58%, 0.5 +0.77%; tests/convert_calibrate.rs `measure_edge_band`).
+const RING_TOP_BELOW_SURFACE: f32 = 0.6;
 /// Gap left between a placed granule and the bedrock, diameters.
 const FLOOR_GAP: f32 = 0.02;
 /// Closest two spheres of different granules may be placed, diameters.
 const PLACE_CLEARANCE: f32 = 1.0 + 1e-3;
+/// How far a ring granule that cannot be turned clear of the live granules next to it is
+/// moved outwards (away from the patch) every 16 orientation draws, diameters.
+const RING_PUSH: f32 = 0.05;
+
+/// Which placed granules an overlap check looks at.
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum Against {
+    /// The frozen ones only (the base; the ring is placed last).
+    Frozen,
+    /// The live ones only (what a ring granule must stay clear of).
+    Live,
+    /// All of them.
+    All,
+}
 
 /// One granule as uploaded: centroid (sim units), frozen flag and orientation (x, y, z, w).
 #[repr(C)]
@@ -227,8 +244,8 @@ impl Placed {
         self.columns[i as usize].push(g);
     }
     /// Whether a granule at `p`, `q` would touch one already placed in the 3 x 3 columns
-    /// around `col` (only the frozen ones when `frozen_only`).
-    fn overlaps(&self, col: (i64, i64), p: Vec3, q: Quat, frozen_only: bool) -> bool {
+    /// around `col` (of those `against` names).
+    fn overlaps(&self, col: (i64, i64), p: Vec3, q: Quat, against: Against) -> bool {
         let offs = granule_offsets();
         let reach = 2.0 * ANY_HALF_EXTENT;
         for dz in -1..=1 {
@@ -237,7 +254,12 @@ impl Placed {
                     continue;
                 };
                 for &(p2, q2, f2) in list {
-                    if (frozen_only && !f2) || (p2 - p).length_squared() >= reach * reach {
+                    let skip = match against {
+                        Against::Frozen => !f2,
+                        Against::Live => f2,
+                        Against::All => false,
+                    };
+                    if skip || (p2 - p).length_squared() >= reach * reach {
                         continue;
                     }
                     for o in offs {
@@ -261,18 +283,22 @@ impl Placed {
 /// The patch is divided into columns `calibration.column_spacing` diameters apart (centred in
 /// the patch, jittered by the seed). Each column's bedrock is the heightfield, sampled
 /// bilinearly at its centre, minus `depth_m`; it receives
-/// `granules_per_column_on_slope(depth / s, tan)` granules (`tan` the bedrock's slope there), the fractional parts carried from column to column in serpentine order so the
-/// volume of any row of columns is exact to within one granule. In each column:
+/// `granules_per_column_on_slope(depth / s - edge_lift, tan)` granules (`tan` the bedrock's
+/// slope there; `edge_lift` the calibration's correction of the `k`-th column band from the
+/// ring, 0 farther in), the fractional parts carried from column to column in serpentine
+/// order so the volume of any row of columns is exact to within one granule. In each column:
 /// the lowest `frozen_base_layers` granules are frozen in the reference orientation, resting on
 /// the bedrock (a rough floor that keeps a bed on a slope from sliding); the live granules
 /// above them sit in the reference orientation at heights on a lattice shared by all columns
 /// (`placing_spacing` apart), where two of neighbouring columns cannot touch whatever the
 /// slope; the top granule takes a seeded random orientation, redrawn where it would touch a
-/// neighbour. `ring_columns` columns of frozen granules in random orientations continue the
-/// lattice around the patch (their bedrock sampled from the heightfield, clamped at its
+/// neighbour. Last, `ring_columns` columns of frozen granules in random orientations continue
+/// the lattice around the patch (their bedrock sampled from the heightfield, clamped at its
 /// edges), stacked down from the height at which a settled bed's top granules sit, so the
-/// ring's surface meets the settled bed's. The gaps the
-/// lattice leaves close when the bed settles.
+/// ring's surface meets the settled bed's; each ring granule's orientation is redrawn (and the
+/// granule moved outwards a little every 16 draws) until it touches no live granule, so the
+/// live columns next to the ring keep their lattice heights. The gaps the lattice leaves
+/// close when the bed settles.
 ///
 /// Errors: a NaN, infinite, zero or negative number in `spec` or `opts`, a patch outside the
 /// heightfield, more granules than `opts.max_granules`.
@@ -296,6 +322,13 @@ pub fn to_granules(
             field: "calibration.surface_offset",
             value: f64::from(cal.surface_offset),
             reason: "surface_offset, slope_offset and jitter must be finite, jitter not negative",
+        });
+    }
+    if let Some(&bad) = cal.edge_lift.iter().find(|l| !l.is_finite()) {
+        return Err(ConvertError::InvalidParameter {
+            field: "calibration.edge_lift",
+            value: f64::from(bad),
+            reason: "must be finite",
         });
     }
     if !(cal.settling.rate.is_finite() && cal.settling.rate >= 0.0) {
@@ -401,7 +434,16 @@ pub fn to_granules(
                 continue;
             };
             let tan = (gx * gx + gz * gz).sqrt();
-            let v = cal.granules_per_column_on_slope(depth_sim, tan) + carry;
+            // Live columns next to the ring lose `edge_lift` of their height (band: columns
+            // between this one and the ring).
+            let last = n_cols as i64 - 1;
+            let band = ix.min(iz).min(last - ix).min(last - iz);
+            let lift = usize::try_from(band)
+                .ok()
+                .and_then(|b| cal.edge_lift.get(b))
+                .copied()
+                .unwrap_or(0.0);
+            let v = cal.granules_per_column_on_slope(depth_sim - lift, tan) + carry;
             let n = v.round().max(0.0);
             carry = v - n;
             columns.push(Column {
@@ -424,26 +466,8 @@ pub fn to_granules(
     let put = |placed: &mut Placed, key, p: Vec3, q: Quat, frozen: bool| {
         placed.push(key, (p, q, frozen));
     };
-    // Pass 2: the frozen ring. Each column's top granule sits where a settled bed's top
-    // granules do (their centroids `RING_TOP_BELOW_SURFACE` below the surface), the others
-    // below it at the settled layer height, down to the bedrock (frozen granules may touch
-    // one another and the bedrock: their contacts move nothing).
     let layer = cal.settled_layer();
-    for c in columns.iter().filter(|c| !c.in_patch) {
-        let top = c.bedrock + depth_sim - RING_TOP_BELOW_SURFACE;
-        let n = ((top - c.bedrock) / layer).floor().max(0.0) as usize + 1;
-        for k in 0..n {
-            let y = top - k as f32 * layer;
-            put(
-                &mut placed,
-                c.key,
-                Vec3::new(c.x, y, c.z),
-                rng.rotation(),
-                true,
-            );
-        }
-    }
-    // Pass 3: the frozen base, in the reference orientation, resting on the bedrock.
+    // Pass 2: the frozen base, in the reference orientation, resting on the bedrock.
     let lattice = cal.placing_spacing;
     let mut next_y: HashMap<(i64, i64), f32> = HashMap::new();
     for c in columns.iter().filter(|c| c.in_patch && c.n > 0) {
@@ -462,7 +486,7 @@ pub fn to_granules(
         }
         next_y.insert(c.key, y);
     }
-    // Pass 4: the live granules below the top, in the reference orientation at heights on a
+    // Pass 3: the live granules below the top, in the reference orientation at heights on a
     // lattice shared by all columns (`placing_spacing` apart): two such granules of
     // neighbouring columns never touch, whatever the slope. One that would touch the frozen
     // base or ring is lifted a lattice step; it drops back into place when the bed settles.
@@ -474,7 +498,7 @@ pub fn to_granules(
             for _ in 0..8 {
                 // Two reference-oriented granules on the lattice never touch: only the
                 // frozen ones need checking.
-                if !placed.overlaps(c.key, p, Quat::IDENTITY, true) {
+                if !placed.overlaps(c.key, p, Quat::IDENTITY, Against::Frozen) {
                     break;
                 }
                 p.y += lattice;
@@ -484,7 +508,7 @@ pub fn to_granules(
         }
         next_y.insert(c.key, y - lattice);
     }
-    // Pass 5: the top granule of each column in a seeded random orientation, clear of the
+    // Pass 4: the top granule of each column in a seeded random orientation, clear of the
     // one below in any orientation; redrawn where it would touch a neighbour, lifted a little
     // every 16 draws.
     for c in columns.iter().filter(|c| c.in_patch && c.n > 0) {
@@ -501,7 +525,7 @@ pub fn to_granules(
         };
         let mut q = rng.rotation();
         let mut tries = 0;
-        while placed.overlaps(c.key, p, q, false) && tries < 1024 {
+        while placed.overlaps(c.key, p, q, Against::All) && tries < 1024 {
             tries += 1;
             q = rng.rotation();
             if tries % 16 == 0 {
@@ -510,6 +534,41 @@ pub fn to_granules(
         }
         let frozen_top = c.n <= opts.frozen_base_layers;
         put(&mut placed, c.key, p, q, frozen_top);
+    }
+    // Pass 5: the frozen ring, placed last. Each column's top granule sits where a settled
+    // bed's top granules do (their centroids `RING_TOP_BELOW_SURFACE` below the surface), the
+    // others below it at the settled layer height, down to the bedrock. Each takes a seeded
+    // random orientation, redrawn while it would touch a live granule, and is moved outwards
+    // by `RING_PUSH` every 16 draws; it may touch frozen granules and the bedrock (their
+    // contacts move nothing). Placed first, the ring pushed the live granules next to it up a
+    // lattice step wherever they would have touched, and those columns, standing high, hung
+    // on the ring as they dropped (docs/STATUS.md, issue 6).
+    for c in columns.iter().filter(|c| !c.in_patch) {
+        let top = c.bedrock + depth_sim - RING_TOP_BELOW_SURFACE;
+        let n = ((top - c.bedrock) / layer).floor().max(0.0) as usize + 1;
+        let outwards = |k: i64| {
+            if k < 0 {
+                -1.0
+            } else if k >= n_cols as i64 {
+                1.0
+            } else {
+                0.0
+            }
+        };
+        let out = Vec3::new(outwards(c.key.0), 0.0, outwards(c.key.1)) * RING_PUSH;
+        for k in 0..n {
+            let mut p = Vec3::new(c.x, top - k as f32 * layer, c.z);
+            let mut q = rng.rotation();
+            let mut tries = 0;
+            while placed.overlaps(c.key, p, q, Against::Live) && tries < 1024 {
+                tries += 1;
+                q = rng.rotation();
+                if tries % 16 == 0 {
+                    p += out;
+                }
+            }
+            put(&mut placed, c.key, p, q, true);
+        }
     }
     let mut live: Vec<GranuleRecord> = Vec::new();
     let mut frozen: Vec<GranuleRecord> = Vec::new();
