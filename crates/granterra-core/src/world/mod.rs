@@ -76,7 +76,10 @@ use crate::mesh::{MeshError, ShellCache, ShellOptions, TriMesh, mass_properties}
 use crate::metrics::Event;
 use crate::scene::{ManagerSpec, ObjectSpawn, Scene, SceneError};
 
-pub use rigid::{PredictedContact, RigidBody, RigidParams, RigidShape, predict_contact};
+pub use rigid::{
+    PredictedContact, PredictedPath, RigidBody, RigidParams, RigidShape, predict_contact,
+    predict_path,
+};
 
 /// Errors of building a world.
 #[derive(Debug, thiserror::Error)]
@@ -150,6 +153,10 @@ pub struct WorldOptions {
     /// comes within this distance of a side of the patch's square while it moves outwards
     /// faster than `contact_speed_m_s` leaves the patch and travels on, metres. (default: 0.25)
     pub travel_margin_m: f32,
+    /// How far ahead a travelling object's path on the heightfield is predicted (stepped as
+    /// a rigid body until it rests) to place the next patch where it stops, seconds.
+    /// (default: 3.0)
+    pub travel_horizon_s: f32,
 }
 
 impl Default for WorldOptions {
@@ -163,6 +170,7 @@ impl Default for WorldOptions {
             contact_speed_m_s: 0.05,
             retry_after_s: 1.0,
             travel_margin_m: 0.25,
+            travel_horizon_s: 3.0,
         }
     }
 }
@@ -232,6 +240,13 @@ impl WorldOptions {
             return bad(
                 "travel_margin_m",
                 self.travel_margin_m,
+                "must be finite, not negative",
+            );
+        }
+        if !(self.travel_horizon_s.is_finite() && self.travel_horizon_s >= 0.0) {
+            return bad(
+                "travel_horizon_s",
+                self.travel_horizon_s,
                 "must be finite, not negative",
             );
         }
@@ -388,7 +403,17 @@ struct Object {
     travel: Option<Travel>,
     /// Set when its patch's backend could not let it leave (it stays and meets the walls).
     stays: bool,
+    /// Set once it asks for a patch (or leaves one through a side) until it enters one: an
+    /// object that wants sand and comes to rest on the heightfield asks for a patch centred
+    /// on it.
+    seeking: bool,
+    /// The live patch an object at rest waits for to go (its event is sent once per patch).
+    blocked_by: Option<PatchId>,
 }
+
+/// Gap left between an entering object's shell and the granules under it, particle
+/// diameters.
+const ENTRY_CLEARANCE: f32 = 0.02;
 
 /// Horizontal (x, z) components of a vector.
 fn xz(v: Vec3) -> [f32; 2] {
@@ -780,6 +805,8 @@ impl<B: GranularBackend> World<B> {
                 settled_out: false,
                 travel: None,
                 stays: false,
+                seeking: false,
+                blocked_by: None,
             });
             self.next_object += 1;
             let i = self.objects.len() - 1;
@@ -887,12 +914,15 @@ impl<B: GranularBackend> World<B> {
             // it): no new patch, or it would lease one for its own settling.
             return;
         }
-        if o.travel.is_some() && o.body.at_rest {
-            // It stopped between patches: it rests on the heightfield.
+        let at_rest = o.body.at_rest;
+        if at_rest {
+            // It stopped on the heightfield (between patches, beside one, or refused one):
+            // if it wanted sand it asks for a patch centred on it below.
             self.objects[i].travel = None;
-            return;
-        }
-        if !moving && o.travel.is_none() {
+            if !self.objects[i].seeking {
+                return;
+            }
+        } else if !moving && o.travel.is_none() {
             return;
         }
         let o = &self.objects[i];
@@ -900,6 +930,10 @@ impl<B: GranularBackend> World<B> {
             Request::Pending(_) => return,
             Request::Refused(at) if now - at < f64::from(self.options.retry_after_s) => return,
             _ => {}
+        }
+        if at_rest {
+            self.request_at_rest(i, shape, eye, now);
+            return;
         }
         if let Some(t) = o.travel {
             self.request_ahead(i, t, shape, eye, now);
@@ -941,6 +975,7 @@ impl<B: GranularBackend> World<B> {
             size_m: None,
             particle_scale_m: Some(scale),
         };
+        self.objects[i].seeking = true;
         let e = self
             .object_event(i, "object_contact_predicted")
             .with("in_s", c.in_s)
@@ -1002,21 +1037,59 @@ impl<B: GranularBackend> World<B> {
                 ca.min(clear)
             };
         }
-        let ahead = (ca - p[a]) * sg;
-        let towards = v[a] * sg;
-        let t_arrive = if towards > 1e-3 {
-            (ahead / towards).min(self.spec.lookahead_s.max(0.0))
-        } else {
-            0.0
-        };
-        let drift = (v[b] * t_arrive).clamp(-0.5 * half, 0.5 * half);
+        // Where it goes on the heightfield (its friction there), until it rests or for
+        // `travel_horizon_s`: `u` ahead of it along the side's axis, `w` across.
+        let path = predict_path(
+            body,
+            shape,
+            &self.hf,
+            &self.options.rigid,
+            self.options.travel_horizon_s,
+            FRAME_DT,
+        );
+        let u = |q: Vec3| (xz(q)[a] - p[a]) * sg;
+        // Its extent ahead (the far side of its footprint).
+        let fwd = if sg > 0.0 { f[a + 2] } else { -f[a] };
+        let mut uc = (ca - p[a]) * sg;
+        // The span of `u` its centre may have inside a square centred at `uc`.
+        let span = |uc: f32| (uc - half + back + s0, uc + half - fwd - s0);
+        if path.stops {
+            let us = path.points_m.last().map_or(0.0, |q| u(*q));
+            if us < span(uc).0 {
+                // It stops short of the nearest square it can have: no patch ahead; once at
+                // rest it asks for one centred on it (when the patch it left has gone).
+                return;
+            }
+            // The square holds where it stops (moved on from the nearest if need be).
+            uc = uc.max(us + fwd + s0 + 1e-3 - half);
+        }
+        let ca = p[a] + sg * uc;
+        let (lo, hi) = span(uc);
+        let (mut w_lo, mut w_hi) = (f32::INFINITY, f32::NEG_INFINITY);
+        for q in &path.points_m {
+            if (lo..=hi).contains(&u(*q)) {
+                w_lo = w_lo.min(xz(*q)[b]);
+                w_hi = w_hi.max(xz(*q)[b]);
+            }
+        }
         let [ox, oz] = self.hf.origin();
         let [ex, ez] = self.hf.extent();
         let mut c = [0.0f32; 2];
         c[a] = ca;
-        // Across, kept on the heightfield where it can be.
+        // Across: the middle of its path inside the square (or where its velocity takes it
+        // by the time it gets there), kept on the heightfield where it can be.
         let (o_b, e_b) = if b == 0 { (ox, ex) } else { (oz, ez) };
-        c[b] = p[b] + drift;
+        c[b] = if w_lo <= w_hi {
+            0.5 * (w_lo + w_hi)
+        } else {
+            let towards = v[a] * sg;
+            let t_arrive = if towards > 1e-3 {
+                (uc / towards).min(self.spec.lookahead_s.max(0.0))
+            } else {
+                0.0
+            };
+            p[b] + (v[b] * t_arrive).clamp(-0.5 * half, 0.5 * half)
+        };
         if e_b >= 2.0 * half {
             c[b] = c[b].clamp(o_b + half, o_b + e_b - half);
         }
@@ -1053,6 +1126,108 @@ impl<B: GranularBackend> World<B> {
                     .with("particle_scale_m", scale)
                     .with("ahead_of", t.side.name())
                     .with("travelling_from", t.from.0)
+                    .with("center_m", c);
+                self.events.push(e);
+            }
+            Err(err) => self.refused(i, &err, now),
+        }
+    }
+
+    /// An object that wanted sand and rests on the heightfield: served by a live patch it lies
+    /// inside, else it asks for a patch centred on it (kept on the heightfield) once no live
+    /// patch comes within the lease gap of that square (it waits for them to revert or be
+    /// released; an `object_waits_for_patch` event, once per patch), as often as refusals
+    /// allow (`retry_after_s`).
+    fn request_at_rest(&mut self, i: usize, shape: &RigidShape, eye: Vec3, now: f64) {
+        let settings = self.manager.settings();
+        let half = 0.5 * settings.patch_size_m;
+        let gap = (2.0 * settings.lease_margin_m)
+            .max((2 * settings.border_ring + 2) as f32 * self.hf.cell_size())
+            + 1e-3;
+        let body = &self.objects[i].body;
+        let (p, q) = (body.position, body.orientation);
+        let patches = self.manager.patches();
+        if let Some(info) = patches
+            .iter()
+            .find(|info| self.inside(info.id, p, q, shape))
+        {
+            // It lies inside a live patch: it enters once that has settled.
+            self.objects[i].request = Request::Pending(info.id);
+            self.objects[i].blocked_by = None;
+            let e = self
+                .object_event(i, "object_patch_requested")
+                .with("served_by", info.id.0)
+                .with("at_rest", true);
+            self.events.push(e);
+            return;
+        }
+        let [ox, oz] = self.hf.origin();
+        let [ex, ez] = self.hf.extent();
+        if ex < 2.0 * half || ez < 2.0 * half {
+            self.objects[i].request = Request::Refused(now);
+            self.objects[i].seeking = false;
+            let e = self
+                .object_event(i, "object_on_heightfield")
+                .with("reason", "outside")
+                .with("detail", "the heightfield is smaller than a patch");
+            self.events.push(e);
+            return;
+        }
+        let c = [
+            p.x.clamp(ox + half, ox + ex - half),
+            p.z.clamp(oz + half, oz + ez - half),
+        ];
+        // The square kept on the heightfield must still hold it (its footprint and a
+        // particle), or it could never enter: it stays on the heightfield.
+        let f = footprint(q, shape);
+        let s = self.scale_for(eye, p);
+        let holds = p.x + f[0] - s >= c[0] - half
+            && p.x + f[2] + s <= c[0] + half
+            && p.z + f[1] - s >= c[1] - half
+            && p.z + f[3] + s <= c[1] + half;
+        if !holds {
+            self.objects[i].request = Request::Refused(now);
+            self.objects[i].seeking = false;
+            let e = self
+                .object_event(i, "object_on_heightfield")
+                .with("reason", "outside")
+                .with(
+                    "detail",
+                    "a patch holding it would not lie on the heightfield",
+                );
+            self.events.push(e);
+            return;
+        }
+        let blocker = patches.iter().find(|info| {
+            let reach = half + 0.5 * info.spec.size_m + gap;
+            (c[0] - info.spec.center_m[0]).abs() < reach
+                && (c[1] - info.spec.center_m[1]).abs() < reach
+        });
+        if let Some(info) = blocker {
+            if self.objects[i].blocked_by != Some(info.id) {
+                self.objects[i].blocked_by = Some(info.id);
+                let e = self
+                    .object_event(i, "object_waits_for_patch")
+                    .with("blocked_by", info.id.0)
+                    .with("center_m", c);
+                self.events.push(e);
+            }
+            return;
+        }
+        self.objects[i].blocked_by = None;
+        let scale = self.scale_for(eye, p);
+        let req = PatchRequest {
+            center_m: c,
+            size_m: None,
+            particle_scale_m: Some(scale),
+        };
+        match self.manager.request(req, now) {
+            Ok(id) => {
+                self.objects[i].request = Request::Pending(id);
+                let e = self
+                    .object_event(i, "object_patch_requested")
+                    .with("particle_scale_m", scale)
+                    .with("at_rest", true)
                     .with("center_m", c);
                 self.events.push(e);
             }
@@ -1152,34 +1327,64 @@ impl<B: GranularBackend> World<B> {
                 return;
             }
         };
-        // Lifted half a particle, and its shell's lowest particle clear of the granules under
-        // it: a freshly settled bed may stand above the heightfield it came from, and a coarse
-        // shell's particles may reach below the mesh.
+        // Set on the bed's surface: moved up (or down, at most a particle) until its shell's
+        // particles just touch the granules' (a freshly settled bed may stand above or below
+        // the heightfield it came from, and a coarse shell's particles reach below the mesh);
+        // half a particle up where no granule lies under it.
         let body = &self.objects[i].body;
         let (p, q, top_y) = (body.position, body.orientation, body.top_y(shape));
+        let shell_w: Vec<Vec3> = shell
+            .offsets_m
+            .iter()
+            .map(|o| p + q * Vec3::from(*o))
+            .collect();
         let (mut lo, mut hi) = (Vec3::splat(f32::INFINITY), Vec3::splat(f32::NEG_INFINITY));
-        for o in &shell.offsets_m {
-            let w = q * Vec3::from(*o);
-            lo = lo.min(w);
-            hi = hi.max(w);
+        for w in &shell_w {
+            lo = lo.min(*w);
+            hi = hi.max(*w);
         }
         let mut lift = 0.5 * s;
         let mut pos = std::mem::take(&mut self.scratch);
         if lo.is_finite() && self.manager.read_positions(id, &mut pos).is_ok() {
-            let (a, b) = (p + lo - Vec3::splat(s), p + hi + Vec3::splat(s));
-            let top = pos[..info.granule_particles.min(pos.len())]
-                .iter()
-                .map(|g| origin_m + s * Vec3::from(*g))
-                .filter(|w| w.x >= a.x && w.x <= b.x && w.z >= a.z && w.z <= b.z)
-                .map(|w| w.y + 0.5 * s)
-                .fold(f32::NEG_INFINITY, f32::max);
-            let bottom = p.y + lo.y - 0.5 * s;
-            if top.is_finite() {
-                lift = lift.max(top + 0.1 * s - bottom);
+            let (a, b) = (lo - Vec3::splat(s), hi + Vec3::splat(s));
+            let mut need = f32::NEG_INFINITY;
+            for g in &pos[..info.granule_particles.min(pos.len())] {
+                let g = origin_m + s * Vec3::from(*g);
+                if g.x < a.x || g.x > b.x || g.z < a.z || g.z > b.z {
+                    continue;
+                }
+                for w in &shell_w {
+                    let d2 = (w.x - g.x).powi(2) + (w.z - g.z).powi(2);
+                    if d2 < s * s {
+                        // Centres one diameter apart: the two spheres touch.
+                        need = need.max(g.y + (s * s - d2).sqrt() - w.y);
+                    }
+                }
+            }
+            if need.is_finite() {
+                lift = (need + ENTRY_CLEARANCE * s).max(-s);
             }
         }
         self.scratch = pos;
         if top_y + lift > grid_top {
+            if self.objects[i].body.at_rest {
+                // Resting, it will not come lower: it stays on the heightfield (a patch over
+                // a terrain this high above its lowest point cannot hold it).
+                self.objects[i].request = Request::Refused(now);
+                self.objects[i].seeking = false;
+                let e = self
+                    .object_event(i, "object_on_heightfield")
+                    .with("reason", "grid_height")
+                    .with(
+                        "detail",
+                        format!(
+                            "its top set on the bed ({:.3} m) is above patch {}'s grid ({grid_top:.3} m)",
+                            top_y + lift,
+                            id.0
+                        ),
+                    );
+                self.events.push(e);
+            }
             return;
         }
         // Sim units: lengths / s, masses / one particle's mass.
@@ -1210,6 +1415,8 @@ impl<B: GranularBackend> World<B> {
                     origin_m,
                 };
                 self.objects[i].body.wake();
+                self.objects[i].seeking = false;
+                self.objects[i].blocked_by = None;
                 let travelled = self.objects[i].travel.take();
                 let mut e = self
                     .object_event(i, "object_entered_patch")
@@ -1360,6 +1567,7 @@ impl<B: GranularBackend> World<B> {
         o.phase = Phase::OffPatch;
         o.request = Request::None;
         o.travel = Some(Travel { from: patch, side });
+        o.seeking = true;
         self.events.push(e);
         true
     }
@@ -1386,6 +1594,7 @@ impl<B: GranularBackend> World<B> {
         o.request = Request::None;
         o.settled_out = true;
         o.travel = None;
+        o.seeking = false;
         self.events.push(e);
     }
 }

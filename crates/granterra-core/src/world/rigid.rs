@@ -67,13 +67,20 @@ pub struct RigidShape {
     pub radius_m: f32,
 }
 
-/// Most contact points taken from a mesh's vertices.
+/// Most contact points taken from a mesh (its vertices and points on its faces).
 pub const MAX_CONTACT_POINTS: usize = 1024;
 
+/// Spacing of the contact points sampled on a mesh's faces, as a fraction of the largest
+/// side of its bounding box: a large flat face is felt across, not only at its corners (a
+/// bump of the terrain between a cube's corners would pierce its bottom face unfelt).
+pub const FACE_SAMPLE_FRACTION: f32 = 1.0 / 6.0;
+
 impl RigidShape {
-    /// The shape of a mesh (metres, already scaled) with its mass properties: its distinct
-    /// vertices (every k-th when there are more than [`MAX_CONTACT_POINTS`]) as contact
-    /// points.
+    /// The shape of a mesh (metres, already scaled) with its mass properties. Contact points:
+    /// its distinct vertices, and points on its faces at most [`FACE_SAMPLE_FRACTION`] of
+    /// its bounding box's largest side apart (a barycentric grid on each triangle longer
+    /// than that), at most [`MAX_CONTACT_POINTS`] in all (every k-th face point, then every
+    /// k-th vertex, where there are more).
     pub fn from_mesh(
         mesh: &crate::mesh::TriMesh,
         props: &crate::mesh::MassProperties,
@@ -82,12 +89,45 @@ impl RigidShape {
         let welded = mesh.welded();
         let n = welded.positions.len();
         let stride = n.div_ceil(MAX_CONTACT_POINTS).max(1);
-        let points: Vec<Vec3> = welded
+        let mut points: Vec<Vec3> = welded
             .positions
             .iter()
             .step_by(stride)
             .map(|p| Vec3::from(*p) - com)
             .collect();
+        // Face points, each once (shared edges quantised to a thousandth of the spacing).
+        let (mut lo, mut hi) = (Vec3::splat(f32::INFINITY), Vec3::splat(f32::NEG_INFINITY));
+        for p in &welded.positions {
+            lo = lo.min(Vec3::from(*p));
+            hi = hi.max(Vec3::from(*p));
+        }
+        let spacing = (hi - lo).max_element() * FACE_SAMPLE_FRACTION;
+        let room = MAX_CONTACT_POINTS.saturating_sub(points.len());
+        if spacing.is_finite() && spacing > 0.0 && room > 0 {
+            let key = |p: Vec3| (p / (spacing * 1e-3)).round().as_ivec3().to_array();
+            let mut seen: std::collections::HashSet<[i32; 3]> =
+                points.iter().map(|p| key(*p + com)).collect();
+            let mut face = Vec::new();
+            for t in &welded.triangles {
+                let [a, b, c] = t.map(|k| Vec3::from(welded.positions[k as usize]));
+                let longest = (b - a).length().max((c - b).length()).max((a - c).length());
+                let m = (longest / spacing).ceil() as usize;
+                if m < 2 {
+                    continue;
+                }
+                for i in 0..=m {
+                    for j in 0..=m - i {
+                        let (u, v) = (i as f32 / m as f32, j as f32 / m as f32);
+                        let p = a + u * (b - a) + v * (c - a);
+                        if seen.insert(key(p)) {
+                            face.push(p - com);
+                        }
+                    }
+                }
+            }
+            let k = face.len().div_ceil(room).max(1);
+            points.extend(face.into_iter().step_by(k));
+        }
         let radius_m = points.iter().map(|p| p.length()).fold(0.0f32, f32::max);
         let i = props.inertia_kg_m2;
         RigidShape {
@@ -318,4 +358,48 @@ pub fn predict_contact(
         }
     }
     None
+}
+
+/// Where a body on the heightfield goes: its centre of mass at the end of each frame of
+/// `frame_s` (stepped as [`RigidBody::step`] does, on a copy) for up to `horizon_s`, and
+/// whether it came to rest within that time (its resting centre is then the last point).
+#[derive(Debug, Clone, PartialEq)]
+pub struct PredictedPath {
+    /// Centre of mass now and at the end of each frame stepped, metres.
+    pub points_m: Vec<Vec3>,
+    /// Whether it came to rest (at the last point).
+    pub stops: bool,
+}
+
+/// Steps a copy of `body` on `hf` frame by frame until it rests or `horizon_s` has passed
+/// (see [`PredictedPath`]). The body itself is not touched.
+pub fn predict_path(
+    body: &RigidBody,
+    shape: &RigidShape,
+    hf: &Heightfield,
+    params: &RigidParams,
+    horizon_s: f32,
+    frame_s: f32,
+) -> PredictedPath {
+    let mut b = body.clone();
+    let mut points_m = vec![b.position];
+    let frames = if frame_s > 0.0 && horizon_s > 0.0 {
+        (horizon_s / frame_s).ceil() as usize
+    } else {
+        0
+    };
+    for _ in 0..frames {
+        if b.at_rest {
+            break;
+        }
+        b.step(shape, hf, params, frame_s);
+        if !b.position.is_finite() {
+            break;
+        }
+        points_m.push(b.position);
+    }
+    PredictedPath {
+        points_m,
+        stops: b.at_rest,
+    }
 }
