@@ -18,15 +18,22 @@
 //!    is served by that patch when the object lies inside it. An object asks once: while it
 //!    moves over or towards its pending patch it waits for it (asking again every frame
 //!    would merge into the same patch every frame); it lets the patch go when it comes to
-//!    rest outside it or moves away with its centre outside it.
+//!    rest outside it or moves away with its centre outside it. An object that asked (or
+//!    travelled) and comes to rest on the heightfield asks for a patch centred on it (kept on
+//!    the heightfield) once no live patch comes within the lease gap of that square
+//!    (`object_waits_for_patch`, once per blocking patch), or waits for a live patch it lies
+//!    inside; where no square on the heightfield holds it, it stays there
+//!    (`object_on_heightfield`, `outside`).
 //! 4. **Entering**: once its patch has settled (fading in, active or at rest) and the object
 //!    lies inside the patch (its footprint, the contact points at its orientation, grown by
 //!    a particle) and below the top of its grid, the object becomes its particle shell in the
 //!    patch's simulation ([`crate::mesh::ShellCache`] at the patch's scale,
-//!    [`crate::granular::BodyInit::Object`]; position in sim units, lifted half a particle,
-//!    and more where the granules under it stand higher, so the shell's lowest particle
-//!    starts clear of the sand (`lift_m` in the event); velocity divided by the scale by the
-//!    backend). Its mass and inertia in sim units take one particle's mass as the mass of a
+//!    [`crate::granular::BodyInit::Object`]; position in sim units, moved up (or down, at
+//!    most a particle) until its shell's particles just touch the granules under it, pair by
+//!    pair, so it sits on the bed's surface (`lift_m` in the event; half a particle up where
+//!    no granule lies under it); velocity divided by the scale by the backend). A resting
+//!    object whose shell set on the bed would reach above the grid gives up
+//!    (`object_on_heightfield`, `grid_height`). Its mass and inertia in sim units take one particle's mass as the mass of a
 //!    sphere of the particle diameter at [`WorldOptions::grain_density_kg_m3`].
 //! 5. The **manager** updates (stages, settles, fades in, steps, rests, reverts).
 //! 6. **On a patch** the object's pose follows its body (read back every frame), and while it
@@ -43,7 +50,10 @@
 //!    the heightfield and asks for the next patch ahead of it, beyond the side it crossed:
 //!    the new square clear of the old one by twice `lease_margin_m` and by the two leases'
 //!    border rings (so the manager neither refuses it nor aborts it for a touching lease),
-//!    across where its velocity takes it, kept on the heightfield. It enters that patch when
+//!    moved on so it holds where the object's path on the heightfield stops
+//!    ([`predict_path`] over [`WorldOptions::travel_horizon_s`]; no patch ahead where it
+//!    stops short of the nearest one, it asks once at rest), across the middle of its path
+//!    inside the square, kept on the heightfield. It enters that patch when
 //!    it is ready and the object lies inside it. Events: `object_left_patch` (`why`:
 //!    `travelling`, the `side`, `velocity_m_s`, `particles_removed`), `object_patch_requested`
 //!    (`travelling_from`, `ahead_of`), `object_entered_patch` (`travelled_from`). A refusal

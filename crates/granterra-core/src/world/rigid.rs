@@ -1,7 +1,7 @@
 //! An object off any patch: a rigid body (centre of mass, orientation quaternion, linear and
 //! angular momentum) under gravity, colliding with the bilinear heightfield.
 //!
-//! Contact: the body's surface sample points (its mesh vertices, see
+//! Contact: the body's surface sample points (its mesh vertices and points on its faces, see
 //! [`RigidShape::from_mesh`]) are tested against the heightfield. A point below the surface by
 //! `d` along the surface normal `n` feels a damped penalty force
 //! `f_n = max(0, k d - c v_n)` and Coulomb friction `f_t = -min(mu f_n, c_t |v_t|) v_t/|v_t|`
