@@ -591,7 +591,7 @@ fn poured_sand_stands_at_thirty_to_thirty_five_degrees() {
 /// preset (static rolling resistance 0.3) reaches 25.7 degrees (seeds 11, 12, 13: 23.1, 29.6,
 /// 24.3) in this set-up; docs/dem-repose.md has the runs.
 #[test]
-#[ignore = "open: collapsed, sand reaches 25.7 degrees (mean of three seeds); poured, 41.6; not 30-35 (docs/dem-repose.md)"]
+#[ignore = "open: collapsed, sand reaches 25.7 degrees (mean of three seeds); poured, 44.0 (rings); not 30-35 (docs/dem-repose.md)"]
 fn sand_settles_at_thirty_to_thirty_five_degrees() {
     let angles: Vec<f32> = [11, 12, 13]
         .into_iter()
