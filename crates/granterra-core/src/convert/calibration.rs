@@ -26,14 +26,16 @@
 //! (seed 0); printed by `measure_settling` in tests/convert_calibrate.rs.
 //!
 //! Since the frozen ring is placed after the live granules (below), its surface offset is
-//! 0.53 (0.56 gave the flat round trip -1.17%; 0.53 gives flat 0.056 d / -0.59% and 30
-//! degrees 0.078 d / +0.68%).
+//! 0.55: flat 0.045 d / -0.97%, 30 degrees 0.071 d / -0.00% (0.56 gave flat -1.17% with the
+//! ring top at 0.6 d; 0.53 and 0.54 gave 30 degrees +1.32% and +1.62%: the rounded granule
+//! counts swing these runs by about 1%, so the margins are thin).
 //!
 //! It is not the default: the terrain manager's 5 m patches 0.75 m deep (20 d, 3 d) drifted
 //! more with it (tests/manager_lifecycle.rs, ten cycles per site: largest change +0.275 m,
 //! mean +0.0331 m, against +0.224 m and +0.0204 m without). With the ring placed last and the
-//! edge correction the same test gives +0.250 m / +0.0183 m damped and +0.239 m / +0.0212 m
-//! without (the largest change on its 0.25 m bound).
+//! edge correction (ring top 0.6 d, damped surface offset 0.53) the same test gave
+//! +0.250 m / +0.0183 m damped and +0.239 m / +0.0212 m without (the largest change on its
+//! 0.25 m bound): the manager's drift is not this edge's.
 //!
 //! The edge (`edge_lift`, docs/STATUS.md issue 6): small patches gained sand next to the
 //! frozen ring (5 m at 0.25 m, 1 m deep, 0.25 m cells: +3.11%, samples 1-5 from the edge
@@ -47,9 +49,10 @@
 //! +14.08% at 2 m deep); what remains is a hang of the second to fourth column bands of
 //! +0.05..+0.10 d over the interior, taken off their granule counts by [`EDGE_LIFT`]
 //! (`measure_edge_band` in tests/convert_calibrate.rs prints the bands and the lift that
-//! would level them), and the ring's top raised to 0.6 d below the surface (see
+//! would level them), and the ring's top raised to 0.5 d below the surface (see
 //! `RING_TOP_BELOW_SURFACE` in to_granules.rs). With all three, seeds 0-2: 5 m 1 m deep
-//! -0.58% (0.85 d ring top) / +0.55% (0.6), samples 1-5 from the edge within +-0.04 d. The constants depend on the material and the stepper:
+//! +0.77%, samples 1-5 from the edge +0.042 d (-0.58% / -0.001 d with the ring top at
+//! 0.85 d, which left the 40 d flat round trip on 1 m cells at -2.19%). The constants depend on the material and the stepper:
 //! re-measure them when either changes. A material other than sand packs differently; pass
 //! its own [`Calibration`] in [`super::ToGranulesOptions::calibration`].
 
@@ -138,11 +141,11 @@ impl Default for Calibration {
 
 impl Calibration {
     /// The calibration of a bed settled with the settling drag [`SETTLING_DRAG`] and its
-    /// constants (see the module documentation): 3.17 d^3, surface 0.56 d, slope 0.32.
+    /// constants (see the module documentation): 3.17 d^3, surface 0.55 d, slope 0.32.
     pub fn damped() -> Self {
         Self {
             volume_per_granule: 3.17,
-            surface_offset: 0.53,
+            surface_offset: 0.55,
             slope_offset: 0.32,
             settling: SETTLING_DRAG,
             ..Self::default()

@@ -25,10 +25,11 @@ const REFERENCE_HALF_EXTENT: f32 = 0.353_553_4 + 0.5;
 const ANY_HALF_EXTENT: f32 = 0.612_372_4 + 0.5;
 /// Depth of the frozen ring's top granule centroids below the surface, diameters. A settled
 /// bed's top centroids (the highest in each column) sit 0.35-0.45 d below its rendered
-/// surface (4 and 8 d deep); 0.6 is what the round trips measured best with the ring placed
-/// last (40 d flat patch on 1 m cells: 0.85 gave -2.19% volume, 0.5 -0.33%; 5 m patch on
-/// 0.25 m cells: 0.85 -0.58%, 0.5 +0.77%; tests/convert_calibrate.rs `measure_edge_band`).
-const RING_TOP_BELOW_SURFACE: f32 = 0.6;
+/// surface (4 and 8 d deep); 0.5 is what the round trips measured with the ring placed last
+/// (40 d flat patch on 1 m cells: 0.85 gave -2.19% volume, 0.6 -0.92%, 0.5 -0.33%; 5 m
+/// patch on 0.25 m cells: 0.85 -0.58%, 0.5 +0.77%; tests/convert_calibrate.rs
+/// `measure_edge_band`).
+const RING_TOP_BELOW_SURFACE: f32 = 0.5;
 /// Gap left between a placed granule and the bedrock, diameters.
 const FLOOR_GAP: f32 = 0.02;
 /// Closest two spheres of different granules may be placed, diameters.
