@@ -774,3 +774,101 @@ fn measure_bed_surface() {
         }
     }
 }
+
+#[test]
+fn a_cube_rests_on_a_bump_between_its_corners_and_its_predicted_path_ends_where_it_stops() {
+    let cube = cuboid([0.5; 3]);
+    let props = granterra_core::mesh::mass_properties(&cube, 2500.0).unwrap();
+    let shape = RigidShape::from_mesh(&cube, &props);
+    // Corners and points on the faces, all on the cube's surface.
+    assert!(shape.points.len() > 8, "{} points", shape.points.len());
+    for p in &shape.points {
+        assert!(
+            (p.abs().max_element() - 0.25).abs() < 1e-4,
+            "{p} off the surface"
+        );
+    }
+    // Flat ground at 0 with a 0.15 m plateau (0.1 m across) under the cube's middle, clear of
+    // its corners.
+    let mut hf = Heightfield::new(41, 41, 0.05).unwrap();
+    for z in 19..=21 {
+        for x in 19..=21 {
+            hf.set(x, z, 0.15);
+        }
+    }
+    let params = RigidParams::default();
+    let mut body = RigidBody::new(
+        &shape,
+        Vec3::new(1.0, 0.6, 1.0),
+        Quat::IDENTITY,
+        Vec3::ZERO,
+        Vec3::ZERO,
+    );
+    let mut frames = 0;
+    while !body.at_rest && frames < 500 {
+        body.step(&shape, &hf, &params, 0.02);
+        frames += 1;
+    }
+    let pierced = hf.sample_bilinear(1.0, 1.0) - (body.lowest_point(&shape).y);
+    println!(
+        "on the bump: at rest {} after {frames} frames, lowest point {:.3} m, the bump's top {:.3} m above it",
+        body.at_rest,
+        body.lowest_point(&shape).y,
+        pierced
+    );
+    assert!(body.at_rest);
+    // It is held up by the bump (a corners-only cube rests at 0 with the bump through its
+    // bottom face).
+    assert!(
+        body.lowest_point(&shape).y > 0.05,
+        "it rests at {:?}",
+        body.position
+    );
+
+    // Sliding on flat ground: the predicted path ends where the body, stepped the same way,
+    // comes to rest.
+    let flat = Heightfield::new(200, 40, 0.05).unwrap();
+    let start = RigidBody::new(
+        &shape,
+        Vec3::new(1.0, 0.2475, 1.0),
+        Quat::IDENTITY,
+        Vec3::new(2.0, 0.0, 0.0),
+        Vec3::ZERO,
+    );
+    let path = predict_path(&start, &shape, &flat, &params, 3.0, 0.02);
+    assert!(
+        path.stops,
+        "it slides on for 3 s: {:?}",
+        path.points_m.last()
+    );
+    let mut b = start.clone();
+    for _ in 1..path.points_m.len() {
+        b.step(&shape, &flat, &params, 0.02);
+    }
+    assert!(b.at_rest);
+    let stop = *path.points_m.last().unwrap();
+    println!(
+        "slid from 2 m/s: stops after {:.2} s, {:.3} m on",
+        (path.points_m.len() - 1) as f32 * 0.02,
+        stop.x - 1.0
+    );
+    assert_eq!(b.position, stop);
+    assert!(stop.x > 1.1 && stop.x < 1.0 + 2.0 * 2.0 / (2.0 * 0.5 * 9.8));
+    // The body it was predicted from is untouched.
+    assert_eq!(start.position, Vec3::new(1.0, 0.2475, 1.0));
+}
+
+#[test]
+fn a_bad_travel_horizon_is_an_error_naming_it() {
+    let sc = scene("horizon", 1, "", "");
+    for bad in [f32::NAN, -1.0, f32::INFINITY] {
+        let opts = WorldOptions {
+            travel_horizon_s: bad,
+            ..options(&sc)
+        };
+        match World::from_scene(&sc, vec![CpuBackend::new()], opts) {
+            Err(WorldError::InvalidOption { field, .. }) => assert_eq!(field, "travel_horizon_s"),
+            other => panic!("{bad}: {other:?}"),
+        }
+    }
+}
