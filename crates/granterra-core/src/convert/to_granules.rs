@@ -41,8 +41,6 @@ const RING_PUSH: f32 = 0.05;
 /// Which placed granules an overlap check looks at.
 #[derive(Clone, Copy, PartialEq, Eq)]
 enum Against {
-    /// The frozen ones only (the base; the ring is placed last).
-    Frozen,
     /// The live ones only (what a ring granule must stay clear of).
     Live,
     /// All of them.
@@ -256,7 +254,6 @@ impl Placed {
                 };
                 for &(p2, q2, f2) in list {
                     let skip = match against {
-                        Against::Frozen => !f2,
                         Against::Live => f2,
                         Against::All => false,
                     };
@@ -489,17 +486,17 @@ pub fn to_granules(
     }
     // Pass 3: the live granules below the top, in the reference orientation at heights on a
     // lattice shared by all columns (`placing_spacing` apart): two such granules of
-    // neighbouring columns never touch, whatever the slope. One that would touch the frozen
-    // base or ring is lifted a lattice step; it drops back into place when the bed settles.
+    // neighbouring columns do not touch, whatever the slope, but for the column jitter (two
+    // at one height whose columns stand 1.46 d apart, shifted 0.06 d sideways, come within
+    // 0.995 d). One that would touch the frozen base or a live granule is lifted a lattice
+    // step; it drops back into place when the bed settles. (The ring is placed last.)
     for c in columns.iter().filter(|c| c.in_patch && c.n > 0) {
         let n_base = opts.frozen_base_layers.min(c.n - 1);
         let mut y = (next_y[&c.key] / lattice).ceil() * lattice;
         for _ in n_base..c.n - 1 {
             let mut p = Vec3::new(c.x, y, c.z);
             for _ in 0..8 {
-                // Two reference-oriented granules on the lattice never touch: only the
-                // frozen ones need checking.
-                if !placed.overlaps(c.key, p, Quat::IDENTITY, Against::Frozen) {
+                if !placed.overlaps(c.key, p, Quat::IDENTITY, Against::All) {
                     break;
                 }
                 p.y += lattice;
