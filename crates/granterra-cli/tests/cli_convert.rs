@@ -108,6 +108,71 @@ fn heightmap_round_trip_through_the_cli_keeps_the_heights() {
 }
 
 #[test]
+fn smoothing_heights_rounds_the_relief_off_and_change_keeps_it() {
+    let dir = temp_dir("smoothing");
+    // Flat at 2 m with one sample 0.5 m high inside the patch.
+    let mut data = vec![2.0f32; 144];
+    data[4 * 12 + 4] = 2.5;
+    let hf0 = Heightfield::from_vec(12, 12, 1.0, data).unwrap();
+    heightfield::save_npy(&hf0, &dir.join("bump.npy")).unwrap();
+    ok(&run(
+        &args(
+            &[
+                "convert",
+                "heightmap-to-particles",
+                "bump.npy",
+                "--out",
+                "bed.ply",
+                "--settle-frames",
+                "10",
+            ],
+            &PATCH,
+        ),
+        &dir,
+    ));
+    for (mode, out) in [("change", "change.npy"), ("heights", "heights.npy")] {
+        ok(&run(
+            &[
+                "convert",
+                "particles-to-heightmap",
+                "bed.ply",
+                "--heightmap",
+                "bump.npy",
+                "--smoothing",
+                mode,
+                "--out",
+                out,
+            ],
+            &dir,
+        ));
+    }
+    let load = |f: &str| heightfield::load(&dir.join(f), &LoadOptions::default()).unwrap();
+    let (change, heights) = (load("change.npy"), load("heights.npy"));
+    // The filters are linear: the two differ by what the paper's smoothing does to the
+    // terrain itself, G(h0) - h0: the bump loses 1 - 4/16 of its 0.5 m, a flat sample nothing.
+    let d_peak = heights.get(4, 4) - change.get(4, 4);
+    assert!((d_peak + 0.375).abs() < 2e-3, "at the bump: {d_peak} m");
+    let d_flat = heights.get(2, 6) - change.get(2, 6);
+    assert!(d_flat.abs() < 1e-4, "on the flat: {d_flat} m");
+    let bad = run(
+        &[
+            "convert",
+            "particles-to-heightmap",
+            "bed.ply",
+            "--heightmap",
+            "bump.npy",
+            "--smoothing",
+            "blur",
+            "--out",
+            "x.npy",
+        ],
+        &dir,
+    );
+    assert!(!bad.status.success());
+    assert!(!dir.join("x.npy").exists());
+}
+
+#[test]
 fn npy_outputs_have_the_documented_shapes_and_gpu_matches_cpu() {
     let dir = temp_dir("npy");
     write_terrain(&dir);

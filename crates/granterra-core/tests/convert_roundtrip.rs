@@ -5,14 +5,15 @@
 //! of at most 1%, on flat, sloped (up to 30 degrees) and rough terrain. Measured with 100
 //! settling frames (a 40 x 40 diameter patch, 4 diameters deep, 1 m cells, 0.25 m particles)
 //! with the default calibration (no settling drag): flat 0.042 d / +0.14%, 20 degrees 0.078 d /
-//! -0.31%, 30 degrees 0.130 d / +0.44%, rough 0.152 d / -0.35%. With
+//! -0.31%, 30 degrees 0.130 d / +0.44%, rough 0.087 d / +0.15%. With
 //! `Calibration::damped` (the settling drag, 0.5 / t0 for 40 frames released over 20, and the
 //! constants re-measured with it): flat 0.055 d / -0.95%, 20 degrees 0.056 d / -0.47%, 30
-//! degrees 0.061 d / -0.86%, rough 0.135 d / -0.73%. The 30-degree and rough tests of the
-//! default are ignored known failures; the damped flat and 30-degree round trips are tested.
-//! Rough misses the height target either way: the paper's two 3x3 Gaussians alone, applied to
-//! the terrain itself, give 0.080 d; what is left (about 0.11 d with the drag, combined in
-//! quadrature) still has hills low and hollows high. The damped volumes sit near -1% (the
+//! degrees 0.061 d / -0.86%. The 30-degree test of the default is an ignored known failure;
+//! the damped flat and 30-degree round trips are tested. Rough terrain passes because the
+//! splice smooths the change the granules made, not the heights (`Smoothing::Change`): the
+//! paper's two 3x3 Gaussians of the heights alone, applied to the terrain itself, give
+//! 0.080 d, and the round trip with them gave 0.152 d (0.135 d with the drag; hills low,
+//! hollows high). The damped volumes sit near -1% (the
 //! granule count per column moves with the constants in steps that shift a run's mean by
 //! +-0.03 d, tests/convert_calibrate.rs `measure_settling`), so their margins are thin. The
 //! drag is not the default calibration: see `granterra_core::convert::calibration`.
@@ -97,11 +98,11 @@ fn flat_round_trip_with_the_settling_drag_keeps_heights_and_volume() {
 }
 
 #[test]
-#[ignore = "known failure: 0.152 diameters RMS, 0.080 of it the Gaussians (volume -0.35%); 0.135 with Calibration::damped"]
 fn rough_round_trip_keeps_heights_and_volume() {
     let hf0 = rough_terrain();
-    // The share of the error that is the pipeline's own smoothing: the same filters applied
-    // to the terrain itself.
+    // The paper's smoothing of the heights would cost this much on its own: the same filters
+    // applied to the terrain itself. The splice smooths the change instead (the default
+    // `Smoothing::Change`), which keeps the relief.
     let mut smoothed = hf0.clone();
     let rect = test_spec().rect(&hf0).unwrap();
     smoothed.gaussian_3x3(rect).unwrap();
@@ -110,7 +111,7 @@ fn rough_round_trip_keeps_heights_and_volume() {
         .unwrap();
     let (g_rms, _) = rms_and_mean(&hf0, &smoothed, rect);
     println!(
-        "rough: the 3x3 Gaussians alone give {:.3} diameters RMS",
+        "rough: the 3x3 Gaussians of the heights alone give {:.3} diameters RMS",
         g_rms / f64::from(S)
     );
     let (rt, _, _) = round_trip(&hf0);

@@ -16,7 +16,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 use granterra_core::convert::{
-    ParticleSet, PatchSpec, ToGranulesOptions, ToHeightfieldOptions, camera_for_patch,
+    ParticleSet, PatchSpec, Smoothing, ToGranulesOptions, ToHeightfieldOptions, camera_for_patch,
     depth_render, read_particles, splice_depth, to_granules, write_particles,
 };
 use granterra_core::granular::Material;
@@ -101,6 +101,15 @@ pub enum DepthBackend {
     Gpu,
 }
 
+/// What `particles-to-heightmap`'s 3x3 Gaussians smooth.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum SmoothingArg {
+    /// The change from the input heightmap (keeps its relief under the patch).
+    Change,
+    /// The spliced heights, as the paper does.
+    Heights,
+}
+
 /// `granterra convert particles-to-heightmap`.
 #[derive(Debug, clap::Args)]
 pub struct ParticlesToHeightmapArgs {
@@ -121,6 +130,10 @@ pub struct ParticlesToHeightmapArgs {
     /// Depth render: the CPU rasteriser or the GPU pass.
     #[arg(long, value_enum, default_value_t = DepthBackend::Cpu)]
     pub backend: DepthBackend,
+    /// What the two 3x3 Gaussians smooth: the change the particles made to the heightmap, or
+    /// the spliced heights (the paper's).
+    #[arg(long, value_enum, default_value_t = SmoothingArg::Change)]
+    pub smoothing: SmoothingArg,
     /// Overwrite an existing output file.
     #[arg(long)]
     pub force: bool,
@@ -371,6 +384,10 @@ fn particles_to_heightmap(a: ParticlesToHeightmapArgs) -> Result<()> {
     let positions = set.positions_vec3();
     let opts = ToHeightfieldOptions {
         resolution: [a.resolution, a.resolution],
+        smoothing: match a.smoothing {
+            SmoothingArg::Change => Smoothing::Change,
+            SmoothingArg::Heights => Smoothing::Heights,
+        },
         ..Default::default()
     };
     let hf_name = a.heightmap.display().to_string();

@@ -32,7 +32,7 @@ pub use to_granules::{
     GRANULE_RECORD_BYTES, GranuleChunk, GranulePatch, GranuleRecord, ToGranulesOptions, to_granules,
 };
 pub use to_heightfield::{
-    SpliceReport, ToHeightfieldOptions, camera_for_patch, splice_depth, to_heightfield,
+    Smoothing, SpliceReport, ToHeightfieldOptions, camera_for_patch, splice_depth, to_heightfield,
 };
 
 use crate::granular::GranularError;

@@ -17,6 +17,26 @@ pub struct ToHeightfieldOptions {
     /// Width of the border blend, samples: after the splice the 3x3 Gaussian runs over a band
     /// of this many samples either side of the patch's edge (default 2; 0 turns it off).
     pub border_ring: usize,
+    /// What the two 3x3 Gaussians smooth (default [`Smoothing::Change`]).
+    pub smoothing: Smoothing,
+}
+
+/// What the 3x3 Gaussians of a splice are applied to.
+///
+/// Both filter the depth render's granule-scale noise out of the spliced samples and hide the
+/// seam at the patch's border. They differ in what else they touch. The filters are linear, so
+/// for heights `h = h0 + dh` (the terrain before the splice plus the change the simulation
+/// made) the paper's `G(h)` is `G(h0) + G(dh)`: it also smooths the terrain's own relief
+/// under the patch, every time a patch reverts there. `Change` writes `h0 + G(dh)`: the same
+/// smoothing of what the granules changed (a crater, a rim, the settled bed's noise) and none
+/// of the relief that was there before.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Smoothing {
+    /// Smooth the change the simulation made: `h0 + G(h - h0)` (the default).
+    #[default]
+    Change,
+    /// Smooth the spliced heights themselves, as the paper does: `G(h)`.
+    Heights,
 }
 
 impl Default for ToHeightfieldOptions {
@@ -24,6 +44,7 @@ impl Default for ToHeightfieldOptions {
         Self {
             resolution: [1024, 1024],
             border_ring: 2,
+            smoothing: Smoothing::Change,
         }
     }
 }
@@ -119,6 +140,9 @@ pub fn to_heightfield(
 /// 4. The 3x3 Gaussian runs along the border, over `opts.border_ring` samples either side of
 ///    the patch's edge.
 ///
+/// Steps 3 and 4 filter the heights (`Smoothing::Heights`, the paper's) or the change from the
+/// heights before the splice (`Smoothing::Change`, the default; see [`Smoothing`]).
+///
 /// Errors: a patch outside the heightfield, a depth image of the wrong size or with a bad
 /// camera; nothing is written then.
 pub fn splice_depth(
@@ -190,10 +214,15 @@ pub fn splice_depth(
         .min(sampled.iter().copied().fold(f32::INFINITY, f32::min))
         - spec.depth_m;
     let volume_before_m3 = hf.region_volume(blended, datum)?;
-    hf.write_region(rect, &sampled)?;
-    hf.gaussian_3x3(rect)?;
-    if k > 0 {
-        hf.gaussian_3x3_border(blended, 2 * k)?;
+    match opts.smoothing {
+        Smoothing::Heights => {
+            hf.write_region(rect, &sampled)?;
+            hf.gaussian_3x3(rect)?;
+            if k > 0 {
+                hf.gaussian_3x3_border(blended, 2 * k)?;
+            }
+        }
+        Smoothing::Change => smooth_change(hf, rect, blended, &sampled, k)?,
     }
     let volume_after_m3 = hf.region_volume(blended, datum)?;
     Ok(SpliceReport {
@@ -203,4 +232,58 @@ pub fn splice_depth(
         volume_before_m3,
         volume_after_m3,
     })
+}
+
+/// Writes `sampled` over `rect` as the terrain before it plus the change, the change filtered
+/// by the same two 3x3 Gaussians [`splice_depth`] applies to heights under
+/// [`Smoothing::Heights`]: over `rect`, then along the border of `blended` (`2 k` samples).
+///
+/// The change lives on a grid of `blended` plus a one-sample frame, so the filters see what
+/// they see on the heightfield: no change outside `rect`, and at the heightfield's own edges
+/// the clamped neighbour, as [`Heightfield::gaussian_3x3`] clamps.
+fn smooth_change(
+    hf: &mut Heightfield,
+    rect: Rect,
+    blended: Rect,
+    sampled: &[f32],
+    k: usize,
+) -> Result<(), ConvertError> {
+    let before = hf.read_region(blended)?;
+    let (fw, fh) = (blended.w + 2, blended.h + 2);
+    let change_at = |x: usize, z: usize| -> f32 {
+        if x >= rect.x0 && x < rect.x1() && z >= rect.z0 && z < rect.z1() {
+            let i = (z - rect.z0) * rect.w + (x - rect.x0);
+            sampled[i] - hf.get(x, z)
+        } else {
+            0.0
+        }
+    };
+    let mut frame = Vec::with_capacity(fw * fh);
+    for fz in 0..fh {
+        let z = (blended.z0 as i64 + fz as i64 - 1).clamp(0, hf.depth() as i64 - 1) as usize;
+        for fx in 0..fw {
+            let x = (blended.x0 as i64 + fx as i64 - 1).clamp(0, hf.width() as i64 - 1) as usize;
+            frame.push(change_at(x, z));
+        }
+    }
+    let mut dh = Heightfield::from_vec(fw, fh, hf.cell_size(), frame)?;
+    let inner = |r: Rect| Rect {
+        x0: r.x0 - blended.x0 + 1,
+        z0: r.z0 - blended.z0 + 1,
+        w: r.w,
+        h: r.h,
+    };
+    dh.gaussian_3x3(inner(rect))?;
+    if k > 0 {
+        dh.gaussian_3x3_border(inner(blended), 2 * k)?;
+    }
+    let b = inner(blended);
+    let mut out = Vec::with_capacity(blended.w * blended.h);
+    for z in 0..blended.h {
+        for x in 0..blended.w {
+            out.push(before[z * blended.w + x] + dh.get(b.x0 + x, b.z0 + z));
+        }
+    }
+    hf.write_region(blended, &out)?;
+    Ok(())
 }

@@ -1262,6 +1262,7 @@ impl<B: GranularBackend> TerrainManager<B> {
         let opts = ToHeightfieldOptions {
             resolution: self.settings.revert_resolution,
             border_ring: self.settings.border_ring,
+            smoothing: self.settings.revert_smoothing,
         };
         splice_depth(hf, &self.patches[i].spec, &image, &opts)
             .map(Some)

@@ -1,5 +1,6 @@
 //! The manager's settings: plain public fields, each with its units and default.
 
+use crate::convert::Smoothing;
 use crate::convert::calibration::Calibration;
 use crate::granular::Material;
 use crate::scene::ManagerSpec;
@@ -68,6 +69,10 @@ pub struct ManagerSettings {
     pub revert_resolution: [u32; 2],
     /// Width of the border blend after the splice, heightfield samples. (default: 2)
     pub border_ring: usize,
+    /// What the revert's 3x3 Gaussians smooth: the change the granules made, keeping the
+    /// terrain's own relief, or the heights as the paper does. (default:
+    /// [`Smoothing::Change`])
+    pub revert_smoothing: Smoothing,
     /// Most 20 ms frames stepped in one [`super::TerrainManager::update`]; frames due beyond
     /// it are dropped and counted in the frame report. (default: 2)
     pub max_frames_per_update: u32,
@@ -190,6 +195,7 @@ impl Default for ManagerSettings {
             object_reserve_particles: 0,
             revert_resolution: [1024, 1024],
             border_ring: 2,
+            revert_smoothing: Smoothing::Change,
             max_frames_per_update: 2,
             conversion_budget: ConversionBudget::default(),
             seed: 0,
