@@ -149,11 +149,14 @@ fn smoothing_heights_rounds_the_relief_off_and_change_keeps_it() {
     let load = |f: &str| heightfield::load(&dir.join(f), &LoadOptions::default()).unwrap();
     let (change, heights) = (load("change.npy"), load("heights.npy"));
     // The filters are linear: the two differ by what the paper's smoothing does to the
-    // terrain itself, G(h0) - h0: the bump loses 1 - 4/16 of its 0.5 m, a flat sample nothing.
+    // terrain itself, G(h0) - h0: the bump loses 1 - 4/16 of its 0.5 m, a flat sample beyond
+    // the two filters' reach (three samples) nothing.
     let d_peak = heights.get(4, 4) - change.get(4, 4);
     assert!((d_peak + 0.375).abs() < 2e-3, "at the bump: {d_peak} m");
-    let d_flat = heights.get(2, 6) - change.get(2, 6);
-    assert!(d_flat.abs() < 1e-4, "on the flat: {d_flat} m");
+    for (x, z) in [(1, 6), (7, 2), (7, 7)] {
+        let d_flat = heights.get(x, z) - change.get(x, z);
+        assert!(d_flat.abs() < 1e-4, "on the flat at ({x}, {z}): {d_flat} m");
+    }
     let bad = run(
         &[
             "convert",
