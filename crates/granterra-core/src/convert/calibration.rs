@@ -35,7 +35,8 @@
 //! mean +0.0331 m, against +0.224 m and +0.0204 m without). With the ring placed last and the
 //! edge correction (ring top 0.6 d, damped surface offset 0.53) the same test gave
 //! +0.250 m / +0.0183 m damped and +0.239 m / +0.0212 m without (the largest change on its
-//! 0.25 m bound): the manager's drift is not this edge's.
+//! 0.25 m bound); with the ring top at 0.5 d, as now, +0.237 m / +0.0271 m without and
+//! +0.260 m / +0.0177 m damped (each over one bound): the manager's drift is not this edge's.
 //!
 //! The edge (`edge_lift`, docs/STATUS.md issue 6): small patches gained sand next to the
 //! frozen ring (5 m at 0.25 m, 1 m deep, 0.25 m cells: +3.11%, samples 1-5 from the edge
