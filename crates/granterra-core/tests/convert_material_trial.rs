@@ -11,8 +11,9 @@
 //!   bedrock against the granules per unit area; slope = settled volume per granule,
 //!   intercept = surface offset) with the trial material, without and with the settling drag.
 //! - `trial_round_trips`: that calibration (or the constants given as
-//!   `GRANTERRA_TRIAL_CONSTANTS="v,offset;v,offset"`, undamped then damped, or `preset`: the
-//!   committed `Calibration::default()` / `Calibration::damped()`), then the round trips of
+//!   `GRANTERRA_TRIAL_CONSTANTS="v,offset[,slope];v,offset[,slope]"`, undamped then damped
+//!   (the slope offset defaults to the preset's), or `preset`: the
+//!   committed constants without the drag (3.30 / 0.36 / 0.34) and `Calibration::damped()`), then the round trips of
 //!   tests/convert_roundtrip.rs (flat, 20 and 30 degrees, rough; 40 d patch, 4 d deep, 100
 //!   frames, the default change smoothing) with those constants, without and with
 //!   `Calibration::damped`'s settling drag. Prints RMS, mean and volume as convert_roundtrip
@@ -29,6 +30,36 @@
 //! The slope offset (`Calibration::slope_offset`) is not re-measured by the flat calibration:
 //! the round trips keep the preset's (0.34, damped 0.32) and print the slope offset that would
 //! have zeroed each slope's mean error (`slope offset for mean 0`).
+//!
+//! Measured (commit e8cb7dd's tree: ring top 0.5 d below the surface, change smoothing;
+//! RMS d / volume %, seeds 0, 1, 2 unless one is given):
+//!
+//! - The tool holds the preset with the committed constants to convert_roundtrip bit for bit:
+//!   no drag flat 0.040 / -0.38, 20 degrees 0.082 / +0.66, 30 degrees 0.116 / +1.22 (seeds
+//!   1, 2: 0.112, 0.110), rough 0.093 / +0.71; damped flat 0.045 / -0.97, 20 0.045 / +0.13,
+//!   30 0.071 / -0.00 (0.060, 0.067), rough 0.065 / +0.07. Its 30-degree bed, seed 0: no drag
+//!   centroid 0.60 d downhill, 17.5% of live granules more than 1 d, 0.014 d in the last 20 of
+//!   the 100 frames, 0.13 d in 200 frames more; damped 0.28 d, 5.1%, 0.004 d, 0.005 d.
+//! - The flat packing method today gives the preset 3.207 d^3 / 0.483 d without the drag and
+//!   3.202 / 0.521 with it (the committed 3.30 / 0.36 and 3.17 / 0.55 were measured before
+//!   the ring changes; the 4 d bed of the method comes back within 0.01 d with them, the 8 d
+//!   bed 0.11 d low).
+//! - Friction 0.25, rolling 0.1 packs denser: with the preset's constants its 4 d bed comes
+//!   back 0.17 d low (damped 0.19). Measured constants 3.093 / 0.425 (damped 3.105 / 0.451).
+//!   With them and the preset's slope offsets: no drag flat 0.052, 0.058, 0.044 / -1.51,
+//!   -1.70, -1.31 (outside 1%), 20 0.084-0.090, 30 0.242, 0.229, 0.250, rough 0.066-0.085 /
+//!   -0.63..-1.01; damped flat 0.033-0.048 / -0.81..-1.29, 20 0.065-0.071 / -0.65..-1.13,
+//!   30 0.101, 0.095, 0.089, rough 0.070-0.077 / -0.79..-1.00. Surface offsets taken down by
+//!   the flat means and slope offsets raised to zero the slopes' (0.381 / 0.43, damped 0.414 /
+//!   0.39): no drag flat 0.031, 0.031, 0.029 / -0.60, -0.65, -0.47, 20 0.089, 0.089, 0.073,
+//!   30 0.222, 0.247, 0.225 / -0.36..-0.44, rough 0.075, 0.062, 0.068; damped flat 0.033,
+//!   0.043, 0.032 / -0.82, -0.98, -0.80, 20 0.059, 0.070, 0.077 / -0.66, -0.97, -1.39, 30
+//!   0.093, 0.083, 0.090 / -0.55, -0.62, -0.74, rough 0.062, 0.069, 0.065.
+//! - Its 30-degree bed: no drag the centroid goes 1.60-1.76 d downhill, 55-66% of the live
+//!   granules more than 1 d, 0.11-0.18 d in the last 20 frames and 0.45 d in 200 frames more
+//!   (a granule 154 d): it does not hold. Damped 0.60-0.66 d, 16-24%, 0.026-0.057 d in the last
+//!   20 frames, 0.031 d in 500 frames more (seed 0; the preset 0.005 d): it slows nearly to
+//!   a stop, with twice the preset's displacement and an RMS at the 0.1 d bound.
 
 mod convert_support;
 
@@ -109,10 +140,19 @@ fn damped_modes() -> Vec<bool> {
 }
 
 fn base_calibration(damped: bool) -> Calibration {
+    use granterra_core::convert::calibration::{SLOPE_OFFSET, SURFACE_OFFSET, VOLUME_PER_GRANULE};
+    use granterra_core::granular::material::SettlingDrag;
     if damped {
         Calibration::damped()
     } else {
-        Calibration::default()
+        // The committed calibration without the drag (`Calibration::undamped`).
+        Calibration {
+            volume_per_granule: VOLUME_PER_GRANULE,
+            surface_offset: SURFACE_OFFSET,
+            slope_offset: SLOPE_OFFSET,
+            settling: SettlingDrag::OFF,
+            ..Calibration::damped()
+        }
     }
 }
 
@@ -385,12 +425,13 @@ fn constants(material: Material, name: &str, damped: bool) -> Calibration {
             })
             .collect();
         assert!(
-            f.len() == 2,
-            "GRANTERRA_TRIAL_CONSTANTS={g:?}: expected volume_per_granule,surface_offset"
+            f.len() == 2 || f.len() == 3,
+            "GRANTERRA_TRIAL_CONSTANTS={g:?}: expected volume_per_granule,surface_offset[,slope_offset]"
         );
         return Calibration {
             volume_per_granule: f[0],
             surface_offset: f[1],
+            slope_offset: f.get(2).copied().unwrap_or(base.slope_offset),
             ..base
         };
     }
