@@ -186,13 +186,26 @@ fn a_shrunk_world_goes_through_a_whole_cycle_and_keeps_the_dent() {
         ..Default::default()
     };
     let hf = io::load(&out.join("heightfield.npy"), &opts).unwrap();
+    // Where the barrel lay when its patch reverted (it may roll a little on the bed).
+    let left = ev
+        .iter()
+        .find(|e| e["kind"] == "object_left_patch")
+        .expect("the barrel leaves its patch on revert");
+    let (bx, bz) = (
+        left["position_m"][0].as_f64().unwrap() as f32,
+        left["position_m"][2].as_f64().unwrap() as f32,
+    );
+    assert!(
+        (bx - 8.0).abs() < 1.5 && (bz - 8.0).abs() < 1.5,
+        "the barrel left its patch at ({bx}, {bz})"
+    );
     let mut lowest = f32::INFINITY;
     let mut highest = f32::NEG_INFINITY;
     for z in 0..hf.depth() {
         for x in 0..hf.width() {
             let (wx, wz) = (x as f32 * 0.25, z as f32 * 0.25);
             let h = hf.get(x, z);
-            if (wx - 8.0).abs() <= 0.5 && (wz - 8.0).abs() <= 0.5 {
+            if (wx - bx).abs() <= 0.5 && (wz - bz).abs() <= 0.5 {
                 lowest = lowest.min(h);
             }
             highest = highest.max(h);
@@ -200,7 +213,7 @@ fn a_shrunk_world_goes_through_a_whole_cycle_and_keeps_the_dent() {
     }
     assert!(
         lowest < 2.0 - 0.02,
-        "no dent under the barrel: lowest height {lowest} (flat at 2.0)"
+        "no dent under the barrel at ({bx}, {bz}): lowest height {lowest} (flat at 2.0)"
     );
     assert!(highest < 3.0, "terrain grew to {highest}");
     std::fs::remove_dir_all(&dir).ok();

@@ -331,17 +331,7 @@ fn measure_packing_with(
         };
         let (mut st, _, _) = convert_and_settle_with(&hf0, &spec, &opts, material, 0);
         let a = opts.calibration.column_spacing;
-        // Every granule inside the patch counts, the frozen base included.
-        let (lo, hi) = (spec.min_m(), spec.max_m());
-        let inside = st
-            .patch
-            .records()
-            .filter(|r| {
-                let w = st.patch.frame.to_world(Vec3::from(r.position));
-                w.x > lo[0] && w.x < hi[0] && w.z > lo[1] && w.z < hi[1]
-            })
-            .count();
-        let n_per_area = inside as f64 / ((st.patch.columns[0] as f64 * a as f64).powi(2));
+        let n_per_area = granules_per_area(&st, &spec, a);
         let t = std::time::Instant::now();
         for (k, &cp) in checkpoints.iter().enumerate() {
             while st.frames < cp {

@@ -745,6 +745,17 @@ impl<B: GranularBackend> World<B> {
         out
     }
 
+    /// Object `o` is refused a patch at `now` because none would lie on the heightfield: it
+    /// stays on the heightfield, and the `object_on_heightfield` event says why.
+    fn refuse_outside(&mut self, o: usize, now: f64, detail: &str) {
+        self.objects[o].request = Request::Refused(now);
+        let e = self
+            .object_event(o, "object_on_heightfield")
+            .with("reason", "outside")
+            .with("detail", detail);
+        self.events.push(e);
+    }
+
     fn object_event(&mut self, o: usize, kind: &str) -> Event {
         let ob = &self.objects[o];
         let patch = match ob.phase {
@@ -1111,16 +1122,12 @@ impl<B: GranularBackend> World<B> {
             && c[1] + half <= oz + ez;
         if !fits {
             // No patch ahead: it goes on (and comes to rest) on the heightfield.
-            self.objects[i].request = Request::Refused(now);
             self.objects[i].travel = None;
-            let e = self
-                .object_event(i, "object_on_heightfield")
-                .with("reason", "outside")
-                .with(
-                    "detail",
-                    "a patch ahead of it would not lie on the heightfield",
-                );
-            self.events.push(e);
+            self.refuse_outside(
+                i,
+                now,
+                "a patch ahead of it would not lie on the heightfield",
+            );
             return;
         }
         let req = PatchRequest {
@@ -1196,16 +1203,12 @@ impl<B: GranularBackend> World<B> {
             && p.z + f[1] - s >= c[1] - half
             && p.z + f[3] + s <= c[1] + half;
         if !holds {
-            self.objects[i].request = Request::Refused(now);
             self.objects[i].seeking = false;
-            let e = self
-                .object_event(i, "object_on_heightfield")
-                .with("reason", "outside")
-                .with(
-                    "detail",
-                    "a patch holding it would not lie on the heightfield",
-                );
-            self.events.push(e);
+            self.refuse_outside(
+                i,
+                now,
+                "a patch holding it would not lie on the heightfield",
+            );
             return;
         }
         let blocker = patches.iter().find(|info| {

@@ -156,6 +156,22 @@ pub fn volume_change(a: &Heightfield, b: &Heightfield, rect: Rect) -> f64 {
     v * c * c
 }
 
+/// Granules per unit area (diameters^-2) of a converted patch: every granule whose centroid
+/// lies inside the patch, the frozen base included, over the columns' area (`column_spacing`
+/// apart). The packing calibration's abscissa.
+pub fn granules_per_area(st: &Settled, spec: &PatchSpec, column_spacing: f32) -> f64 {
+    let (lo, hi) = (spec.min_m(), spec.max_m());
+    let inside = st
+        .patch
+        .records()
+        .filter(|r| {
+            let w = st.patch.frame.to_world(Vec3::from(r.position));
+            w.x > lo[0] && w.x < hi[0] && w.z > lo[1] && w.z < hi[1]
+        })
+        .count();
+    inside as f64 / ((st.patch.columns[0] as f64 * column_spacing as f64).powi(2))
+}
+
 /// Heightfield -> granules -> settle -> heightfield on `hf0` with the test patch.
 pub fn round_trip(hf0: &Heightfield) -> (RoundTrip, Heightfield, Settled) {
     round_trip_with(
