@@ -15,6 +15,8 @@
 //! profile ([`cone_angle`]). `GRANTERRA_INCLINE_RUNS="angle=30,key=value,...;..."` runs
 //! `calibrate_incline`: the face-down granule of `granular_incline.rs` with a candidate material.
 
+mod granular_support;
+
 use glam::Vec3;
 use granterra_core::granular::lab::{SplitMix64, fill_lattice};
 use granterra_core::granular::{Bedrock, GranularSim, MaterialSpec, ShearModel, SimConfig, Walls};
@@ -432,54 +434,6 @@ fn calibrate_pour() {
     }
 }
 
-/// How far (diameters) one granule placed face-down at rest on a bedrock plane of `theta_deg`
-/// moves between 1 s and 3 s: the check of `granular_incline.rs` (which uses the preset) for a
-/// candidate material, so that a calibration run can tell whether the candidate still holds a
-/// face-down granule on 30 degrees.
-fn incline_drift(theta_deg: f32, material: &MaterialSpec) -> f32 {
-    let t = theta_deg.to_radians().tan();
-    let (width, depth) = (41usize, 41usize);
-    let origin = [-20.0f32, -20.0];
-    let heights: Vec<f32> = (0..width * depth)
-        .map(|k| 25.0 - t * (origin[0] + (k % width) as f32))
-        .collect();
-    let mut sim = GranularSim::new(SimConfig {
-        body_capacity: 1,
-        particle_capacity: 4,
-        particle_scale_m: 0.05,
-        origin_m: Vec3::ZERO,
-        gravity_m_s2: Vec3::new(0.0, -9.80665, 0.0),
-        bounds_min: Vec3::new(-20.0, -1.0, -20.0),
-        bounds_max: Vec3::new(20.0, 50.0, 20.0),
-        bedrock: Bedrock::Grid {
-            origin,
-            cell: 1.0,
-            width,
-            depth,
-            heights,
-        },
-        walls: None,
-        material: material.resolve().unwrap(),
-    })
-    .unwrap();
-    // The face opposite the particle at body offset (1, 1, 1)/sqrt(8) lies on the plane (as in
-    // granular_incline.rs).
-    let up = Vec3::new(t, 1.0, 0.0).normalize();
-    let q = glam::Quat::from_rotation_arc(Vec3::ONE.normalize(), up);
-    sim.add_granule(Vec3::new(0.0, 25.0, 0.0) + up * 0.703, q, Vec3::ZERO, false)
-        .unwrap();
-    let mut run = |frames: usize| {
-        for _ in 0..frames {
-            sim.wake();
-            sim.step_frame().unwrap();
-        }
-        sim.state().bodies.position[0]
-    };
-    let a = run(50);
-    let b = run(100);
-    a.distance(b)
-}
-
 /// Incline checks of candidate materials: `GRANTERRA_INCLINE_RUNS="angle=30,friction=0.6;..."`
 /// (the key `angle`, degrees, default 30, and the material keys of `calibrate`).
 #[test]
@@ -497,7 +451,7 @@ fn calibrate_incline() {
                 _ => material_key(&mut m, k, x),
             }
         }
-        let d = incline_drift(angle, &m);
+        let d = granular_support::drift_on_incline(angle, &m);
         println!("INCLINE {item}: moved {d:.6} diameters in 2 s");
     }
 }

@@ -232,33 +232,15 @@ impl WorldOptions {
         if !r.gravity_m_s2.is_finite() {
             return bad("rigid.gravity_m_s2", f32::NAN, "must be finite");
         }
-        if !(self.contact_speed_m_s.is_finite() && self.contact_speed_m_s >= 0.0) {
-            return bad(
-                "contact_speed_m_s",
-                self.contact_speed_m_s,
-                "must be finite, not negative",
-            );
-        }
-        if !(self.retry_after_s.is_finite() && self.retry_after_s >= 0.0) {
-            return bad(
-                "retry_after_s",
-                self.retry_after_s,
-                "must be finite, not negative",
-            );
-        }
-        if !(self.travel_margin_m.is_finite() && self.travel_margin_m >= 0.0) {
-            return bad(
-                "travel_margin_m",
-                self.travel_margin_m,
-                "must be finite, not negative",
-            );
-        }
-        if !(self.travel_horizon_s.is_finite() && self.travel_horizon_s >= 0.0) {
-            return bad(
-                "travel_horizon_s",
-                self.travel_horizon_s,
-                "must be finite, not negative",
-            );
+        for (field, v) in [
+            ("contact_speed_m_s", self.contact_speed_m_s),
+            ("retry_after_s", self.retry_after_s),
+            ("travel_margin_m", self.travel_margin_m),
+            ("travel_horizon_s", self.travel_horizon_s),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return bad(field, v, "must be finite, not negative");
+            }
         }
         Ok(())
     }
