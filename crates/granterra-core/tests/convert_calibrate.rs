@@ -13,8 +13,7 @@ mod convert_support;
 
 use convert_support::*;
 use glam::Vec3;
-use granterra_core::convert::{PatchSpec, ToGranulesOptions, ToHeightfieldOptions, to_heightfield};
-use granterra_core::heightfield::Rect;
+use granterra_core::convert::{PatchSpec, ToGranulesOptions};
 
 #[test]
 #[ignore = "measurement; prints the calibration"]
@@ -36,28 +35,8 @@ fn measure_packing() {
         let n_per_area = granules_per_area(&st, &spec, a);
         let t = std::time::Instant::now();
         for (k, &cp) in checkpoints.iter().enumerate() {
-            while st.frames < cp {
-                let f = st.sim.step_frame().unwrap();
-                st.frames += 1;
-                st.at_rest |= f.at_rest;
-            }
-            let mut hf = hf0.clone();
-            let pos: Vec<Vec3> = st.world_positions();
-            let r = to_heightfield(
-                &mut hf,
-                &spec,
-                &pos,
-                0.5 * s,
-                &ToHeightfieldOptions::default(),
-            )
-            .unwrap();
-            let inner = Rect {
-                x0: r.rect.x0 + 2,
-                z0: r.rect.z0 + 2,
-                w: r.rect.w - 4,
-                h: r.rect.h - 4,
-            };
-            let (rms, mean) = rms_and_mean(&hf0, &hf, inner);
+            step_until(&mut st, cp);
+            let (rms, mean, hf, r) = interior_error(&hf0, &spec, &st);
             let (rms_all, _) = rms_and_mean(&hf0, &hf, r.blended);
             let h_rendered = depth_d as f64 + mean / s as f64;
             println!(

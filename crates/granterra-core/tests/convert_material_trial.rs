@@ -66,11 +66,9 @@ mod convert_support;
 use convert_support::*;
 use glam::{Quat, Vec3};
 use granterra_core::convert::calibration::Calibration;
-use granterra_core::convert::{
-    PatchSpec, ToGranulesOptions, ToHeightfieldOptions, to_granules, to_heightfield,
-};
+use granterra_core::convert::{PatchSpec, ToGranulesOptions, to_granules};
 use granterra_core::granular::{GranularSim, Material, MaterialSpec};
-use granterra_core::heightfield::{Heightfield, Rect};
+use granterra_core::heightfield::Heightfield;
 
 /// The material given as `key=value,...` over the sand preset; the error names the variable
 /// and the key.
@@ -273,26 +271,8 @@ fn trial_round_trip(
     extra_frames: u32,
 ) -> (RoundTrip, Motion, Motion, Option<Motion>) {
     let spec = test_spec();
-    let s = spec.particle_scale_m;
     let (mut st, start, late) = convert_and_settle_with(hf0, &spec, opts, material, SETTLE_FRAMES);
-    let mut hf = hf0.clone();
-    let r = to_heightfield(
-        &mut hf,
-        &spec,
-        &st.world_positions(),
-        0.5 * s,
-        &ToHeightfieldOptions::default(),
-    )
-    .unwrap();
-    let (rms, mean) = rms_and_mean(hf0, &hf, r.rect);
-    let sand = f64::from(spec.depth_m) * f64::from(spec.size_m).powi(2);
-    let rt = RoundTrip {
-        rms_d: rms / f64::from(s),
-        mean_d: mean / f64::from(s),
-        volume_pct: 100.0 * volume_change(hf0, &hf, r.blended) / sand,
-        frames: st.frames,
-        granules: st.patch.live,
-    };
+    let (rt, _) = measure_round_trip(hf0, &spec, &st);
     let end = st.sim.state().bodies.position.clone();
     let total = motion(hf0, &st, &start, &end);
     let last20 = motion(hf0, &st, &late, &end);
@@ -334,27 +314,8 @@ fn measure_packing_with(
         let n_per_area = granules_per_area(&st, &spec, a);
         let t = std::time::Instant::now();
         for (k, &cp) in checkpoints.iter().enumerate() {
-            while st.frames < cp {
-                let f = st.sim.step_frame().unwrap();
-                st.frames += 1;
-                st.at_rest |= f.at_rest;
-            }
-            let mut hf = hf0.clone();
-            let r = to_heightfield(
-                &mut hf,
-                &spec,
-                &st.world_positions(),
-                0.5 * s,
-                &ToHeightfieldOptions::default(),
-            )
-            .unwrap();
-            let inner = Rect {
-                x0: r.rect.x0 + 2,
-                z0: r.rect.z0 + 2,
-                w: r.rect.w - 4,
-                h: r.rect.h - 4,
-            };
-            let (rms, mean) = rms_and_mean(&hf0, &hf, inner);
+            step_until(&mut st, cp);
+            let (rms, mean, _, _) = interior_error(&hf0, &spec, &st);
             let h_rendered = depth_d as f64 + mean / s as f64;
             println!(
                 "  packing: depth {depth_d} d frame {cp} ({:.1} s wall) live {} frozen {} at_rest {}: \

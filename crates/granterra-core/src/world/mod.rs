@@ -1112,23 +1112,11 @@ impl<B: GranularBackend> World<B> {
             );
             return;
         }
-        let req = PatchRequest {
-            center_m: c,
-            size_m: None,
-            particle_scale_m: Some(scale),
-        };
-        match self.manager.request(req, now) {
-            Ok(id) => {
-                self.objects[i].request = Request::Pending(id);
-                let e = self
-                    .object_event(i, "object_patch_requested")
-                    .with("particle_scale_m", scale)
-                    .with("ahead_of", t.side.name())
-                    .with("travelling_from", t.from.0)
-                    .with("center_m", c);
-                self.events.push(e);
-            }
-            Err(err) => self.refused(i, &err, now),
+        if let Some(e) = self.request_patch(i, c, scale, now) {
+            let e = e
+                .with("ahead_of", t.side.name())
+                .with("travelling_from", t.from.0);
+            self.events.push(e);
         }
     }
 
@@ -1211,22 +1199,39 @@ impl<B: GranularBackend> World<B> {
         }
         self.objects[i].blocked_by = None;
         let scale = self.scale_for(eye, p);
+        if let Some(e) = self.request_patch(i, c, scale, now) {
+            self.events.push(e.with("at_rest", true));
+        }
+    }
+
+    /// Asks for a patch centred at `center_m` at `scale` for object `i`. Granted, the object
+    /// waits for it and the `object_patch_requested` event (scale and centre) is returned for
+    /// the caller to complete and push; refused, [`Self::refused`] logs it and gives `None`.
+    fn request_patch(
+        &mut self,
+        i: usize,
+        center_m: [f32; 2],
+        scale: f32,
+        now: f64,
+    ) -> Option<Event> {
         let req = PatchRequest {
-            center_m: c,
+            center_m,
             size_m: None,
             particle_scale_m: Some(scale),
         };
         match self.manager.request(req, now) {
             Ok(id) => {
                 self.objects[i].request = Request::Pending(id);
-                let e = self
-                    .object_event(i, "object_patch_requested")
-                    .with("particle_scale_m", scale)
-                    .with("at_rest", true)
-                    .with("center_m", c);
-                self.events.push(e);
+                Some(
+                    self.object_event(i, "object_patch_requested")
+                        .with("particle_scale_m", scale)
+                        .with("center_m", center_m),
+                )
             }
-            Err(err) => self.refused(i, &err, now),
+            Err(err) => {
+                self.refused(i, &err, now);
+                None
+            }
         }
     }
 

@@ -156,6 +156,42 @@ pub fn volume_change(a: &Heightfield, b: &Heightfield, rect: Rect) -> f64 {
     v * c * c
 }
 
+/// Steps the settled patch on until it has stepped `frame` frames in all.
+pub fn step_until(st: &mut Settled, frame: u32) {
+    while st.frames < frame {
+        let f = st.sim.step_frame().unwrap();
+        st.frames += 1;
+        st.at_rest |= f.at_rest;
+    }
+}
+
+/// The settled patch `st` converted back into `hf0`: the RMS and mean error (metres) over the
+/// patch's interior (two samples in from its edge), the heightfield and the splice's report.
+pub fn interior_error(
+    hf0: &Heightfield,
+    spec: &PatchSpec,
+    st: &Settled,
+) -> (f64, f64, Heightfield, granterra_core::convert::SpliceReport) {
+    use granterra_core::convert::{ToHeightfieldOptions, to_heightfield};
+    let mut hf = hf0.clone();
+    let r = to_heightfield(
+        &mut hf,
+        spec,
+        &st.world_positions(),
+        0.5 * spec.particle_scale_m,
+        &ToHeightfieldOptions::default(),
+    )
+    .unwrap();
+    let inner = Rect {
+        x0: r.rect.x0 + 2,
+        z0: r.rect.z0 + 2,
+        w: r.rect.w - 4,
+        h: r.rect.h - 4,
+    };
+    let (rms, mean) = rms_and_mean(hf0, &hf, inner);
+    (rms, mean, hf, r)
+}
+
 /// Granules per unit area (diameters^-2) of a converted patch: every granule whose centroid
 /// lies inside the patch, the frozen base included, over the columns' area (`column_spacing`
 /// apart). The packing calibration's abscissa.
@@ -189,14 +225,25 @@ pub fn round_trip_with(
     opts: &ToGranulesOptions,
     frames: u32,
 ) -> (RoundTrip, Heightfield, Settled) {
+    let st = convert_and_settle(hf0, spec, opts, frames);
+    let (rt, hf) = measure_round_trip(hf0, spec, &st);
+    println!("{rt:?}");
+    (rt, hf, st)
+}
+
+/// The settled patch `st` converted back into `hf0` over `spec`: the error against `hf0` and
+/// the heightfield it gives.
+pub fn measure_round_trip(
+    hf0: &Heightfield,
+    spec: &PatchSpec,
+    st: &Settled,
+) -> (RoundTrip, Heightfield) {
     use granterra_core::convert::{ToHeightfieldOptions, to_heightfield};
-    let spec = *spec;
     let s = spec.particle_scale_m;
-    let st = convert_and_settle(hf0, &spec, opts, frames);
     let mut hf = hf0.clone();
     let r = to_heightfield(
         &mut hf,
-        &spec,
+        spec,
         &st.world_positions(),
         0.5 * s,
         &ToHeightfieldOptions::default(),
@@ -211,8 +258,7 @@ pub fn round_trip_with(
         frames: st.frames,
         granules: st.patch.live,
     };
-    println!("{rt:?}");
-    (rt, hf, st)
+    (rt, hf)
 }
 
 /// The flat test terrain: 20 m of 1 m cells at 3 m.
