@@ -213,6 +213,16 @@ impl SettlingDrag {
         self.rate == 0.0 || (self.hold_frames == 0 && self.release_frames == 0)
     }
 
+    /// Frames after the last granule was added during which the drag acts (0 when off): a
+    /// bed is not free of it before this many frames.
+    pub fn active_frames(&self) -> u32 {
+        if self.is_off() {
+            0
+        } else {
+            self.hold_frames.saturating_add(self.release_frames)
+        }
+    }
+
     /// The factor on the granules' momenta per substep of `dt` seconds in frame `frame` (1 is
     /// the first frame after the last granule was added; 0 or a released frame gives 1), for
     /// a patch of particle scale `particle_scale_m`. Both backends take the factor from here.
