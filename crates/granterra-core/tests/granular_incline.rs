@@ -2,7 +2,8 @@
 //! spheres is round enough to tip over an edge on a 30 degree slope (its centroid stands 0.70
 //! diameters above the plane, 0.29 from the nearest edge of its contact triangle), so only a
 //! static rolling resistance holds it there; the sand preset's elastic-plastic rolling spring
-//! does (docs/dem-repose.md).
+//! does (docs/dem-repose.md). A low-friction material slides unless the bedrock contact has its
+//! own, higher friction (`bedrock_friction`, `bedrock_rolling_friction`).
 
 mod granular_support;
 
@@ -35,4 +36,28 @@ fn sand_granule_slides_or_tips_down_fifty_degrees() {
     let d = drift_on_incline(50.0, &MaterialSpec::default());
     println!("sand on 50 degrees: moved {d:.3} diameters in 2 s");
     assert!(d > 1.0, "moved {d} diameters");
+}
+
+#[test]
+fn low_friction_granule_slides_on_thirty_degrees_unless_the_bedrock_grips() {
+    // Friction 0.25, rolling 0.1 pours at 30-35 degrees but a lone granule slides on bedrock
+    // steeper than 13 degrees; rough bedrock (its own friction 1.0, rolling 0.3, the preset's
+    // values) holds it on 30 without changing the granule-granule contacts.
+    let low = MaterialSpec {
+        friction: Some(0.25),
+        rolling_friction: Some(0.1),
+        ..MaterialSpec::default()
+    };
+    let rough = MaterialSpec {
+        bedrock_friction: Some(1.0),
+        bedrock_rolling_friction: Some(0.3),
+        ..low.clone()
+    };
+    let slides = drift_on_incline(30.0, &low);
+    let holds = drift_on_incline(30.0, &rough);
+    println!(
+        "friction 0.25 / rolling 0.1 on 30 degrees: moved {slides:.3} d on smooth bedrock, {holds:.6} d on rough"
+    );
+    assert!(slides > 1.0, "moved {slides} diameters on smooth bedrock");
+    assert!(holds < 1e-3, "moved {holds} diameters on rough bedrock");
 }

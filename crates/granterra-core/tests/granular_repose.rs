@@ -7,7 +7,8 @@
 //! `GRANTERRA_REPOSE_RUNS="key=value,...;..."` to run the `calibrate` test over set-ups (keys:
 //! `seed`, `w`, `h`, `rough` (a floor of frozen granules), `floor`, `recede` (walls drawn
 //! outwards at this many diameters per second instead of lifted), `friction`, `rolling`,
-//! `kroll`, `shear_stiffness`, `shear_viscosity`, `damping`, `stiffness`, `bell`);
+//! `bedrock_friction`, `bedrock_rolling` (the floor's own coefficients), `kroll`,
+//! `shear_stiffness`, `shear_viscosity`, `damping`, `stiffness`, `bell`);
 //! `GRANTERRA_REPOSE_DUMP=dir` writes each run's particle positions there.
 //! `GRANTERRA_POUR_RUNS="key=value,...;..."` runs `calibrate_pour`: poured piles (keys `seed`,
 //! `n`, `every`, `per`, `drop`, `jitter` and the material keys), docs/dem-repose.md; it prints
@@ -461,6 +462,8 @@ fn material_key(m: &mut MaterialSpec, k: &str, x: f32) {
     match k {
         "friction" => m.friction = Some(x),
         "rolling" => m.rolling_friction = Some(x),
+        "bedrock_friction" => m.bedrock_friction = Some(x),
+        "bedrock_rolling" => m.bedrock_rolling_friction = Some(x),
         "kroll" => m.rolling_viscosity = Some(x),
         "shear_stiffness" => m.shear_stiffness = Some(x),
         "shear_viscosity" => m.shear_viscosity = Some(x),

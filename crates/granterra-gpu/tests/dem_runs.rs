@@ -720,3 +720,96 @@ fn removing_bodies_on_the_gpu_follows_the_cpu() {
     eprintln!("after removing two bodies: max |dx| = {worst:e} diameters");
     assert!(worst < 1e-3, "positions differ by {worst} diameters");
 }
+
+/// The bedrock contact has its own friction and rolling resistance (rough bedrock under a
+/// low-friction material): a bed thrown along the floor follows the CPU for 200 substeps with
+/// both shear models, and the bedrock's coefficients change the run by far more than the two
+/// backends differ.
+#[test]
+fn bedrock_friction_apart_from_the_particles_follows_the_cpu() {
+    let Some(ctx) = gpu_test_context("bedrock_friction_apart_from_the_particles_follows_the_cpu")
+    else {
+        return;
+    };
+    use granterra_core::granular::ShearModel;
+    let lab = lab_box(6.0, 3.0, 9);
+    let lowest = lab
+        .sim()
+        .state()
+        .particles
+        .position
+        .iter()
+        .map(|p| p.y)
+        .fold(f32::INFINITY, f32::min);
+    let mut rng = SplitMix64::new(41);
+    let mut chunk = lab_chunk(&lab);
+    for b in &mut chunk.bodies {
+        if let BodyInit::Granule { velocity, .. } = b {
+            // Mostly along the floor, so the bottom layer slides and rolls on the bedrock.
+            *velocity = Vec3::new(
+                30.0 + 20.0 * (rng.next_f32() - 0.5),
+                -10.0 * rng.next_f32(),
+                20.0 * (rng.next_f32() - 0.5),
+            );
+        }
+    }
+    for shear in [ShearModel::Spring, ShearModel::Bell] {
+        let mut config = lab.sim().config().clone();
+        config.bedrock = Bedrock::Flat {
+            height: lowest - 0.45,
+        };
+        let m = &mut config.material;
+        m.shear_model = shear;
+        (m.friction, m.rolling_friction) = (0.25, 0.1);
+        (m.bedrock_friction, m.bedrock_rolling_friction) = (1.0, 0.3);
+        let run_cpu = |config: &granterra_core::granular::SimConfig| {
+            let mut cpu = CpuBackend::new();
+            cpu.allocate(config.clone()).unwrap();
+            cpu.upload(&chunk).unwrap();
+            let mut sim = cpu.sim().expect("allocated").clone();
+            for _ in 0..200 {
+                sim.substep().expect("cpu substep");
+            }
+            sim
+        };
+        let cpu = run_cpu(&config);
+        let mut smooth = config.clone();
+        (
+            smooth.material.bedrock_friction,
+            smooth.material.bedrock_rolling_friction,
+        ) = (0.25, 0.1);
+        let smooth = run_cpu(&smooth);
+        let mut gpu = GpuDemSim::new(&ctx, &config).expect("gpu sim");
+        gpu.upload(&chunk).unwrap();
+        assert_eq!(gpu.contact_params(), cpu.contact_params());
+        assert_eq!(
+            (
+                gpu.contact_params().mu_bed,
+                gpu.contact_params().mu_roll_bed
+            ),
+            (1.0, 0.3)
+        );
+        gpu.step_substeps(200).unwrap();
+        let mut bodies: Vec<BodyState> = Vec::new();
+        gpu.read_bodies(&mut bodies).unwrap();
+        let (cb, sb) = (&cpu.state().bodies, &smooth.state().bodies);
+        let (mut worst, mut effect) = (0.0f32, 0.0f32);
+        for (k, b) in bodies.iter().enumerate() {
+            worst = worst.max((Vec3::from(b.position) - cb.position[k]).length());
+            effect = effect.max((sb.position[k] - cb.position[k]).length());
+        }
+        eprintln!(
+            "{shear:?}: {} granules, 200 substeps: GPU vs CPU max |dx| {worst:e} d; rough vs \
+             smooth bedrock (CPU) max |dx| {effect:e} d",
+            chunk.bodies.len()
+        );
+        assert!(
+            worst < 1e-3,
+            "{shear:?}: positions differ by {worst} diameters"
+        );
+        assert!(
+            effect > 1e-2 && effect > 10.0 * worst,
+            "{shear:?}: the bedrock's friction moves the bed by only {effect} diameters"
+        );
+    }
+}

@@ -90,11 +90,13 @@ pub struct ContactInputs<'a> {
 }
 
 /// Force on particle 1 of one contact, Bell et al.: normal `N` from 1 to 2, overlap `xi`,
-/// relative contact velocity `v = v1 - v2`. Returns the force and, for the spring model, the new
-/// tangential displacement (written into `disp`).
+/// relative contact velocity `v = v1 - v2`, friction coefficient `mu` (`p.mu`, or `p.mu_bed`
+/// against the bedrock). Returns the force and, for the spring model, the new tangential
+/// displacement (written into `disp`).
 #[inline(always)]
 fn contact_force(
     p: &ContactParams,
+    mu: f32,
     n: Vec3A,
     xi: f32,
     v: Vec3A,
@@ -105,7 +107,7 @@ fn contact_force(
     let xi_dot = v.dot(n);
     let fn_ = (-(p.k_d * sq * xi_dot + p.k_r * xi * sq)).min(0.0);
     let vt = v - xi_dot * n;
-    let cap = p.mu * -fn_;
+    let cap = mu * -fn_;
     let ft = if spring {
         // Rotate the stored displacement into the current tangent plane, accumulate, spring
         // plus dashpot, Coulomb cap (the spring then carries the capped force).
@@ -137,7 +139,8 @@ fn contact_force(
     fn_ * n + ft
 }
 
-/// Rolling torque on particle 1 of one contact (spring shear model, `mu_roll > 0`): the
+/// Rolling torque on particle 1 of one contact (spring shear model, `mu_roll > 0`, the
+/// contact's coefficient: `p.mu_roll`, or `p.mu_roll_bed` against the bedrock): the
 /// relative rotation `w_rel = w1 - w2` (rolling and twisting) is accumulated into the angle
 /// `th` (world frame), `M = -k_s xi^(1/2) r^2 th - k_roll w_rel`, capped at `mu_roll r |f_n|`;
 /// when capped, the stored angle is reset so that the spring alone carries the cap. Returns
@@ -146,6 +149,7 @@ fn contact_force(
 #[inline(always)]
 fn rolling_torque(
     p: &ContactParams,
+    mu_roll: f32,
     xi: f32,
     fn_mag: f32,
     w_rel: Vec3A,
@@ -154,7 +158,7 @@ fn rolling_torque(
     let mut a = th + w_rel * p.dt;
     let kr = p.k_s * xi.sqrt() * p.radius * p.radius;
     let mut m = -kr * a - p.k_roll * w_rel;
-    let cap = p.mu_roll * p.radius * fn_mag;
+    let cap = mu_roll * p.radius * fn_mag;
     let m2 = m.length_squared();
     if m2 > cap * cap {
         m *= cap / m2.sqrt();
@@ -481,54 +485,60 @@ fn particle_contacts_from(
     let mut f = Vec3A::ZERO;
     let mut t = Vec3A::ZERO;
 
-    // One contact: normal from i to the partner, overlap, relative contact velocity.
-    let roll = p.mu_roll > 0.0;
-    let mut apply =
-        |n: Vec3A, xi: f32, v: Vec3A, w_rel: Vec3A, partner: u32, counts: &mut ContactCounts| {
-            let mut disp = Vec3A::ZERO;
-            if spring {
-                disp = history_find(hp, hd, partner);
+    // One contact: normal from i to the partner, overlap, relative contact velocity, and the
+    // contact's friction and rolling coefficients (the bedrock has its own).
+    let mut apply = |n: Vec3A,
+                     xi: f32,
+                     v: Vec3A,
+                     w_rel: Vec3A,
+                     partner: u32,
+                     (mu, mu_roll): (f32, f32),
+                     counts: &mut ContactCounts| {
+        let mut disp = Vec3A::ZERO;
+        if spring {
+            disp = history_find(hp, hd, partner);
+        }
+        let fc = contact_force(p, mu, n, xi, v, &mut disp, spring);
+        if spring {
+            if n_new < HISTORY_SLOTS {
+                new_p[n_new] = partner;
+                new_d[n_new] = Vec3::from(disp);
+                n_new += 1;
+            } else {
+                counts.history_overflow += 1;
             }
-            let fc = contact_force(p, n, xi, v, &mut disp, spring);
+        }
+        counts.contacts += 1;
+        f += fc;
+        t += ((r - 0.5 * xi) * n).cross(fc);
+        if mu_roll > 0.0 {
+            let fn_mag = fc.dot(n).abs();
             if spring {
+                // Elastic-plastic rolling spring with history (static rolling resistance):
+                // the relative rotation angle, kept in its own history slot, accumulates;
+                // the torque is spring plus dashpot, capped at `mu_roll r |f_n|` (the
+                // spring then carries the cap, as in the shear spring).
+                let th = history_find(hp, hd, partner ^ ROLL_TAG);
+                let (t_roll, th_new) = rolling_torque(p, mu_roll, xi, fn_mag, w_rel, th);
+                t += t_roll;
                 if n_new < HISTORY_SLOTS {
-                    new_p[n_new] = partner;
-                    new_d[n_new] = Vec3::from(disp);
+                    new_p[n_new] = partner ^ ROLL_TAG;
+                    new_d[n_new] = Vec3::from(th_new);
                     n_new += 1;
                 } else {
                     counts.history_overflow += 1;
                 }
-            }
-            counts.contacts += 1;
-            f += fc;
-            t += ((r - 0.5 * xi) * n).cross(fc);
-            if roll {
-                let fn_mag = fc.dot(n).abs();
-                if spring {
-                    // Elastic-plastic rolling spring with history (static rolling resistance):
-                    // the relative rotation angle, kept in its own history slot, accumulates;
-                    // the torque is spring plus dashpot, capped at `mu_roll r |f_n|` (the
-                    // spring then carries the cap, as in the shear spring).
-                    let th = history_find(hp, hd, partner ^ ROLL_TAG);
-                    let (t_roll, th_new) = rolling_torque(p, xi, fn_mag, w_rel, th);
-                    t += t_roll;
-                    if n_new < HISTORY_SLOTS {
-                        new_p[n_new] = partner ^ ROLL_TAG;
-                        new_d[n_new] = Vec3::from(th_new);
-                        n_new += 1;
-                    } else {
-                        counts.history_overflow += 1;
-                    }
-                } else {
-                    // Rolling resistance against the relative rotation, capped like Bell's shear.
-                    let wl = w_rel.length();
-                    if wl > 1e-12 {
-                        t -= ((p.mu_roll * r * fn_mag).min(p.k_roll * wl) / wl) * w_rel;
-                    }
+            } else {
+                // Rolling resistance against the relative rotation, capped like Bell's shear.
+                let wl = w_rel.length();
+                if wl > 1e-12 {
+                    t -= ((mu_roll * r * fn_mag).min(p.k_roll * wl) / wl) * w_rel;
                 }
             }
-        };
+        }
+    };
 
+    let grains = (p.mu, p.mu_roll);
     cands.visit(i, pi, bi, d, |pj, vj, bj, partner| {
         let dv = pj - pi;
         let dist = dv.length();
@@ -536,10 +546,11 @@ fn particle_contacts_from(
         let xi = d - dist;
         let wj = Vec3A::from(law.body_omega[bj]);
         let v = vi - vj + (wi + wj).cross(r * n);
-        apply(n, xi, v, wi - wj, partner, &mut counts);
+        apply(n, xi, v, wi - wj, partner, grains, &mut counts);
     });
 
-    // Bedrock: contact with the tangent plane below the particle.
+    // Bedrock: contact with the tangent plane below the particle, with the bedrock's friction
+    // and rolling resistance.
     if let Some((h, hx, hz)) = law.bedrock.sample(pi.x, pi.z) {
         let up = Vec3A::new(-hx, 1.0, -hz).normalize();
         let dist = (pi.y - h) * up.y;
@@ -547,7 +558,15 @@ fn particle_contacts_from(
         if xi > 0.0 {
             let n = -up;
             let v = vi + wi.cross(r * n);
-            apply(n, xi, v, wi, PARTNER_BEDROCK, &mut counts);
+            apply(
+                n,
+                xi,
+                v,
+                wi,
+                PARTNER_BEDROCK,
+                (p.mu_bed, p.mu_roll_bed),
+                &mut counts,
+            );
         }
     }
     if let Some(w) = law.walls {
@@ -561,7 +580,7 @@ fn particle_contacts_from(
             let xi = r - dist;
             if xi > 0.0 {
                 let v = vi + wi.cross(r * n);
-                apply(n, xi, v, wi, PARTNER_WALL0 - k as u32, &mut counts);
+                apply(n, xi, v, wi, PARTNER_WALL0 - k as u32, grains, &mut counts);
             }
         }
     }

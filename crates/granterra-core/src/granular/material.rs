@@ -77,6 +77,15 @@ pub struct MaterialSpec {
     /// stability needs the sum of `k_roll dt` over a body's contacts to stay well under its
     /// inertia).
     pub rolling_viscosity: Option<f32>,
+    /// Coulomb friction coefficient of particle-bedrock contacts only, dimensionless: the
+    /// bedrock under a granular layer is rough (compacted or cemented material), not a smooth
+    /// plane, so it may grip harder than granule on granule. Walls and particle-particle
+    /// contacts keep [`friction`](Self::friction). Unset: the resolved `friction` (every preset).
+    pub bedrock_friction: Option<f32>,
+    /// Rolling resistance coefficient of particle-bedrock contacts only, dimensionless (0 turns
+    /// it off there), the same law as [`rolling_friction`](Self::rolling_friction), with the
+    /// same rolling viscosity. Unset: the resolved `rolling_friction` (every preset).
+    pub bedrock_rolling_friction: Option<f32>,
     /// Which shear law: `"bell"` or `"spring"` (sand: `spring`, see docs/dem-repose.md).
     pub shear_model: Option<ShearModel>,
     /// Substeps per contact time: the stable step is the contact time (at the reference
@@ -115,6 +124,8 @@ impl MaterialSpec {
             shear_model: None,
             rolling_friction: None,
             rolling_viscosity: None,
+            bedrock_friction: None,
+            bedrock_rolling_friction: None,
             substeps_per_contact: None,
             reference_overlap: None,
             rest_speed: None,
@@ -135,6 +146,9 @@ impl MaterialSpec {
         m.shear_model = self.shear_model.unwrap_or(m.shear_model);
         m.rolling_friction = o(self.rolling_friction, m.rolling_friction);
         m.rolling_viscosity = o(self.rolling_viscosity, m.rolling_viscosity);
+        // The bedrock's coefficients follow the resolved particle ones unless set.
+        m.bedrock_friction = o(self.bedrock_friction, m.friction);
+        m.bedrock_rolling_friction = o(self.bedrock_rolling_friction, m.rolling_friction);
         m.substeps_per_contact = o(self.substeps_per_contact, m.substeps_per_contact);
         m.reference_overlap = o(self.reference_overlap, m.reference_overlap);
         m.rest_speed = o(self.rest_speed, m.rest_speed);
@@ -163,6 +177,11 @@ pub struct Material {
     pub rolling_friction: f32,
     /// See [`MaterialSpec::rolling_viscosity`].
     pub rolling_viscosity: f32,
+    /// See [`MaterialSpec::bedrock_friction`]; every preset sets it to its `friction`.
+    pub bedrock_friction: f32,
+    /// See [`MaterialSpec::bedrock_rolling_friction`]; every preset sets it to its
+    /// `rolling_friction`.
+    pub bedrock_rolling_friction: f32,
     /// See [`MaterialSpec::substeps_per_contact`].
     pub substeps_per_contact: f32,
     /// See [`MaterialSpec::reference_overlap`].
@@ -284,6 +303,8 @@ impl Material {
             shear_model: ShearModel::Spring,
             rolling_friction: 0.3,
             rolling_viscosity: 10.0,
+            bedrock_friction: 1.0,
+            bedrock_rolling_friction: 0.3,
             substeps_per_contact: 20.0,
             reference_overlap: 0.02,
             rest_speed: 0.02,
@@ -296,6 +317,7 @@ impl Material {
                 stiffness: 2.0e4,
                 damping: 150.0,
                 friction: 1.1,
+                bedrock_friction: 1.1,
                 shear_stiffness: 8.0e3,
                 ..sand
             },
@@ -304,6 +326,8 @@ impl Material {
                 damping: 250.0,
                 friction: 1.2,
                 rolling_friction: 0.5,
+                bedrock_friction: 1.2,
+                bedrock_rolling_friction: 0.5,
                 shear_stiffness: 8.0e3,
                 shear_viscosity: 80.0,
                 ..sand
@@ -317,6 +341,7 @@ impl Material {
             ("stiffness", self.stiffness),
             ("damping", self.damping),
             ("friction", self.friction),
+            ("bedrock_friction", self.bedrock_friction),
             ("shear_viscosity", self.shear_viscosity),
             ("shear_stiffness", self.shear_stiffness),
             ("substeps_per_contact", self.substeps_per_contact),
@@ -334,12 +359,17 @@ impl Material {
                 });
             }
         }
-        if !(self.rolling_friction.is_finite() && self.rolling_friction >= 0.0) {
-            return Err(GranularError::InvalidParameter {
-                field: "material.rolling_friction".into(),
-                value: self.rolling_friction,
-                reason: "must be finite and not negative",
-            });
+        for (name, v) in [
+            ("rolling_friction", self.rolling_friction),
+            ("bedrock_rolling_friction", self.bedrock_rolling_friction),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(GranularError::InvalidParameter {
+                    field: format!("material.{name}"),
+                    value: v,
+                    reason: "must be finite and not negative",
+                });
+            }
         }
         self.settling.validate()?;
         if self.reference_overlap >= 0.5 {
@@ -368,6 +398,8 @@ impl Material {
             dt: 0.0,
             mu_roll: self.rolling_friction,
             k_roll: self.rolling_viscosity * sg,
+            mu_bed: self.bedrock_friction,
+            mu_roll_bed: self.bedrock_rolling_friction,
         }
     }
 
@@ -414,4 +446,88 @@ pub struct ContactParams {
     pub mu_roll: f32,
     /// Rolling viscosity.
     pub k_roll: f32,
+    /// Friction coefficient of particle-bedrock contacts.
+    pub mu_bed: f32,
+    /// Rolling resistance coefficient of particle-bedrock contacts (0: none there).
+    pub mu_roll_bed: f32,
+}
+
+#[cfg(test)]
+mod tests {
+    use std::path::Path;
+
+    use super::*;
+    use crate::scene::Scene;
+
+    fn scene(text: &str) -> Result<Scene, String> {
+        Scene::parse(text, Path::new("bedrock.toml"), Path::new(".")).map_err(|e| e.to_string())
+    }
+
+    #[test]
+    fn bedrock_coefficients_default_to_the_resolved_particle_ones() {
+        for preset in [Preset::Sand, Preset::Gravel, Preset::Rubble] {
+            let m = Material::preset(preset);
+            assert_eq!(m.bedrock_friction, m.friction, "{preset:?}");
+            assert_eq!(m.bedrock_rolling_friction, m.rolling_friction, "{preset:?}");
+            let c = m.contact_params(0.05);
+            assert_eq!((c.mu_bed, c.mu_roll_bed), (c.mu, c.mu_roll), "{preset:?}");
+        }
+        // Overridden particle coefficients carry over to an unset bedrock.
+        let m = MaterialSpec {
+            preset: Preset::Rubble,
+            friction: Some(0.25),
+            rolling_friction: Some(0.1),
+            ..MaterialSpec::default()
+        }
+        .resolve()
+        .unwrap();
+        assert_eq!((m.bedrock_friction, m.bedrock_rolling_friction), (0.25, 0.1));
+    }
+
+    #[test]
+    fn scene_sets_the_bedrock_coefficients_apart_from_the_particles() {
+        let s = scene(
+            "[material]\nfriction = 0.25\nrolling_friction = 0.1\n\
+             bedrock_friction = 1.0\nbedrock_rolling_friction = 0.3\n",
+        )
+        .unwrap();
+        let m = s.material.resolve().unwrap();
+        assert_eq!((m.friction, m.rolling_friction), (0.25, 0.1));
+        assert_eq!((m.bedrock_friction, m.bedrock_rolling_friction), (1.0, 0.3));
+        let c = m.contact_params(0.05);
+        assert_eq!((c.mu, c.mu_roll, c.mu_bed, c.mu_roll_bed), (0.25, 0.1, 1.0, 0.3));
+        // Zero rolling resistance on the bedrock is allowed (it turns it off there).
+        let s = scene("[material]\nbedrock_rolling_friction = 0.0\n").unwrap();
+        assert_eq!(s.material.resolve().unwrap().bedrock_rolling_friction, 0.0);
+    }
+
+    #[test]
+    fn bad_bedrock_coefficients_are_refused_by_name() {
+        for (text, field) in [
+            ("bedrock_friction = nan", "material.bedrock_friction"),
+            ("bedrock_friction = -0.5", "material.bedrock_friction"),
+            ("bedrock_friction = 0.0", "material.bedrock_friction"),
+            ("bedrock_friction = inf", "material.bedrock_friction"),
+            (
+                "bedrock_rolling_friction = nan",
+                "material.bedrock_rolling_friction",
+            ),
+            (
+                "bedrock_rolling_friction = -0.1",
+                "material.bedrock_rolling_friction",
+            ),
+        ] {
+            let msg = scene(&format!("[material]\n{text}\n")).expect_err(text);
+            assert!(msg.contains(field), "{text}: {msg}");
+            let spec: MaterialSpec = toml::from_str(text).unwrap();
+            match spec.resolve() {
+                Err(GranularError::InvalidParameter { field: f, .. }) => {
+                    assert_eq!(f, field, "{text}")
+                }
+                other => panic!("{text}: {other:?}"),
+            }
+        }
+        let msg = scene("[material]\nbedrock_fricton = 1.0\n").unwrap_err();
+        assert!(msg.contains("unknown field `bedrock_fricton`"), "{msg}");
+    }
 }

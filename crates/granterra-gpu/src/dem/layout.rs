@@ -114,8 +114,12 @@ pub struct SimParams {
     /// [`SMALL_BODY`] particles per substep (1: none), from
     /// `granterra_core::granular::material::SettlingDrag::factor`.
     pub drag: f32,
+    /// Friction coefficient of particle-bedrock contacts.
+    pub mu_bed: f32,
+    /// Rolling resistance coefficient of particle-bedrock contacts (0: none there).
+    pub mu_roll_bed: f32,
     /// Padding to the WGSL struct's 16-byte size.
-    pub _pad: [u32; 3],
+    pub _pad: u32,
 }
 
 /// Static data of a particle. Keep in sync with `ParticleStatic` in `common.wgsl`.

@@ -544,7 +544,9 @@ impl GpuDemSim {
             mu_roll: contact.mu_roll,
             k_roll: contact.k_roll,
             drag: 1.0,
-            _pad: [0; 3],
+            mu_bed: contact.mu_bed,
+            mu_roll_bed: contact.mu_roll_bed,
+            _pad: 0,
         };
         match &config.bedrock {
             Bedrock::None => {}

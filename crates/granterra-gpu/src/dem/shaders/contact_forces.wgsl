@@ -37,8 +37,11 @@ fn history_find(partner: u32) -> vec3<f32> {
     return vec3<f32>(0.0);
 }
 
-// kernels::contact_force followed by the `apply` closure of particle_contacts.
-fn apply_contact(n: vec3<f32>, xi: f32, v: vec3<f32>, w_rel: vec3<f32>, partner: u32) {
+// kernels::contact_force followed by the `apply` closure of particle_contacts, with the
+// contact's friction `mu` and rolling coefficient `mu_roll` (params.mu / params.mu_roll, or the
+// bedrock's params.mu_bed / params.mu_roll_bed).
+fn apply_contact(n: vec3<f32>, xi: f32, v: vec3<f32>, w_rel: vec3<f32>, partner: u32,
+                 mu: f32, mu_roll: f32) {
     let spring = params.spring != 0u;
     var disp = vec3<f32>(0.0);
     if spring {
@@ -48,7 +51,7 @@ fn apply_contact(n: vec3<f32>, xi: f32, v: vec3<f32>, w_rel: vec3<f32>, partner:
     let xi_dot = dot(v, n);
     let fn_ = min(-(params.k_d * sq * xi_dot + params.k_r * xi * sq), 0.0);
     let vt = v - xi_dot * n;
-    let cap = params.mu * -fn_;
+    let cap = mu * -fn_;
     var ft = vec3<f32>(0.0);
     if spring {
         // Rotated into the current tangent plane, rescaled to keep its length (as LAMMPS does,
@@ -86,7 +89,7 @@ fn apply_contact(n: vec3<f32>, xi: f32, v: vec3<f32>, w_rel: vec3<f32>, partner:
     contacts = contacts + 1u;
     f_acc = f_acc + fc;
     t_acc = t_acc + cross((params.radius - 0.5 * xi) * n, fc);
-    if params.mu_roll > 0.0 {
+    if mu_roll > 0.0 {
         let fn_mag = abs(dot(fc, n));
         if spring {
             // kernels::rolling_torque: elastic-plastic rolling spring with history (static
@@ -95,7 +98,7 @@ fn apply_contact(n: vec3<f32>, xi: f32, v: vec3<f32>, w_rel: vec3<f32>, partner:
             var a = th + w_rel * params.dt;
             let kr = params.k_s * sq * params.radius * params.radius;
             var m = -kr * a - params.k_roll * w_rel;
-            let cap_r = params.mu_roll * params.radius * fn_mag;
+            let cap_r = mu_roll * params.radius * fn_mag;
             let m2 = dot(m, m);
             if m2 > cap_r * cap_r {
                 m = m * (cap_r / sqrt(m2));
@@ -112,7 +115,7 @@ fn apply_contact(n: vec3<f32>, xi: f32, v: vec3<f32>, w_rel: vec3<f32>, partner:
             // Rolling resistance against the relative rotation, capped like Bell's shear.
             let wl = length(w_rel);
             if wl > 1e-12 {
-                t_acc = t_acc - (min(params.mu_roll * params.radius * fn_mag, params.k_roll * wl) / wl) * w_rel;
+                t_acc = t_acc - (min(mu_roll * params.radius * fn_mag, params.k_roll * wl) / wl) * w_rel;
             }
         }
     }
@@ -213,7 +216,7 @@ fn contact_forces(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups
                 let vj = sorted[k].vel;
                 let wj = bodies[u32(pj4.w)].omega.xyz;
                 let v = vi - vj + cross(wi + wj, r * n);
-                apply_contact(n, xi, v, wi - wj, sorted[k].index);
+                apply_contact(n, xi, v, wi - wj, sorted[k].index, params.mu, params.mu_roll);
             }
         }
     }
@@ -226,7 +229,7 @@ fn contact_forces(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups
         if xi > 0.0 {
             let n = -up;
             let v = vi + cross(wi, r * n);
-            apply_contact(n, xi, v, wi, PARTNER_BEDROCK);
+            apply_contact(n, xi, v, wi, PARTNER_BEDROCK, params.mu_bed, params.mu_roll_bed);
         }
     }
     if params.walls != 0u {
@@ -239,7 +242,7 @@ fn contact_forces(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups
             if xi > 0.0 {
                 let n = normals[w];
                 let v = vi + cross(wi, r * n);
-                apply_contact(n, xi, v, wi, PARTNER_WALL0 - w);
+                apply_contact(n, xi, v, wi, PARTNER_WALL0 - w, params.mu, params.mu_roll);
             }
         }
     }

@@ -62,9 +62,9 @@ struct SimParams {
     mu_roll: f32,
     k_roll: f32,
     drag: f32,
+    mu_bed: f32,
+    mu_roll_bed: f32,
     _pad0: u32,
-    _pad1: u32,
-    _pad2: u32,
 }
 
 // Keep in sync with layout.rs `ParticleStatic`.
