@@ -27,6 +27,8 @@ fn sim_params_matches_the_wgsl_uniform() {
     assert_eq!(offset_of!(SimParams, mu_roll), 152);
     assert_eq!(offset_of!(SimParams, k_roll), 156);
     assert_eq!(offset_of!(SimParams, drag), 160);
+    assert_eq!(offset_of!(SimParams, mu_bed), 164);
+    assert_eq!(offset_of!(SimParams, mu_roll_bed), 168);
 }
 
 #[test]
