@@ -3,7 +3,8 @@
 //! patch's material is replaced by one given as
 //! `GRANTERRA_TRIAL_MATERIAL="friction=0.25,rolling=0.1"` (the sand preset with those keys
 //! overridden; the keys of tests/granular_settle.rs's `GRANTERRA_SETTLE_MATERIAL`: `friction`,
-//! `rolling`, `kroll`, `damping`, `stiffness`, `shear_stiffness`, `shear_viscosity`; unset or
+//! `rolling`, `kroll`, `damping`, `stiffness`, `shear_stiffness`, `shear_viscosity`, and
+//! `bedrock_friction`, `bedrock_rolling` for the bedrock contact's own coefficients; unset or
 //! empty: the preset).
 //!
 //! - `measure_trial_packing`: the flat packing calibration of tests/convert_calibrate.rs
@@ -85,6 +86,8 @@ fn parse_material(var: &str, list: &str) -> Result<MaterialSpec, String> {
         let slot = match k.trim() {
             "friction" => &mut m.friction,
             "rolling" => &mut m.rolling_friction,
+            "bedrock_friction" => &mut m.bedrock_friction,
+            "bedrock_rolling" => &mut m.bedrock_rolling_friction,
             "kroll" => &mut m.rolling_viscosity,
             "damping" => &mut m.damping,
             "stiffness" => &mut m.stiffness,
