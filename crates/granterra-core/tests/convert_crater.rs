@@ -7,7 +7,7 @@ use std::sync::OnceLock;
 
 use convert_support::*;
 use glam::Vec3;
-use granterra_core::convert::calibration::VOLUME_PER_GRANULE;
+use granterra_core::convert::calibration::Calibration;
 use granterra_core::convert::{ToHeightfieldOptions, to_heightfield};
 use granterra_core::heightfield::Heightfield;
 
@@ -37,15 +37,22 @@ fn a_crater_dug_in_the_particles_appears_in_the_heightfield() {
     let kept = st.world_positions_where(|c| !in_crater(c));
     let removed_granules = (all.len() - kept.len()) / 4;
     assert!(removed_granules > 50, "{removed_granules} granules removed");
-    let mut hf = hf0.clone();
-    let r = to_heightfield(
-        &mut hf,
-        &test_spec(),
-        &kept,
-        0.5 * S,
-        &ToHeightfieldOptions::default(),
-    )
-    .unwrap();
+    let splice = |particles: &[Vec3]| {
+        let mut hf = hf0.clone();
+        let r = to_heightfield(
+            &mut hf,
+            &test_spec(),
+            particles,
+            0.5 * S,
+            &ToHeightfieldOptions::default(),
+        )
+        .unwrap();
+        (hf, r)
+    };
+    // The bed spliced back whole, against which the crater's volume is taken: the round trip's
+    // own volume error (up to 1% of the patch's sand) is not the crater's.
+    let (whole, _) = splice(&all);
+    let (hf, r) = splice(&kept);
     let h_centre = hf.get(10, 10);
     println!(
         "crater: centre at {h_centre:.3} m (cut at {cut:.3} m), {removed_granules} granules removed"
@@ -67,10 +74,18 @@ fn a_crater_dug_in_the_particles_appears_in_the_heightfield() {
         let d = hf.get(x, z) - hf0.get(x, z);
         assert!(d.abs() < 0.35 * S, "sample ({x}, {z}) moved by {d} m");
     }
-    // The volume lost is the removed granules' share of the settled bed.
-    let lost = -volume_change(hf0, &hf, r.blended);
-    let expected = removed_granules as f64 * f64::from(VOLUME_PER_GRANULE) * f64::from(S).powi(3);
-    println!("crater volume {lost:.4} m^3, expected {expected:.4} m^3");
+    // The volume lost is the removed granules' share of the settled bed, plus the layer their
+    // tops made over the crater's floor (the rendered surface stands `surface_offset` above
+    // the bulk, and the floor's granules stand above the cut by about as much): so the
+    // granules' share, within 30%.
+    let lost = -volume_change(&whole, &hf, r.blended);
+    let cal = Calibration::default();
+    let expected =
+        removed_granules as f64 * f64::from(cal.volume_per_granule) * f64::from(S).powi(3);
+    println!(
+        "crater volume {lost:.4} m^3, expected {expected:.4} m^3 (whole bed's own change {:.4} m^3)",
+        volume_change(hf0, &whole, r.blended)
+    );
     assert!(
         (lost / expected - 1.0).abs() < 0.3,
         "crater volume {lost} m^3, expected {expected} m^3"

@@ -141,19 +141,10 @@ fn damped_modes() -> Vec<bool> {
 }
 
 fn base_calibration(damped: bool) -> Calibration {
-    use granterra_core::convert::calibration::{SLOPE_OFFSET, SURFACE_OFFSET, VOLUME_PER_GRANULE};
-    use granterra_core::granular::material::SettlingDrag;
     if damped {
         Calibration::damped()
     } else {
-        // The committed calibration without the drag (`Calibration::undamped`).
-        Calibration {
-            volume_per_granule: VOLUME_PER_GRANULE,
-            surface_offset: SURFACE_OFFSET,
-            slope_offset: SLOPE_OFFSET,
-            settling: SettlingDrag::OFF,
-            ..Calibration::damped()
-        }
+        Calibration::undamped()
     }
 }
 

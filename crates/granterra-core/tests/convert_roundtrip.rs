@@ -5,19 +5,19 @@
 //! of at most 1%, on flat, sloped (up to 30 degrees) and rough terrain. Measured with 100
 //! settling frames (a 40 x 40 diameter patch, 4 diameters deep, 1 m cells, 0.25 m particles),
 //! the frozen ring placed last with its top 0.5 d below the surface and the edge lift
-//! (`Calibration::edge_lift`), with the default calibration (no settling drag): flat 0.040 d /
-//! -0.38%, 20 degrees 0.082 d / +0.66%, 30 degrees 0.116 d / +1.22%, rough 0.093 d / +0.71%.
-//! With `Calibration::damped` (the settling drag, 0.5 / t0 for 40 frames released over 20, and
-//! the constants re-measured with it): flat 0.045 d / -0.97%, 20 degrees 0.045 d / +0.13%, 30
-//! degrees 0.071 d / -0.00%, rough 0.065 d / +0.07%: all four inside the targets, all four
-//! tested. The 30-degree test of the default is an ignored known failure. Rough terrain passes
+//! (`Calibration::edge_lift`). With the default calibration (the settling drag, 0.5 / t0 for
+//! 40 frames released over 20, and the constants measured with it): flat 0.045 d / -0.97%,
+//! 20 degrees 0.045 d / +0.13%, 30 degrees 0.071 d / -0.00%, rough 0.065 d / +0.07%: all four
+//! inside the targets, all four tested. Without the drag (`Calibration::undamped`): flat
+//! 0.040 d / -0.38%, 20 degrees 0.082 d / +0.66%, rough 0.093 d / +0.71% (tested), 30 degrees
+//! 0.116 d / +1.22% (an ignored known failure). Rough terrain passes
 //! because the splice smooths the change the granules made, not the heights
 //! (`Smoothing::Change`): the paper's two 3x3 Gaussians of the heights alone, applied to the
 //! terrain itself, give 0.080 d, and the round trip with them gave 0.152 d (0.135 d with the
 //! drag; hills low, hollows high). The damped flat volume sits near -1% (the granule count
 //! per column moves with the constants in steps that shift a run's mean by +-0.03 d,
-//! tests/convert_calibrate.rs `measure_settling`), so its margin is thin. The drag is not the
-//! default calibration: see `granterra_core::convert::calibration`.
+//! tests/convert_calibrate.rs `measure_settling`), so its margin is thin. See
+//! `granterra_core::convert::calibration`.
 //!
 //! Without the drag (the constants 3.30 d^3 / 0.36 d / 0.34) the diagnosis is: not a bias but
 //! sand moving downhill while the bed settled (at 30 degrees the uphill edge 0.15-0.25 d low
@@ -73,39 +73,39 @@ fn twenty_degree_slope_round_trip_keeps_heights_and_volume() {
 }
 
 #[test]
-#[ignore = "known failure: 0.116 diameters RMS (volume +1.22%); passes with Calibration::damped"]
 fn thirty_degree_slope_round_trip_keeps_heights_and_volume() {
     let (rt, _, _) = round_trip(&slope(30.0));
     check("slope 30", rt, 0.1);
 }
 
-/// A round trip with the settling drag and its constants ([`Calibration::damped`]).
-fn damped_round_trip(hf: &granterra_core::heightfield::Heightfield) -> RoundTrip {
+/// A round trip without the settling drag, with its own constants ([`Calibration::undamped`]).
+fn undamped_round_trip(hf: &granterra_core::heightfield::Heightfield) -> RoundTrip {
     let opts = ToGranulesOptions {
-        calibration: Calibration::damped(),
+        calibration: Calibration::undamped(),
         ..Default::default()
     };
     round_trip_with(hf, &test_spec(), &opts, SETTLE_FRAMES).0
 }
 
 #[test]
-fn thirty_degree_slope_round_trip_with_the_settling_drag_keeps_heights_and_volume() {
-    check("damped slope 30", damped_round_trip(&slope(30.0)), 0.1);
+#[ignore = "known failure: 0.116 diameters RMS (volume +1.22%); the default (with the settling drag) passes"]
+fn thirty_degree_slope_round_trip_without_the_settling_drag_keeps_heights_and_volume() {
+    check("undamped slope 30", undamped_round_trip(&slope(30.0)), 0.1);
 }
 
 #[test]
-fn flat_round_trip_with_the_settling_drag_keeps_heights_and_volume() {
-    check("damped flat", damped_round_trip(&flat()), 0.1);
+fn flat_round_trip_without_the_settling_drag_keeps_heights_and_volume() {
+    check("undamped flat", undamped_round_trip(&flat()), 0.1);
 }
 
 #[test]
-fn twenty_degree_slope_round_trip_with_the_settling_drag_keeps_heights_and_volume() {
-    check("damped slope 20", damped_round_trip(&slope(20.0)), 0.1);
+fn twenty_degree_slope_round_trip_without_the_settling_drag_keeps_heights_and_volume() {
+    check("undamped slope 20", undamped_round_trip(&slope(20.0)), 0.1);
 }
 
 #[test]
-fn rough_round_trip_with_the_settling_drag_keeps_heights_and_volume() {
-    check("damped rough", damped_round_trip(&rough_terrain()), 0.1);
+fn rough_round_trip_without_the_settling_drag_keeps_heights_and_volume() {
+    check("undamped rough", undamped_round_trip(&rough_terrain()), 0.1);
 }
 
 #[test]

@@ -190,7 +190,11 @@ fn a_drag_that_is_off_changes_nothing() {
 #[test]
 fn the_conversion_sets_its_drag_and_refuses_a_bad_one() {
     let hf = flat_terrain();
-    let plain = to_granules(&hf, &test_spec(), &ToGranulesOptions::default()).unwrap();
+    let undamped = ToGranulesOptions {
+        calibration: Calibration::undamped(),
+        ..Default::default()
+    };
+    let plain = to_granules(&hf, &test_spec(), &undamped).unwrap();
     assert!(
         plain
             .sim_config(Material::default())
@@ -198,11 +202,8 @@ fn the_conversion_sets_its_drag_and_refuses_a_bad_one() {
             .settling
             .is_off()
     );
-    let damped = ToGranulesOptions {
-        calibration: Calibration::damped(),
-        ..Default::default()
-    };
-    let patch = to_granules(&hf, &test_spec(), &damped).unwrap();
+    // The default conversion settles with the drag.
+    let patch = to_granules(&hf, &test_spec(), &ToGranulesOptions::default()).unwrap();
     // The calibration's drag replaces the material's.
     let other = Material {
         settling: SettlingDrag {

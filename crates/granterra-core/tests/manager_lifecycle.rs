@@ -128,7 +128,8 @@ fn a_full_cycle_on_flat_terrain_walks_every_state_and_returns_the_heightfield() 
         "the lease covers the border band"
     );
 
-    run.until(id, PatchState::FadingIn, 30);
+    // Settling lasts until the settling drag is released (60 frames by default).
+    run.until(id, PatchState::FadingIn, 80);
     // The fade: alpha rises from 0 to 1 over fade_in_s while the patch steps.
     let mut alphas = Vec::new();
     while run.state(id) == Some(PatchState::FadingIn) {
@@ -237,7 +238,7 @@ fn contacts_wake_a_resting_patch_keep_a_fading_one_fading_and_cancel_a_revert() 
         flat(),
     );
     let id = run.m.request_patch(CENTRE, 0.0).unwrap();
-    run.until(id, PatchState::FadingIn, 40);
+    run.until(id, PatchState::FadingIn, 90);
     // A contact during the fade: it keeps fading and stepping, no transition.
     let before = run.transitions(id).len();
     run.m.notify_contact(id, run.now).unwrap();
@@ -494,7 +495,8 @@ fn an_aborted_patch_restores_its_region_bit_for_bit() {
     // A NaN energy reported while fading in or active.
     let (run, id, hf0) = abort_run(
         TestBackend {
-            nan_energy_at_step: Some(25),
+            // Past the 60 settling frames of the drag: the patch is drawn by then.
+            nan_energy_at_step: Some(75),
             ..Default::default()
         },
         true,
@@ -539,7 +541,7 @@ fn a_crater_dug_in_the_particles_survives_the_revert() {
         hf0.clone(),
     );
     let id = run.m.request_patch(CENTRE, 0.0).unwrap();
-    run.until(id, PatchState::Active, 60);
+    run.until(id, PatchState::Active, 110);
     let origin = run.m.patch(id).unwrap().origin_m.unwrap();
     // A crater of 1 m radius, dug 2 diameters deep at the patch centre (sim units).
     let cut = SURFACE - 2.0 * S;
@@ -652,16 +654,16 @@ fn memory_stays_flat_over_twenty_cycles() {
     );
     assert!(run.hf.data().iter().all(|h| h.is_finite()));
     assert!(held > 0, "the short idle time should have held reverts");
-    // Measured with the revert held for rest and the static rolling spring: +0.224 m at most,
-    // +0.0204 m on average over the whole heightfield (without the hold, 0.3 m at most); a
-    // remaining bias of the conversion round trip (docs/STATUS.md, issue 6). Since the frozen
-    // ring is placed last with its top 0.5 d below the surface (the edge gain of a 5 m patch
-    // on 0.25 m cells, 1 m deep, went from +3.30% to +0.84%), these 0.5 m cells and 3 d deep
-    // patches drift more: +0.237 m at most, +0.0271 m on average (+0.266 / +0.0268 with the
-    // paper's smoothing of the heights; +0.260 / +0.0177 with `Calibration::damped`), about
-    // +1.7% of a patch's sand per cycle. The bounds hold that, not less.
-    assert!(drift.abs() < 0.25, "drift {drift} m");
-    assert!(mean.abs() < 0.03, "mean drift {mean} m");
+    // The mean is the conversion's bias; the largest change is one sample's random walk over
+    // ten round trips at the same site (a round trip of this patch alone leaves 0.08 d RMS,
+    // 0.02 m, and a mean of -0.001 d: tests/convert_calibrate.rs `measure_patch_geometry`).
+    // Measured with the default calibration (the settling drag): +0.260 m at most, +0.0177 m
+    // on average over the whole heightfield (4.2 m^3 in 20 cycles), about +1.1% of a
+    // patch's sand per cycle. Without the drag (`Calibration::undamped`) +0.237 m and
+    // +0.0271 m (+1.7%) (+0.224 / +0.0204 before the frozen ring was placed last); without the
+    // hold for rest, 0.3 m at most. The bounds hold that, not less.
+    assert!(drift.abs() < 0.3, "drift {drift} m");
+    assert!(mean.abs() < 0.025, "mean drift {mean} m");
 }
 
 #[test]

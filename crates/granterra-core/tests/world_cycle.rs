@@ -9,6 +9,7 @@
 use std::path::{Path, PathBuf};
 
 use glam::Vec3;
+use granterra_core::convert::calibration::Calibration;
 use granterra_core::granular::{CpuBackend, GranularBackend as _};
 use granterra_core::manager::ManagerSettings;
 use granterra_core::mesh::cuboid;
@@ -52,6 +53,10 @@ fade_in_s = 0.2
 fn options(sc: &Scene) -> WorldOptions {
     WorldOptions {
         manager: Some(ManagerSettings {
+            // Objects here meet their patch within half a second of asking for it, sooner
+            // than the default calibration's settling drag lets a bed show (60 frames): these
+            // tests of the objects' path settle without the drag, 10 frames.
+            calibration: Calibration::undamped(),
             settle_frames: 10,
             revert_resolution: [160, 160],
             grid_height_m: 4.0,

@@ -10,6 +10,7 @@
 use std::path::{Path, PathBuf};
 
 use glam::{Mat3, Quat, Vec3};
+use granterra_core::convert::calibration::Calibration;
 use granterra_core::granular::{
     Bedrock, BodyKind, CpuBackend, GranularSim, MaterialSpec, Preset, ShearModel, SimConfig,
 };
@@ -59,6 +60,10 @@ fade_in_s = 0.1
 fn options(sc: &Scene) -> WorldOptions {
     WorldOptions {
         manager: Some(ManagerSettings {
+            // Objects here meet their patch within half a second of asking for it, sooner
+            // than the default calibration's settling drag lets a bed show (60 frames): these
+            // tests of the objects' path settle without the drag, 10 frames.
+            calibration: Calibration::undamped(),
             settle_frames: 10,
             revert_resolution: [96, 96],
             grid_height_m: 3.0,

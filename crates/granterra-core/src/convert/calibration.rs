@@ -6,13 +6,15 @@
 //! surface above the bedrock, `H`, is linear in the granules per unit area `n / a^2`:
 //! `H = volume_per_granule * n / a^2 + surface_offset`; the two runs give both constants.
 //!
-//! Measured (4 and 8 diameters deep, 40 x 40 diameter patch, 1 m cells, 0.25 m particles,
+//! Without the drag ([`Calibration::undamped`]), measured (4 and 8 diameters deep, 40 x 40
+//! diameter patch, 1 m cells, 0.25 m particles,
 //! the sand preset with friction 1.0 and rolling resistance 0.3): after 100 frames
 //! 3.298 d^3 and 0.356 d, after 200 frames 3.292 d^3 and 0.361 d (the surface stops sinking
 //! after about 100 frames). With the earlier sand (friction 0.5, no rolling resistance) the
 //! same runs gave 3.18 d^3 and 0.36 d.
 //!
-//! [`Calibration::damped`]: the same measurement with the settling drag [`SETTLING_DRAG`]
+//! The default ([`Calibration::default`], also [`Calibration::damped`]): the same measurement
+//! with the settling drag [`SETTLING_DRAG`]
 //! (0.5 / t0 for 40 frames, released over 20; see [`SettlingDrag`]) gave 3.174 d^3 and
 //! 0.570 d after 100 frames, 3.172 d^3 and 0.572 d after 200: the damped bed packs denser in
 //! the bulk but its top stands higher. Round trips (tests/convert_roundtrip.rs) with 3.17 /
@@ -30,13 +32,16 @@
 //! ring top at 0.6 d; 0.53 and 0.54 gave 30 degrees +1.32% and +1.62%: the rounded granule
 //! counts swing these runs by about 1%, so the margins are thin).
 //!
-//! It is not the default: the terrain manager's 5 m patches 0.75 m deep (20 d, 3 d) drifted
-//! more with it (tests/manager_lifecycle.rs, ten cycles per site: largest change +0.275 m,
-//! mean +0.0331 m, against +0.224 m and +0.0204 m without). With the ring placed last and the
-//! edge correction (ring top 0.6 d, damped surface offset 0.53) the same test gave
-//! +0.250 m / +0.0183 m damped and +0.239 m / +0.0212 m without (the largest change on its
-//! 0.25 m bound); with the ring top at 0.5 d, as now, +0.237 m / +0.0271 m without and
-//! +0.260 m / +0.0177 m damped (each over one bound): the manager's drift is not this edge's.
+//! It is the default ([`Calibration::default`]; the plain settling is
+//! [`Calibration::undamped`]): without the drag a 30-degree bed creeps downhill while it packs
+//! (round trip 0.116 d RMS, +1.22%, against the 0.1 d target). With it, the terrain manager's
+//! 5 m patches 0.75 m deep (20 d, 3 d) on 0.5 m cells come back at -0.19% (undamped +2.2%),
+//! and ten cycles per site (tests/manager_lifecycle.rs) drift +0.0177 m on average over the
+//! field, +0.260 m at most (undamped +0.0271 / +0.237 m). Beds under 3 d are over-filled by
+//! this linear law with or without the drag (the frozen base and single-granule columns do
+//! not pack): damped 2 d +7.1%, 2.5 d +9.4% (5 m patch, 0.5 m cells). A patch is not shown
+//! before its drag is released (`SettlingDrag::active_frames`, 60 frames: the manager's
+//! settling lasts at least that long).
 //!
 //! The edge (`edge_lift`, docs/STATUS.md issue 6): small patches gained sand next to the
 //! frozen ring (5 m at 0.25 m, 1 m deep, 0.25 m cells: +3.11%, samples 1-5 from the edge
@@ -88,7 +93,7 @@ pub struct Calibration {
     /// (default: [`SLOPE_OFFSET`]).
     pub slope_offset: f32,
     /// The settling drag the converted patch's simulation applies while its bed packs
-    /// (default: off; [`Calibration::damped`] has [`SETTLING_DRAG`]);
+    /// (default: [`SETTLING_DRAG`]; off in [`Calibration::undamped`]);
     /// [`super::GranulePatch::sim_config`] sets it into the material.
     pub settling: SettlingDrag,
     /// Height taken off the live columns next to the frozen ring, by column band (`k`: the
@@ -110,20 +115,21 @@ pub const COLUMN_SPACING: f32 = 1.5;
 /// Vertical placing spacing, diameters: two granules of the reference orientation touch one
 /// above the other at `sqrt 2`; the small gap lets each layer drop into place.
 pub const PLACING_SPACING: f32 = 1.45;
-/// Settled bed volume per granule, diameters^3 (measured, see the module documentation): a
-/// sphere packing fraction of `4 (pi / 6) / 3.30 = 0.63`.
-pub const VOLUME_PER_GRANULE: f32 = 3.30;
-/// Rendered surface above the bulk level, diameters (measured).
-pub const SURFACE_OFFSET: f32 = 0.36;
+/// Settled bed volume per granule, diameters^3, with the settling drag (measured, see the
+/// module documentation): a sphere packing fraction of `4 (pi / 6) / 3.17 = 0.66`.
+pub const VOLUME_PER_GRANULE: f32 = 3.17;
+/// Rendered surface above the bulk level, diameters, with the settling drag (measured).
+pub const SURFACE_OFFSET: f32 = 0.55;
 /// Column jitter, +- diameters.
 pub const COLUMN_JITTER: f32 = 0.03;
 /// Extra rendered surface height per unit of slope, diameters (measured): on a slope the
 /// columns stand a step of `column_spacing * tan` apart and the top view sees the upper edge
 /// of each step, so the rendered surface of a settled bed stands higher than on flat ground.
 /// Round trips 4 diameters deep left the surface 0.158 d high at 20 degrees and 0.241 d high
-/// at 30 degrees without this term; with 0.42 it stood 0.046 d and 0.044 d low (removing
-/// granules also removes some of the creep), which interpolates to 0.33-0.35.
-pub const SLOPE_OFFSET: f32 = 0.34;
+/// at 30 degrees without this term and without the settling drag; with 0.42 it stood 0.046 d
+/// and 0.044 d low (removing granules also removes some of the creep), which interpolates to
+/// 0.33-0.35 undamped ([`Calibration::undamped`]: 0.34); with the drag 0.32.
+pub const SLOPE_OFFSET: f32 = 0.32;
 
 impl Default for Calibration {
     fn default() -> Self {
@@ -134,21 +140,28 @@ impl Default for Calibration {
             surface_offset: SURFACE_OFFSET,
             jitter: COLUMN_JITTER,
             slope_offset: SLOPE_OFFSET,
-            settling: SettlingDrag::OFF,
+            settling: SETTLING_DRAG,
             edge_lift: EDGE_LIFT,
         }
     }
 }
 
 impl Calibration {
-    /// The calibration of a bed settled with the settling drag [`SETTLING_DRAG`] and its
+    /// The default: the bed settles under the settling drag [`SETTLING_DRAG`], with its
     /// constants (see the module documentation): 3.17 d^3, surface 0.55 d, slope 0.32.
     pub fn damped() -> Self {
+        Self::default()
+    }
+    /// The calibration of a bed settled without the settling drag (the paper's plain
+    /// settling), with its own constants: 3.30 d^3, surface 0.36 d, slope 0.34. Sloped beds
+    /// creep downhill while they pack without the drag (30 degrees: 0.116 d RMS, see
+    /// tests/convert_roundtrip.rs).
+    pub fn undamped() -> Self {
         Self {
-            volume_per_granule: 3.17,
-            surface_offset: 0.55,
-            slope_offset: 0.32,
-            settling: SETTLING_DRAG,
+            volume_per_granule: 3.30,
+            surface_offset: 0.36,
+            slope_offset: 0.34,
+            settling: SettlingDrag::OFF,
             ..Self::default()
         }
     }

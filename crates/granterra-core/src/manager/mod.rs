@@ -19,7 +19,9 @@
 //!   pool's fixed capacity and chunks are uploaded while the frame's byte budget (shared by
 //!   all staging patches, oldest first) lasts.
 //! - **Settling**: stepped hidden for `settle_frames` frames, or until the backend is at rest,
-//!   in substeps within the update's [`ConversionBudget`] (at most the frames due; a frame's
+//!   and never before the calibration's settling drag is released
+//!   ([`crate::granular::material::SettlingDrag::active_frames`], 60 frames by default), in
+//!   substeps within the update's [`ConversionBudget`] (at most the frames due; a frame's
 //!   rest detection runs with its last substep, so slicing changes nothing in the result).
 //! - **FadingIn**: stepped and drawn, alpha `(now - start) / fade_in_s`. A contact wakes the
 //!   backend and the patch keeps fading (and stepping).
@@ -1044,7 +1046,11 @@ impl<B: GranularBackend> TerrainManager<B> {
         if stepped {
             report.particles_active += particles;
         }
-        let settled = self.patches[i].settle_frames >= self.settings.settle_frames || at_rest;
+        // A bed still under its settling drag is never shown: an object landing on it would
+        // meet damped sand.
+        let drag_frames = self.settings.calibration.settling.active_frames();
+        let settled = (self.patches[i].settle_frames >= self.settings.settle_frames || at_rest)
+            && self.patches[i].settle_frames >= drag_frames;
         if settled {
             self.patches[i].fade_start_s = now;
             self.patches[i].now_s = now;

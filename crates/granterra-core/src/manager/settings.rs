@@ -36,7 +36,9 @@ pub struct ManagerSettings {
     /// up). (default: 30.0)
     pub revert_rest_wait_s: f64,
     /// Frames (20 ms each) a freshly uploaded patch is stepped hidden before it fades in; the
-    /// settle ends earlier if the backend reports the patch at rest. (default: 100, 2 s)
+    /// settle ends earlier if the backend reports the patch at rest, but not before the
+    /// calibration's settling drag is released (`calibration.settling.active_frames()`, 60 by
+    /// default). (default: 100, 2 s)
     pub settle_frames: u32,
     /// Bytes of granule records uploaded per frame, over all staging patches together; at
     /// least one 32-byte record. (default: 4 MiB)
