@@ -528,8 +528,8 @@ fn calibrate() {
 /// degrees (seeds 11, 12, 13: 41.3, 49.2, 41.5), and no setting of the preset's parameters
 /// was found that pours inside 30-35 while a lone granule still holds face-down on 30 degrees
 /// (`granular_incline.rs`), docs/dem-repose.md. With the bedrock's own coefficients, friction
-/// 0.2 / rolling 0.1 on bedrock 0.6 / 0.15 does both (33.2 over seeds 11-15; "Bedrock
-/// friction" there). Three pours take about 3 minutes of one core.
+/// 0.2 / rolling 0.1 on bedrock 0.6 / 0.15 does both (33.2 over seeds 11-15; 35.6 for
+/// 2,000-granule piles; "Bedrock friction" there). Three pours take about 3 minutes of one core.
 #[test]
 #[ignore = "open: poured, the sand preset stands at 44.0 degrees (rings), not 30-35; no preset found that also holds granular_incline's 30 degrees (docs/dem-repose.md)"]
 fn poured_sand_stands_at_thirty_to_thirty_five_degrees() {
