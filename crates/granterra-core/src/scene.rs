@@ -155,6 +155,12 @@ pub struct ManagerSpec {
     pub patch_size_m: f32,
     /// Depth of sand a patch turns into particles, metres. (default: 2.0)
     pub patch_depth_m: f32,
+    /// Least depth of a patch's sand in particle diameters: a patch whose `patch_depth_m` is
+    /// thinner at its particle scale (a far patch, a shrunk run) reaches down this far
+    /// instead; beds of one or two granules per column do not pack like the calibration's
+    /// and gain sand (5-11% at 2-2.75 diameters), and under 2 diameters every granule is
+    /// frozen. 0 turns it off. (default: 3.0)
+    pub min_depth_d: f32,
     /// Idle time after which a patch at rest is converted back to heightfield, seconds.
     /// (default: 120.0)
     pub revert_after_s: f32,
@@ -233,6 +239,7 @@ impl Default for ManagerSpec {
             pool_size: 10,
             patch_size_m: 16.0,
             patch_depth_m: 2.0,
+            min_depth_d: 3.0,
             revert_after_s: 120.0,
             fade_in_s: 1.0,
             upload_budget_bytes: 4 << 20,
@@ -571,6 +578,7 @@ impl Scene {
         }
         v.positive("manager.patch_size_m", m.patch_size_m)?;
         v.positive("manager.patch_depth_m", m.patch_depth_m)?;
+        v.non_negative("manager.min_depth_d", m.min_depth_d)?;
         v.positive("manager.revert_after_s", m.revert_after_s)?;
         v.non_negative("manager.fade_in_s", m.fade_in_s)?;
         if m.upload_budget_bytes == 0 {

@@ -575,6 +575,74 @@ fn a_crater_dug_in_the_particles_survives_the_revert() {
     }
 }
 
+/// One cycle of a patch `patch_depth_m` deep on flat ground: the patch's depth as leased and
+/// the sand it left, as a percentage of the patch's.
+fn thin_cycle(patch_depth_m: f32, min_depth_d: f32) -> (f32, f64) {
+    let hf0 = flat();
+    let mut run = Run::new(
+        ManagerSettings {
+            patch_depth_m,
+            min_depth_d,
+            revert_after_s: 0.5,
+            ..settings(1)
+        },
+        vec![CpuBackend::new()],
+        hf0.clone(),
+    );
+    let id = run.m.request_patch(CENTRE, 0.0).unwrap();
+    let info = run.m.patch(id).unwrap();
+    let (depth, size) = (info.spec.depth_m, info.spec.size_m);
+    run.until(id, PatchState::Free, 600);
+    let c = f64::from(hf0.cell_size());
+    let gained: f64 = run
+        .hf
+        .data()
+        .iter()
+        .zip(hf0.data())
+        .map(|(h, h0)| f64::from(h - h0))
+        .sum::<f64>()
+        * c
+        * c;
+    (
+        depth,
+        100.0 * gained / f64::from(size * size * patch_depth_m),
+    )
+}
+
+#[test]
+fn a_thin_patch_reaches_down_to_the_least_depth_and_keeps_its_sand() {
+    // 0.5 m of sand at 0.25 m particles: two diameters, one or two granules per column.
+    let (deep, kept) = thin_cycle(0.5, 3.0);
+    let (thin, gained) = thin_cycle(0.5, 0.0);
+    println!(
+        "0.5 m at 0.25 m: leased {deep} m deep, sand {kept:+.2}%; without the least depth {thin} m, {gained:+.2}%"
+    );
+    assert_eq!(deep, 0.75, "three diameters");
+    assert_eq!(thin, 0.5);
+    assert!(
+        kept.abs() < 2.0,
+        "{kept:+.2}% of the sand with the least depth"
+    );
+    assert!(
+        gained > kept + 2.0,
+        "the two-diameter bed gains {gained:+.2}%, the deeper one {kept:+.2}%"
+    );
+    // A patch already deeper than the least depth keeps its own.
+    let s = ManagerSettings {
+        patch_depth_m: 1.0,
+        ..settings(1)
+    };
+    assert_eq!((s.depth_at(0.25), s.depth_at(0.5)), (1.0, 1.5));
+    let bad = ManagerSettings {
+        min_depth_d: f32::NAN,
+        ..settings(1)
+    };
+    match TerrainManager::new(bad, vec![CpuBackend::new()]) {
+        Err(e) => assert!(e.to_string().contains("manager.min_depth_d"), "{e}"),
+        Ok(_) => panic!("a NaN least depth was taken"),
+    }
+}
+
 #[test]
 fn memory_stays_flat_over_twenty_cycles() {
     let fast = ManagerSettings {

@@ -414,6 +414,7 @@ fn the_world_fields_default_and_expand_into_spawns() {
     let dir = temp_dir("world-defaults");
     let s = Scene::load(&write_scene(&dir, "")).unwrap();
     assert_eq!(s.manager.lookahead_s, 0.5);
+    assert_eq!(s.manager.min_depth_d, 3.0);
     assert_eq!(
         s.manager.scale_bands,
         vec![[0.0, 0.1], [60.0, 0.2], [150.0, 0.4]]
@@ -468,6 +469,16 @@ fn bad_world_fields_are_refused_by_name() {
             "lookahead-long",
             "[manager]\nlookahead_s = 600.0\n".to_owned(),
             "manager.lookahead_s",
+        ),
+        (
+            "min-depth",
+            "[manager]\nmin_depth_d = -1.0\n".to_owned(),
+            "manager.min_depth_d",
+        ),
+        (
+            "min-depth-nan",
+            "[manager]\nmin_depth_d = nan\n".to_owned(),
+            "manager.min_depth_d",
         ),
         (
             "bands-empty",

@@ -5,7 +5,8 @@
 //! stepper's body removal, a full pool on the way, and an object moving along a patch that no
 //! longer floods the event log.
 //!
-//! Small and coarse so it runs in seconds: 3 m patches, 0.5 m deep, 0.2 m particles.
+//! Small and coarse so it runs in seconds: 3 m patches, 0.5 m deep (0.6 m: three diameters,
+//! the least depth `min_depth_d`), 0.2 m particles.
 
 use std::path::{Path, PathBuf};
 
@@ -476,8 +477,12 @@ fn print_marks(r: &Travelled) {
 fn a_travelling_object_ends_at_rest_in_a_patch_over_a_range_of_speeds() {
     // Each leaves the first patch through +x and ends in a patch asked for ahead of it (or,
     // stopped short of one or bounced back out of it, centred on it where it rests).
+    // Since beds are at least three diameters deep (`min_depth_d`) the cube lands in the first
+    // bed (entering 0.01-0.03 m above it, 0.26-0.85 m over the 2.5-diameter beds that gained
+    // 10% sand) and the sand brakes it: 4.0 and 5.0 m/s stopped in the first patch; 5.5-8.0
+    // travelled (`measure_travel_speeds`).
     let mut travelled = 0;
-    for speed in [4.0, 5.0, 6.0] {
+    for speed in [5.5, 6.5, 7.5] {
         let r = travel(speed, 20.0);
         println!("{}", r.summary());
         print_marks(&r);
@@ -498,7 +503,7 @@ fn a_full_pool_keeps_a_travelling_object_on_the_heightfield() {
 [[object]]
 mesh = "CUBE"
 position = [1.7, 3.6, 5.0]
-velocity = [5.5, 0.0, 0.0]
+velocity = [7.0, 0.0, 0.0]
 density_kg_m3 = 2500.0
 spawn_at_s = 0.4
 "#,

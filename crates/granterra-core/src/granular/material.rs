@@ -481,7 +481,10 @@ mod tests {
         }
         .resolve()
         .unwrap();
-        assert_eq!((m.bedrock_friction, m.bedrock_rolling_friction), (0.25, 0.1));
+        assert_eq!(
+            (m.bedrock_friction, m.bedrock_rolling_friction),
+            (0.25, 0.1)
+        );
     }
 
     #[test]
@@ -495,7 +498,10 @@ mod tests {
         assert_eq!((m.friction, m.rolling_friction), (0.25, 0.1));
         assert_eq!((m.bedrock_friction, m.bedrock_rolling_friction), (1.0, 0.3));
         let c = m.contact_params(0.05);
-        assert_eq!((c.mu, c.mu_roll, c.mu_bed, c.mu_roll_bed), (0.25, 0.1, 1.0, 0.3));
+        assert_eq!(
+            (c.mu, c.mu_roll, c.mu_bed, c.mu_roll_bed),
+            (0.25, 0.1, 1.0, 0.3)
+        );
         // Zero rolling resistance on the bedrock is allowed (it turns it off there).
         let s = scene("[material]\nbedrock_rolling_friction = 0.0\n").unwrap();
         assert_eq!(s.material.resolve().unwrap().bedrock_rolling_friction, 0.0);

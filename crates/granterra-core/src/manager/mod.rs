@@ -606,7 +606,7 @@ impl<B: GranularBackend> TerrainManager<B> {
                 center_m: center_xz,
                 size_m: size,
                 particle_scale_m: scale,
-                depth_m: self.settings.patch_depth_m,
+                depth_m: self.settings.depth_at(scale),
             },
             granules: None,
             snapshot: None,

@@ -19,8 +19,12 @@ pub struct ManagerSettings {
     /// Side of a square patch, metres. (default: 16.0)
     pub patch_size_m: f32,
     /// Depth of sand a patch turns into particles, metres: the bedrock lies this far below the
-    /// heightfield. (default: 2.0)
+    /// heightfield, or deeper where `min_depth_d` asks for it ([`Self::depth_at`]).
+    /// (default: 2.0)
     pub patch_depth_m: f32,
+    /// Least depth of a patch's sand in particle diameters (see the scene's
+    /// `manager.min_depth_d`; 0 turns it off). (default: 3.0)
+    pub min_depth_d: f32,
     /// Particle scale `s`: the particle diameter in metres, of a patch requested without a
     /// scale of its own, and the finest scale the pool's capacity is sized for (a request at a
     /// finer scale would exceed it and is refused). (default: 0.25)
@@ -182,6 +186,7 @@ impl Default for ManagerSettings {
             pool_size: 10,
             patch_size_m: 16.0,
             patch_depth_m: 2.0,
+            min_depth_d: 3.0,
             particle_scale_m: 0.25,
             revert_after_s: 120.0,
             revert_rest_wait_s: 30.0,
@@ -215,6 +220,7 @@ impl ManagerSettings {
             pool_size: spec.pool_size as usize,
             patch_size_m: spec.patch_size_m,
             patch_depth_m: spec.patch_depth_m,
+            min_depth_d: spec.min_depth_d,
             revert_after_s: f64::from(spec.revert_after_s),
             fade_in_s: f64::from(spec.fade_in_s),
             upload_budget_bytes_per_frame: spec.upload_budget_bytes as usize,
@@ -269,6 +275,14 @@ impl ManagerSettings {
         }
         pos("manager.patch_size_m", f64::from(self.patch_size_m))?;
         pos("manager.patch_depth_m", f64::from(self.patch_depth_m))?;
+        let min_depth = f64::from(self.min_depth_d);
+        if !(min_depth.is_finite() && (0.0..=1000.0).contains(&min_depth)) {
+            return bad(
+                "manager.min_depth_d",
+                min_depth,
+                "must be finite, not negative and at most 1000 diameters",
+            );
+        }
         pos("manager.particle_scale_m", f64::from(self.particle_scale_m))?;
         if self.patch_size_m < 2.0 * self.particle_scale_m {
             return bad(
@@ -328,7 +342,7 @@ impl ManagerSettings {
 
     /// Granules (live and frozen) every pooled simulation holds at most: the columns of the
     /// patch and its two-column ring, each with the calibrated granules of a column of
-    /// `patch_depth_m` plus two (the carried fractions, the frozen base and the ring's
+    /// [`Self::depth_at`] plus two (the carried fractions, the frozen base and the ring's
     /// rounding).
     pub fn granule_capacity(&self) -> usize {
         self.granule_capacity_at(self.particle_scale_m, self.patch_size_m)
@@ -341,7 +355,13 @@ impl ManagerSettings {
         let s = particle_scale_m;
         let n_cols = (size_m / s / cal.column_spacing).floor() as usize;
         let side = n_cols + 2 * crate::convert::ToGranulesOptions::default().ring_columns;
-        let per_column = cal.granules_per_column(self.patch_depth_m / s).ceil() as usize + 2;
+        let per_column = cal.granules_per_column(self.depth_at(s) / s).ceil() as usize + 2;
         side * side * per_column
+    }
+
+    /// Depth of sand of a patch at particle scale `particle_scale_m`, metres:
+    /// `patch_depth_m`, or `min_depth_d` diameters where that is deeper.
+    pub fn depth_at(&self, particle_scale_m: f32) -> f32 {
+        self.patch_depth_m.max(self.min_depth_d * particle_scale_m)
     }
 }
