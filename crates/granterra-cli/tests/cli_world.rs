@@ -220,6 +220,52 @@ fn a_shrunk_world_goes_through_a_whole_cycle_and_keeps_the_dent() {
 }
 
 #[test]
+fn a_realtime_run_paces_its_frames_to_twenty_milliseconds() {
+    let dir = temp_dir("realtime");
+    let scene = dir.join("small.toml");
+    std::fs::write(&scene, small_scene("")).unwrap();
+    let out = dir.join("out");
+    let o = run(
+        &[
+            "run",
+            scene.to_str().unwrap(),
+            "--backend",
+            "cpu",
+            "--no-render",
+            "--shrink",
+            "0.5",
+            "--seconds",
+            "1.0",
+            "--realtime",
+            "--out",
+            out.to_str().unwrap(),
+        ],
+        &dir,
+    );
+    assert!(o.status.success(), "stderr: {}", stderr(&o));
+    // metrics.csv times each frame's work; paced, the run lasts at least the longer of that
+    // and 20 ms per frame (unpaced it lasts about the sum of the work).
+    let csv = std::fs::read_to_string(out.join("metrics.csv")).unwrap();
+    let mut lines = csv.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let col = header.iter().position(|h| *h == "frame_ms").unwrap();
+    let work: Vec<f64> = lines
+        .map(|l| l.split(',').nth(col).unwrap().parse().unwrap())
+        .collect();
+    assert_eq!(work.len(), 50);
+    let paced_s: f64 = work.iter().map(|w| w.max(20.0)).sum::<f64>() / 1e3;
+    let work_s: f64 = work.iter().sum::<f64>() / 1e3;
+    let summary = read_json(&out.join("summary.json"));
+    let wall_s = summary["wall_time_s"].as_f64().unwrap();
+    println!("wall {wall_s:.3} s, frames' work {work_s:.3} s, paced at least {paced_s:.3} s");
+    assert!(
+        wall_s >= 0.99 * paced_s,
+        "wall {wall_s} s < paced {paced_s} s"
+    );
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
 fn events_are_streamed_so_a_killed_run_keeps_them() {
     // A run far longer than the test waits: events.jsonl fills while it runs, and after a
     // kill every line is still a whole JSON object.

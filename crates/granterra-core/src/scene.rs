@@ -168,9 +168,11 @@ pub struct ManagerSpec {
     pub fade_in_s: f32,
     /// Upload budget for staged patch uploads, bytes per frame. (default: 4 MiB)
     pub upload_budget_bytes: u64,
-    /// How far ahead an object's contact with the terrain is predicted (its ballistic path
-    /// from the current velocity), seconds; a predicted contact requests a patch centred on
-    /// it. (default: 0.5)
+    /// How long before an object's contact with the terrain its patch should be ready,
+    /// seconds: the contact is predicted (on its ballistic path from the current velocity)
+    /// this far ahead plus the time a patch takes to be ready (its upload and hidden
+    /// settling, or the last patch's measured time); a predicted contact requests a patch
+    /// centred on it. (default: 0.5)
     pub lookahead_s: f32,
     /// Particle scale by camera distance: `[[distance_m, particle_scale_m], ...]` with strictly
     /// ascending distances starting at 0; a triggered patch takes the scale of the last band

@@ -179,6 +179,79 @@ fn a_cube_rests_on_a_slope_gentler_than_its_friction_and_a_ball_rolls_down_a_ste
 }
 
 #[test]
+fn a_patch_is_asked_for_early_enough_to_take_a_high_drop_before_it_lands() {
+    // Settling under the default calibration's drag lasts at least 60 frames (1.2 s): with
+    // the contact predicted only `lookahead_s` (0.5 s) ahead, a cube dropped from 10 m asked
+    // at 0.93 s and its patch was ready at about 2.2 s, long after it landed on the
+    // heightfield.
+    let cube = cube_obj(0.8);
+    let text = format!(
+        r#"{FLAT}
+[manager]
+pool_size = 1
+patch_size_m = 5.0
+patch_depth_m = 0.75
+lookahead_s = 0.5
+particle_scale_m = 0.25
+revert_after_s = 60.0
+[[object]]
+mesh = "{}"
+position = [10.0, 13.4, 10.0]
+density_kg_m3 = 900.0
+"#,
+        cube.display()
+    );
+    let sc = scene(&text);
+    let opts = WorldOptions {
+        manager: Some(ManagerSettings {
+            grid_height_m: 12.0,
+            ..fast_settings(&sc)
+        }),
+        ..Default::default()
+    };
+    let mut world = World::from_scene(&sc, vec![CpuBackend::new()], opts).unwrap();
+    // Lowest point 10 m above the ground.
+    let contact_s = (2.0 * 10.0 / 9.80665f64).sqrt();
+    let ready = world.manager().ready_estimate_s();
+    println!("ready estimate {ready:.2} s, contact at {contact_s:.2} s");
+    assert!(
+        ready >= 60.0 * 0.02 && ready + 0.5 > contact_s,
+        "estimate {ready} s"
+    );
+    let mut events = Vec::new();
+    let eye = Vec3::new(10.0, 20.0, -10.0);
+    while world.time_s() < contact_s + 0.3 {
+        events.extend(world.step(eye).events);
+    }
+    let requested = kinds(&events, "object_patch_requested");
+    let entered = kinds(&events, "object_entered_patch");
+    println!(
+        "requested at {:?} s, entered at {:?} s",
+        requested.first().map(|e| e.time_s),
+        entered.first().map(|e| e.time_s)
+    );
+    assert!(
+        requested.first().is_some_and(|e| e.time_s < 0.1),
+        "asked at spawn: {events:?}"
+    );
+    let entered_at = entered
+        .first()
+        .map(|e| e.time_s)
+        .expect("entered its patch");
+    assert!(
+        entered_at < contact_s,
+        "entered at {entered_at} s, after the cube reached the ground at {contact_s} s"
+    );
+    assert!(
+        kinds(&events, "object_at_rest").is_empty()
+            && kinds(&events, "object_on_heightfield").is_empty(),
+        "{events:?}"
+    );
+    // The measured time of this patch is what the next request plans with.
+    assert!(world.manager().ready_estimate_s() >= ready);
+}
+
+#[test]
 fn the_prediction_asks_for_a_patch_before_the_contact_and_a_full_pool_leaves_the_object_on_the_heightfield()
  {
     let cube = cube_obj(0.8);

@@ -29,6 +29,13 @@ pub struct RunFlags {
     /// Simulate without drawing anything (no GPU adapter needed with `--backend cpu`).
     #[arg(long)]
     pub no_render: bool,
+    /// Pace a world run's frames to 20 ms of wall time, as an interactive frame loop does: a
+    /// frame that finishes early sleeps the rest (metrics.csv times the work, not the sleep).
+    /// Work that runs on wall time (the to-granules worker thread, `conversion_budget_ms`)
+    /// then spans as many frames as in a window; unpaced, a headless run steps as fast as it
+    /// can and that work falls behind in simulated time.
+    #[arg(long)]
+    pub realtime: bool,
     /// Simulated seconds, 50 frames of 20 ms each (default: the scene's `run.seconds`).
     #[arg(long, value_name = "S")]
     pub seconds: Option<f64>,
@@ -95,6 +102,8 @@ pub struct Settings {
     pub backend: Backend,
     /// Whether frames are rendered.
     pub render: bool,
+    /// Frames paced to 20 ms of wall time (`--realtime`).
+    pub realtime: bool,
     /// Shadow mapping.
     pub shadows: bool,
     /// Fraction of the particles of every patch (`--shrink`, 1 = full size).
@@ -133,6 +142,7 @@ impl Settings {
             out: flags.out.clone().unwrap_or(default_out),
             backend: flags.backend,
             render: !flags.no_render,
+            realtime: flags.realtime,
             shadows: flags.shadows,
         })
     }

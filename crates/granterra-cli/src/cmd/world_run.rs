@@ -341,6 +341,12 @@ fn drive(
         csv.write_row(&row)?;
         rows.push(row);
         bar.inc(1);
+        if s.realtime {
+            let frame = std::time::Duration::from_secs_f32(granterra_core::granular::FRAME_DT);
+            if let Some(rest) = frame.checked_sub(t_frame.elapsed()) {
+                std::thread::sleep(rest);
+            }
+        }
     }
     bar.finish_and_clear();
     let wall_s = wall.elapsed().as_secs_f64();

@@ -323,6 +323,8 @@ struct Patch {
     pending_fault: Option<String>,
     /// Objects added.
     objects: Vec<PatchObject>,
+    /// `now` of the request.
+    requested_s: f64,
     /// Whether the `awaiting_rest` event was logged for the current idle period.
     awaiting_rest: bool,
     /// Heightfield -> granules running on a worker thread.
@@ -345,6 +347,8 @@ pub struct TerrainManager<B: GranularBackend> {
     particle_capacity: usize,
     scratch: Vec<[f32; 3]>,
     body_scratch: Vec<BodyState>,
+    /// Time from the request to the end of settling of the last patch that settled, seconds.
+    last_ready_s: Option<f64>,
 }
 
 impl<B: GranularBackend> TerrainManager<B> {
@@ -371,8 +375,19 @@ impl<B: GranularBackend> TerrainManager<B> {
             particle_capacity: granules * crate::granular::state::GRANULE_PARTICLES + reserve,
             scratch: Vec::new(),
             body_scratch: Vec::new(),
+            last_ready_s: None,
             settings,
         })
+    }
+
+    /// How long a patch requested now will likely take to take objects in (from the request
+    /// to the end of its hidden settling), seconds: the settings' estimate
+    /// ([`ManagerSettings::nominal_ready_s`]), or the last patch's measured time where that
+    /// was longer (a conversion budget or a slow worker stretches the settle). The world
+    /// looks this far ahead for contacts, so that a patch is ready before its object lands.
+    pub fn ready_estimate_s(&self) -> f64 {
+        let nominal = self.settings.nominal_ready_s();
+        self.last_ready_s.map_or(nominal, |m| m.max(nominal))
     }
 
     /// The settings.
@@ -617,6 +632,7 @@ impl<B: GranularBackend> TerrainManager<B> {
             last_contact_s: now,
             pending_fault: None,
             objects: Vec::new(),
+            requested_s: now,
             awaiting_rest: false,
             granules_job: None,
             revert_job: None,
@@ -1052,6 +1068,7 @@ impl<B: GranularBackend> TerrainManager<B> {
         let settled = (self.patches[i].settle_frames >= self.settings.settle_frames || at_rest)
             && self.patches[i].settle_frames >= drag_frames;
         if settled {
+            self.last_ready_s = Some(now - self.patches[i].requested_s);
             self.patches[i].fade_start_s = now;
             self.patches[i].now_s = now;
             self.transition(i, PatchState::FadingIn, now, Reason::Settled);

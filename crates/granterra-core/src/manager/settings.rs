@@ -359,6 +359,23 @@ impl ManagerSettings {
         side * side * per_column
     }
 
+    /// The least time from a request to a patch that takes objects in, seconds, in 20 ms
+    /// frames: its upload at `upload_budget_bytes_per_frame` (a full patch's granule records,
+    /// at least one frame) and its hidden settling (`settle_frames`, or the calibration's
+    /// settling drag where that lasts longer). A conversion budget stretches the settling
+    /// beyond this; [`super::TerrainManager::ready_estimate_s`] takes that from the last
+    /// patch.
+    pub fn nominal_ready_s(&self) -> f64 {
+        let settle = self
+            .settle_frames
+            .max(self.calibration.settling.active_frames());
+        let bytes = self.granule_capacity() * crate::convert::GRANULE_RECORD_BYTES;
+        let staging = bytes
+            .div_ceil(self.upload_budget_bytes_per_frame.max(1))
+            .max(1);
+        (settle as usize + staging) as f64 * f64::from(crate::granular::FRAME_DT)
+    }
+
     /// Depth of sand of a patch at particle scale `particle_scale_m`, metres:
     /// `patch_depth_m`, or `min_depth_d` diameters where that is deeper.
     pub fn depth_at(&self, particle_scale_m: f32) -> f32 {

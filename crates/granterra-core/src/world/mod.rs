@@ -10,7 +10,9 @@
 //!    ([`rigid`]: damped penalty and Coulomb friction at the mesh's vertices, substeps inside
 //!    the 20 ms), and come to rest on it.
 //! 3. **Contact prediction**: an object in the air (or moving along the ground) whose lowest
-//!    point meets the heightfield within `lookahead_s` on its ballistic path asks for a patch
+//!    point meets the heightfield on its ballistic path within the time a patch takes to be
+//!    ready ([`crate::manager::TerrainManager::ready_estimate_s`]) plus `lookahead_s` asks
+//!    for a patch
 //!    centred on the predicted contact point, at the particle scale of the camera's distance
 //!    to it (`[manager] scale_bands`, or fixed by `[manager] particle_scale_m`). A full pool
 //!    or a scale too fine for the pool's capacity is an event (`object_on_heightfield`) and
@@ -942,12 +944,14 @@ impl<B: GranularBackend> World<B> {
             self.request_ahead(i, t, shape, eye, now);
             return;
         }
+        // Far enough ahead that the patch is ready `lookahead_s` before the object lands.
+        let horizon = f64::from(self.spec.lookahead_s) + self.manager.ready_estimate_s();
         let Some(c) = predict_contact(
             &o.body,
             shape,
             &self.hf,
             self.options.rigid.gravity_m_s2,
-            self.spec.lookahead_s,
+            horizon as f32,
             FRAME_DT,
         ) else {
             return;
