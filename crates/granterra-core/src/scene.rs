@@ -194,6 +194,9 @@ pub struct ManagerSpec {
     pub revert_budget_rows: Option<u32>,
     /// Heightfield -> granules on a worker thread, taken in at a later frame. (default: false)
     pub to_granules_thread: bool,
+    /// A patch converted and settled on a worker thread and adopted settled by its pooled
+    /// simulation (`ConversionBudget::settle_thread`). (default: false)
+    pub settle_thread: bool,
 }
 
 /// The default `[manager] scale_bands`.
@@ -252,6 +255,7 @@ impl Default for ManagerSpec {
             settle_budget_particle_substeps: None,
             revert_budget_rows: None,
             to_granules_thread: false,
+            settle_thread: false,
         }
     }
 }

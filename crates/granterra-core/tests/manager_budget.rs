@@ -131,6 +131,8 @@ fn sliced_conversions_keep_to_the_budget_and_match_the_unsliced_patch_bit_for_bi
             settle_particle_substeps: Some(budget),
             revert_rows: Some(16),
             to_granules_thread: true,
+            settle_thread: false,
+            settle_free_running: false,
             ms: None,
         }),
         SliceBackend::default(),
@@ -412,6 +414,8 @@ fn bad_budgets_are_refused_naming_the_field() {
             settle_particle_substeps: Some(9000),
             revert_rows: Some(32),
             to_granules_thread: true,
+            settle_thread: false,
+            settle_free_running: false,
         }
     );
     let default = parse("[manager]\npool_size = 2\n").unwrap();

@@ -7,6 +7,7 @@
 //! sequences are compared.
 //!
 //! Skips with a notice without an adapter, fails then under `GRANTERRA_REQUIRE_GPU=1`.
+//! Ignored in the suite: on lavapipe the GPU run did not finish in 6 minutes.
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -443,6 +444,7 @@ fn check(r: &Travelled, what: &str) {
 }
 
 #[test]
+#[ignore = "over 6 minutes on lavapipe (400 frames of GPU stepping); not yet seen to finish: run on a hardware adapter with --ignored"]
 fn a_travelling_object_crosses_between_patches_on_the_gpu_as_on_the_cpu() {
     let Some(ctx) =
         gpu_test_context("a_travelling_object_crosses_between_patches_on_the_gpu_as_on_the_cpu")

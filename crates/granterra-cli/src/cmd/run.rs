@@ -33,7 +33,9 @@ pub struct RunFlags {
     /// frame that finishes early sleeps the rest (metrics.csv times the work, not the sleep).
     /// Work that runs on wall time (the to-granules worker thread, `conversion_budget_ms`)
     /// then spans as many frames as in a window; unpaced, a headless run steps as fast as it
-    /// can and that work falls behind in simulated time.
+    /// can and that work falls behind in simulated time. A scene's settle threads
+    /// (`settle_thread`) run free on wall time when paced, and keep step with the simulated
+    /// frames otherwise.
     #[arg(long)]
     pub realtime: bool,
     /// Simulated seconds, 50 frames of 20 ms each (default: the scene's `run.seconds`).

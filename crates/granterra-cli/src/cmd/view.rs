@@ -482,7 +482,7 @@ impl Viewer {
             .map_or(Compositing::default(), |w| w.compositing);
         let world = match world {
             Some(w) => {
-                let aw = AnyWorld::new(&w.scene, w.backend, w.shrink, Some(&ctx))
+                let aw = AnyWorld::new(&w.scene, w.backend, w.shrink, true, Some(&ctx))
                     .map_err(WindowError::Failed)?;
                 let layer = WorldLayer::new(&ctx, &renderer, &aw, w.compositing)
                     .map_err(WindowError::Failed)?;

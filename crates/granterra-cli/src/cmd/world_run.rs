@@ -108,11 +108,13 @@ macro_rules! each {
 impl AnyWorld {
     /// Builds the world of `scene` on `backend` (`auto`: the GPU backend when `ctx` is given
     /// and is a hardware adapter; a software rasteriser steps slower than the CPU stepper);
-    /// `ctx` must be given for `gpu`.
+    /// `ctx` must be given for `gpu`. `realtime`: the frames are paced to wall time (settle
+    /// threads then run free of the simulated frames, `WorldOptions::realtime`).
     pub fn new(
         scene: &Scene,
         backend: Backend,
         shrink: f32,
+        realtime: bool,
         ctx: Option<&GpuContext>,
     ) -> Result<Self> {
         if !scene.blocks.is_empty() {
@@ -124,6 +126,7 @@ impl AnyWorld {
         }
         let options = WorldOptions {
             shrink,
+            realtime,
             ..Default::default()
         };
         let pool_size = scene.manager.pool_size as usize;
@@ -238,7 +241,7 @@ pub fn run_world(scene: Scene, s: &Settings, inputs: &[PathBuf]) -> Result<()> {
     } else {
         None
     };
-    let world = AnyWorld::new(&scene, s.backend, s.shrink, ctx.as_ref())?;
+    let world = AnyWorld::new(&scene, s.backend, s.shrink, s.realtime, ctx.as_ref())?;
     drive(scene, world, ctx, s, inputs)
 }
 

@@ -114,6 +114,22 @@ pub trait GranularBackend {
             "removing a body from a running simulation",
         ))
     }
+    /// Whether [`GranularBackend::adopt`] works here: a patch can then be converted and
+    /// settled on a worker thread in a CPU simulation of its own and handed over settled (the
+    /// manager's `ConversionBudget::settle_thread`). The default cannot: the manager settles
+    /// such a backend in its own frames (the GPU one settles on the GPU).
+    fn can_adopt(&self) -> bool {
+        false
+    }
+    /// Makes `settled` (a CPU simulation allocated with the configuration this backend would
+    /// be given, its bodies uploaded and stepped) this backend's simulation, replacing any
+    /// allocated one. The default cannot: [`GranularError::Unsupported`].
+    fn adopt(&mut self, settled: CpuBackend) -> Result<(), GranularError> {
+        drop(settled);
+        Err(GranularError::Unsupported(
+            "adopting a simulation settled on the CPU",
+        ))
+    }
     /// Wakes a patch at rest (an object entered or moved).
     fn wake(&mut self) -> Result<(), GranularError>;
     /// Reads back particle positions (sim units) into `out` (cleared first).
@@ -233,6 +249,20 @@ impl GranularBackend for CpuBackend {
 
     fn remove_body(&mut self, body: u32) -> Result<(), GranularError> {
         self.sim_mut()?.remove_body(body)?;
+        Ok(())
+    }
+
+    fn can_adopt(&self) -> bool {
+        true
+    }
+
+    fn adopt(&mut self, settled: CpuBackend) -> Result<(), GranularError> {
+        if settled.sim.is_none() {
+            return Err(GranularError::NotAllocated);
+        }
+        // The same stepper, so the simulation is taken over as it stands (histories and
+        // rest clock included): it goes on exactly as if it had been stepped here.
+        *self = settled;
         Ok(())
     }
 

@@ -62,12 +62,14 @@
 
 mod events;
 mod settings;
+mod settle_job;
 mod slices;
 
 pub use events::{EventKind, ManagerEvent, PatchId, PatchState, Reason};
 pub use settings::{ConversionBudget, ManagerSettings};
 pub use slices::{DEPTH_BAND_ROWS, SlicedDepthRender};
 
+use settle_job::{PatchSim, SettleJob, SettlePlan, energy_fault, settled};
 use slices::{GranulesJob, SliceBudget};
 
 use std::time::Instant;
@@ -79,7 +81,7 @@ use crate::convert::{
     camera_for_patch, splice_depth, to_granules,
 };
 use crate::granular::{
-    BodyInit, BodyState, FRAME_DT, GranularBackend, GranularError, SimConfig, UploadChunk,
+    BodyInit, BodyState, FRAME_DT, GranularBackend, GranularError, UploadChunk,
 };
 use crate::heightfield::{Heightfield, Rect};
 
@@ -300,6 +302,14 @@ pub struct FrameReport {
     /// Conversions to granules from a worker thread taken in (allocated, first chunks
     /// uploaded).
     pub to_granules_finished: u32,
+    /// Patches whose conversion and settling started on a worker thread
+    /// (`ConversionBudget::settle_thread`).
+    pub settle_threads_started: u32,
+    /// Patches settled on a worker thread and adopted (they fade in from this update).
+    pub settle_threads_finished: u32,
+    /// Wall time this update waited for settle threads to keep step with simulated time,
+    /// milliseconds (part of `convert_ms` and `settle_ms`).
+    pub settle_wait_ms: f64,
 }
 
 /// A live patch.
@@ -329,6 +339,11 @@ struct Patch {
     awaiting_rest: bool,
     /// Heightfield -> granules running on a worker thread.
     granules_job: Option<GranulesJob>,
+    /// The whole conversion and settling running on a worker thread.
+    settle_job: Option<SettleJob>,
+    /// Whether this patch converts and settles on a worker thread (decided at its first
+    /// update: `settle_thread` set, the backend able to adopt, the thread started).
+    on_thread: Option<bool>,
     /// The revert's depth image, drawn a few bands per update.
     revert_job: Option<SlicedDepthRender>,
 }
@@ -635,6 +650,8 @@ impl<B: GranularBackend> TerrainManager<B> {
             requested_s: now,
             awaiting_rest: false,
             granules_job: None,
+            settle_job: None,
+            on_thread: None,
             revert_job: None,
         });
         let i = self.patches.len() - 1;
@@ -1000,23 +1017,14 @@ impl<B: GranularBackend> TerrainManager<B> {
 
     /// A non-finite or runaway kinetic energy in a frame's statistics is a fault.
     fn check_energy(&self, i: usize, st: &crate::granular::FrameStats) -> Result<(), String> {
-        let s = self.patches[i].spec.particle_scale_m;
-        let v = self.settings.max_speed_m_s / s;
-        // Kinetic energy per particle (mass 1) of a particle at `max_speed_m_s`, sim units.
-        let ke_limit = 0.5 * f64::from(v) * f64::from(v);
-        if !st.kinetic_energy.is_finite() {
-            return Err(format!("non-finite kinetic energy in frame {}", st.frame));
-        }
-        let n = st.particles.max(1) as f64;
-        if st.kinetic_energy / n > ke_limit {
-            return Err(format!(
-                "runaway energy in frame {}: {:.3e} per particle (limit {:.3e})",
-                st.frame,
-                st.kinetic_energy / n,
-                ke_limit
-            ));
-        }
-        Ok(())
+        energy_fault(st, self.ke_limit(i)).map_or(Ok(()), Err)
+    }
+
+    /// Kinetic energy per particle (mass 1) of a particle of patch `i` at `max_speed_m_s`,
+    /// sim units: the fault limit.
+    fn ke_limit(&self, i: usize) -> f64 {
+        let v = f64::from(self.settings.max_speed_m_s / self.patches[i].spec.particle_scale_m);
+        0.5 * v * v
     }
 
     /// Steps a settling (hidden) patch in substeps within the update's budget, at most the
@@ -1065,16 +1073,24 @@ impl<B: GranularBackend> TerrainManager<B> {
         // A bed still under its settling drag is never shown: an object landing on it would
         // meet damped sand.
         let drag_frames = self.settings.calibration.settling.active_frames();
-        let settled = (self.patches[i].settle_frames >= self.settings.settle_frames || at_rest)
-            && self.patches[i].settle_frames >= drag_frames;
-        if settled {
-            self.last_ready_s = Some(now - self.patches[i].requested_s);
-            self.patches[i].fade_start_s = now;
-            self.patches[i].now_s = now;
-            self.transition(i, PatchState::FadingIn, now, Reason::Settled);
-            self.finish_fade(i, now);
+        if settled(
+            self.patches[i].settle_frames,
+            at_rest,
+            self.settings.settle_frames,
+            drag_frames,
+        ) {
+            self.start_fade(i, now);
         }
         Ok(())
+    }
+
+    /// Settling is over: the patch fades in from `now`.
+    fn start_fade(&mut self, i: usize, now: f64) {
+        self.last_ready_s = Some(now - self.patches[i].requested_s);
+        self.patches[i].fade_start_s = now;
+        self.patches[i].now_s = now;
+        self.transition(i, PatchState::FadingIn, now, Reason::Settled);
+        self.finish_fade(i, now);
     }
 
     fn finish_fade(&mut self, i: usize, now: f64) {
@@ -1093,6 +1109,17 @@ impl<B: GranularBackend> TerrainManager<B> {
         budget: &mut usize,
         report: &mut FrameReport,
     ) -> Result<(), String> {
+        if self.patches[i].on_thread.is_none() {
+            let wanted = self.settings.conversion_budget.settle_thread
+                && self.pool[self.patches[i].slot].can_adopt();
+            self.patches[i].on_thread = Some(wanted);
+        }
+        if self.patches[i].on_thread == Some(true) {
+            let t = Instant::now();
+            let r = self.stage_on_thread(i, hf, now, report);
+            report.convert_ms += t.elapsed().as_secs_f64() * 1e3;
+            return r;
+        }
         if self.patches[i].granules.is_none() {
             let t = Instant::now();
             let r = self.convert(i, hf, report);
@@ -1131,6 +1158,85 @@ impl<B: GranularBackend> TerrainManager<B> {
             self.transition(i, PatchState::Settling, now, Reason::Uploaded);
         }
         Ok(())
+    }
+
+    /// A staging patch converted and settled on a worker thread: at its first update the
+    /// lease and the worker's start (where no thread can be started the patch converts and
+    /// settles in frames instead); then each update gives the worker its frames (waiting in
+    /// lock step) and, once it has finished, the pooled backend adopts the settled
+    /// simulation and the patch goes through settling to fading in.
+    fn stage_on_thread(
+        &mut self,
+        i: usize,
+        hf: &Heightfield,
+        now: f64,
+        report: &mut FrameReport,
+    ) -> Result<(), String> {
+        let Some(job) = self.patches[i].settle_job.as_mut() else {
+            self.lease(i, hf)?;
+            let plan = SettlePlan {
+                hf: hf.clone(),
+                spec: self.patches[i].spec,
+                opts: self.granule_options(i),
+                sim: self.patch_sim(),
+                settle_frames: self.settings.settle_frames,
+                drag_frames: self.settings.calibration.settling.active_frames(),
+                ke_limit: self.ke_limit(i),
+                free_running: self.settings.conversion_budget.settle_free_running,
+                threads: rayon::current_num_threads(),
+            };
+            match SettleJob::spawn(plan) {
+                Ok(job) => {
+                    self.patches[i].settle_job = Some(job);
+                    report.settle_threads_started += 1;
+                }
+                Err(_) => {
+                    // The lease is taken; the conversion follows in this update.
+                    self.patches[i].on_thread = Some(false);
+                    let g = to_granules(hf, &self.patches[i].spec, &self.granule_options(i))
+                        .map_err(|e| format!("to granules: {e}"))?;
+                    report.to_granules_inline += 1;
+                    self.install(i, g)?;
+                }
+            }
+            return Ok(());
+        };
+        let t = Instant::now();
+        job.advance(report.frames);
+        let waited = t.elapsed().as_secs_f64() * 1e3;
+        report.settle_wait_ms += waited;
+        report.settle_ms += waited;
+        if !job.is_finished() {
+            return Ok(());
+        }
+        let job = self.patches[i].settle_job.take().ok_or("no settle job")?;
+        let s = job.take()?;
+        let slot = self.patches[i].slot;
+        self.pool[slot]
+            .adopt(s.backend)
+            .map_err(|e| format!("adopt: {e}"))?;
+        report.settle_threads_finished += 1;
+        report.settle_substeps = report
+            .settle_substeps
+            .saturating_add(s.substeps.min(u64::from(u32::MAX)) as u32);
+        report.settle_particle_substeps += s.particle_substeps;
+        let p = &mut self.patches[i];
+        p.next_chunk = s.granules.chunks.len();
+        p.granules = Some(s.granules);
+        p.settle_frames = s.frames;
+        self.transition(i, PatchState::Settling, now, Reason::Uploaded);
+        self.start_fade(i, now);
+        Ok(())
+    }
+
+    /// What every pooled simulation is allocated with.
+    fn patch_sim(&self) -> PatchSim {
+        PatchSim {
+            material: self.settings.resolved_material(),
+            body_capacity: self.body_capacity,
+            particle_capacity: self.particle_capacity,
+            grid_height_m: self.settings.grid_height_m,
+        }
     }
 
     /// Heightfield -> granules for a staging patch: at its first update the lease (checked
@@ -1206,19 +1312,7 @@ impl<B: GranularBackend> TerrainManager<B> {
 
     /// Allocates patch `i`'s backend for its granules (the pool's fixed capacity).
     fn install(&mut self, i: usize, g: GranulePatch) -> Result<(), String> {
-        let set = &self.settings;
-        let spec = self.patches[i].spec;
-        let mut config: SimConfig = g.sim_config(set.resolved_material());
-        config.body_capacity = self.body_capacity;
-        config.particle_capacity = self.particle_capacity;
-        // A grid of fixed height: every lease allocates the same.
-        config.bounds_max.y = config.bounds_min.y + set.grid_height_m / spec.particle_scale_m;
-        // Walls at the grid's sides, outside the frozen ring: an object (or a granule thrown
-        // over the ring) cannot leave the patch's simulation.
-        config.walls = Some(crate::granular::Walls {
-            min: [config.bounds_min.x, config.bounds_min.z],
-            max: [config.bounds_max.x, config.bounds_max.z],
-        });
+        let config = self.patch_sim().config(&g, self.patches[i].spec.particle_scale_m);
         let slot = self.patches[i].slot;
         self.pool[slot]
             .allocate(config)

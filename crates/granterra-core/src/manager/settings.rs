@@ -132,6 +132,20 @@ pub struct ConversionBudget {
     /// panic or error there aborts the patch with its region restored). (default: false,
     /// in the patch's first staging update)
     pub to_granules_thread: bool,
+    /// The whole hidden part of a patch's conversion off the frame: heightfield -> granules,
+    /// allocation, upload and settling on a worker thread (lowest scheduling priority, so it
+    /// takes the cores' idle time and yields them to the frame loop), in a CPU simulation of
+    /// its own that the pooled backend adopts settled (`GranularBackend::adopt`); the patch
+    /// then fades in from the update that takes it in. Bit-identical to the patch settled in
+    /// frames. Backends that cannot adopt (the GPU one) settle in their frames as without it.
+    /// (default: false)
+    pub settle_thread: bool,
+    /// With `settle_thread`: the worker settles as fast as it can, on wall time. Without it
+    /// (the default) it keeps step with simulated time: it is given the frames each update
+    /// has due and the update waits while the worker is more than one frame behind, so a
+    /// patch takes the simulated time it takes in frames, however fast the frames run. For
+    /// frame loops paced to wall time (`granterra run --realtime`). (default: false)
+    pub settle_free_running: bool,
 }
 
 impl ConversionBudget {
@@ -146,6 +160,7 @@ impl ConversionBudget {
             || self.settle_particle_substeps.is_some()
             || self.revert_rows.is_some()
             || self.to_granules_thread
+            || self.settle_thread
     }
 
     /// Refuses a non-positive or non-finite time, zero particle-substeps and fewer rows than
@@ -229,6 +244,8 @@ impl ManagerSettings {
                 settle_particle_substeps: spec.settle_budget_particle_substeps,
                 revert_rows: spec.revert_budget_rows,
                 to_granules_thread: spec.to_granules_thread,
+                settle_thread: spec.settle_thread,
+                settle_free_running: false,
             },
             ..Self::default()
         }

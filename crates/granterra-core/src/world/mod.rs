@@ -169,6 +169,10 @@ pub struct WorldOptions {
     /// a rigid body until it rests) to place the next patch where it stops, seconds.
     /// (default: 3.0)
     pub travel_horizon_s: f32,
+    /// The frames are paced to wall time (`granterra run --realtime`): the manager's settle
+    /// threads then settle on wall time instead of keeping step with the simulated frames
+    /// (`ConversionBudget::settle_free_running`). (default: false)
+    pub realtime: bool,
 }
 
 impl Default for WorldOptions {
@@ -183,6 +187,7 @@ impl Default for WorldOptions {
             retry_after_s: 1.0,
             travel_margin_m: 0.25,
             travel_horizon_s: 3.0,
+            realtime: false,
         }
     }
 }
@@ -563,6 +568,9 @@ impl<B: GranularBackend> World<B> {
             None => ManagerSettings::from_spec(&spec),
         };
         settings.particle_scale_m = finest;
+        if options.realtime {
+            settings.conversion_budget.settle_free_running = true;
+        }
         settings.material = scene
             .material
             .resolve()

@@ -1,0 +1,344 @@
+//! The hidden part of a patch's conversion off the frame ([`ConversionBudget::settle_thread`]):
+//! heightfield -> granules, allocation, upload and settling of one patch on a worker thread,
+//! in a CPU simulation of its own that the pooled backend then adopts settled
+//! ([`GranularBackend::adopt`]).
+//!
+//! The worker runs at the lowest scheduling priority, in a rayon pool of its own (the frame
+//! loop's pool is never handed its tasks), so it takes the cores' idle time and yields them
+//! to the frame. It settles frame by frame with the rule the manager applies in frames (at
+//! least one frame, `settle_frames` or rest, never before the settling drag is released), so
+//! the adopted simulation is bit-identical to the patch settled in frames. In lock step (the
+//! default) each update gives it the frames it has due and waits while it is more than one
+//! frame behind; free-running it settles on wall time.
+//!
+//! [`ConversionBudget::settle_thread`]: super::ConversionBudget::settle_thread
+
+use std::sync::{Arc, Condvar, Mutex, MutexGuard};
+use std::thread::JoinHandle;
+
+use crate::convert::{GranulePatch, PatchSpec, ToGranulesOptions, to_granules};
+use crate::granular::{CpuBackend, FrameStats, GranularBackend, Material, SimConfig, Walls};
+use crate::heightfield::Heightfield;
+
+/// Everything the worker needs to settle a patch as the manager would in frames.
+#[derive(Debug, Clone)]
+pub(super) struct SettlePlan {
+    /// A copy of the heightfield (the worker owns it).
+    pub hf: Heightfield,
+    pub spec: PatchSpec,
+    pub opts: ToGranulesOptions,
+    /// Material, capacities and grid height of the pooled simulations.
+    pub sim: PatchSim,
+    /// Settled after this many frames, or at rest, whichever comes first...
+    pub settle_frames: u32,
+    /// ...but never before this many (the settling drag's).
+    pub drag_frames: u32,
+    /// The fault limit on kinetic energy per particle, sim units.
+    pub ke_limit: f64,
+    /// Settle on wall time instead of keeping step with the frames given.
+    pub free_running: bool,
+    /// Worker threads (the frame loop's count).
+    pub threads: usize,
+}
+
+/// What every pooled simulation is allocated with, besides the patch's own bounds.
+#[derive(Debug, Clone, Copy)]
+pub(super) struct PatchSim {
+    pub material: Material,
+    pub body_capacity: usize,
+    pub particle_capacity: usize,
+    /// Height of the grid above its floor, metres.
+    pub grid_height_m: f32,
+}
+
+impl PatchSim {
+    /// The simulation configuration of patch `g` (its granules' bounds, the pool's fixed
+    /// capacity and grid height, walls at the grid's sides outside the frozen ring: an object
+    /// or a granule thrown over the ring cannot leave the patch's simulation).
+    pub(super) fn config(&self, g: &GranulePatch, particle_scale_m: f32) -> SimConfig {
+        let mut config: SimConfig = g.sim_config(self.material);
+        config.body_capacity = self.body_capacity;
+        config.particle_capacity = self.particle_capacity;
+        // A grid of fixed height: every lease allocates the same.
+        config.bounds_max.y = config.bounds_min.y + self.grid_height_m / particle_scale_m;
+        config.walls = Some(Walls {
+            min: [config.bounds_min.x, config.bounds_min.z],
+            max: [config.bounds_max.x, config.bounds_max.z],
+        });
+        config
+    }
+}
+
+/// Whether a patch settled for `frames` frames, at rest after the last or not, is done: the
+/// manager's rule for settling in frames.
+pub(super) fn settled(frames: u32, at_rest: bool, settle_frames: u32, drag_frames: u32) -> bool {
+    frames >= 1 && (frames >= settle_frames || at_rest) && frames >= drag_frames
+}
+
+/// A non-finite or runaway kinetic energy in a frame's statistics (limit per particle, sim
+/// units): the fault's message.
+pub(super) fn energy_fault(st: &FrameStats, ke_limit: f64) -> Option<String> {
+    if !st.kinetic_energy.is_finite() {
+        return Some(format!("non-finite kinetic energy in frame {}", st.frame));
+    }
+    let n = st.particles.max(1) as f64;
+    if st.kinetic_energy / n > ke_limit {
+        return Some(format!(
+            "runaway energy in frame {}: {:.3e} per particle (limit {:.3e})",
+            st.frame,
+            st.kinetic_energy / n,
+            ke_limit
+        ));
+    }
+    None
+}
+
+/// A patch settled by the worker.
+#[derive(Debug)]
+pub(super) struct Settled {
+    pub granules: GranulePatch,
+    pub backend: CpuBackend,
+    pub frames: u32,
+    pub substeps: u64,
+    pub particle_substeps: u64,
+}
+
+#[derive(Debug, Default)]
+struct Progress {
+    /// Frames the worker may have settled (lock step).
+    allowed: u64,
+    /// Frames it has settled.
+    done: u64,
+    /// The patch has settled (set with the last frame's `done`; the result follows).
+    settled: bool,
+    /// It has stopped (settled, failed or cancelled).
+    finished: bool,
+    /// The patch is gone: stop.
+    cancelled: bool,
+}
+
+#[derive(Debug, Default)]
+struct Shared {
+    progress: Mutex<Progress>,
+    changed: Condvar,
+}
+
+impl Shared {
+    fn lock(&self) -> MutexGuard<'_, Progress> {
+        // A panic elsewhere cannot leave the counters half-written: take them as they are.
+        self.progress.lock().unwrap_or_else(|e| e.into_inner())
+    }
+}
+
+/// Marks the worker finished however it ends (a panic included).
+struct FinishOnDrop(Arc<Shared>);
+
+impl Drop for FinishOnDrop {
+    fn drop(&mut self) {
+        self.0.lock().finished = true;
+        self.0.changed.notify_all();
+    }
+}
+
+/// A patch being converted and settled on a worker thread. Dropping it stops the worker
+/// (its result is thrown away).
+#[derive(Debug)]
+pub(super) struct SettleJob {
+    handle: Option<JoinHandle<Result<Settled, String>>>,
+    shared: Arc<Shared>,
+    free_running: bool,
+}
+
+impl SettleJob {
+    /// Starts the worker.
+    pub(super) fn spawn(plan: SettlePlan) -> std::io::Result<Self> {
+        let shared = Arc::new(Shared::default());
+        let free_running = plan.free_running;
+        let s = Arc::clone(&shared);
+        let handle = std::thread::Builder::new()
+            .name("granterra-settle".into())
+            .spawn(move || {
+                let _finish = FinishOnDrop(Arc::clone(&s));
+                lower_thread_priority();
+                let pool = rayon::ThreadPoolBuilder::new()
+                    .num_threads(plan.threads.max(1))
+                    .thread_name(|k| format!("granterra-settle-{k}"))
+                    .start_handler(|_| lower_thread_priority())
+                    .build()
+                    .map_err(|e| format!("settle thread: cannot start its workers: {e}"))?;
+                pool.install(|| run(plan, &s))
+            })?;
+        Ok(Self {
+            handle: Some(handle),
+            shared,
+            free_running,
+        })
+    }
+
+    /// Gives the worker `frames` more frames of simulated time; in lock step, waits while it
+    /// is more than one frame behind the frames given (not at all free-running).
+    pub(super) fn advance(&mut self, frames: u32) {
+        let mut p = self.shared.lock();
+        p.allowed += u64::from(frames);
+        self.shared.changed.notify_all();
+        if self.free_running {
+            return;
+        }
+        while !p.finished && !p.settled && p.done + 1 < p.allowed {
+            p = self
+                .shared
+                .changed
+                .wait(p)
+                .unwrap_or_else(|e| e.into_inner());
+        }
+    }
+
+    /// Whether the worker has settled the patch or stopped ([`SettleJob::take`] then waits
+    /// at most for the thread to hand its result over).
+    pub(super) fn is_finished(&self) -> bool {
+        let p = self.shared.lock();
+        p.finished || p.settled
+    }
+
+    /// The settled patch (blocks until the worker ends); a fault, an error or a panic there
+    /// is an error naming it.
+    pub(super) fn take(mut self) -> Result<Settled, String> {
+        let handle = self.handle.take().ok_or("the settle thread was taken")?;
+        match handle.join() {
+            Ok(r) => r,
+            Err(payload) => {
+                let what = payload
+                    .downcast_ref::<&str>()
+                    .map(|s| (*s).to_string())
+                    .or_else(|| payload.downcast_ref::<String>().cloned())
+                    .unwrap_or_else(|| "no message".into());
+                Err(format!("settle thread panicked: {what}"))
+            }
+        }
+    }
+}
+
+impl Drop for SettleJob {
+    fn drop(&mut self) {
+        self.shared.lock().cancelled = true;
+        self.shared.changed.notify_all();
+    }
+}
+
+/// The worker: the conversion, the allocation and upload, then frame after frame until the
+/// patch has settled.
+fn run(plan: SettlePlan, shared: &Shared) -> Result<Settled, String> {
+    let SettlePlan {
+        hf,
+        spec,
+        opts,
+        sim,
+        settle_frames,
+        drag_frames,
+        ke_limit,
+        free_running,
+        threads: _,
+    } = plan;
+    let granules = to_granules(&hf, &spec, &opts).map_err(|e| format!("to granules: {e}"))?;
+    drop(hf);
+    let mut backend = CpuBackend::new();
+    backend
+        .allocate(sim.config(&granules, spec.particle_scale_m))
+        .map_err(|e| format!("allocate: {e}"))?;
+    for chunk in &granules.chunks {
+        backend
+            .upload(&chunk.to_upload())
+            .map_err(|e| format!("upload: {e}"))?;
+    }
+    let particles = backend.stats().particles as u64;
+    let (mut frames, mut at_rest, mut substeps) = (0u32, false, 0u64);
+    while !settled(frames, at_rest, settle_frames, drag_frames) {
+        {
+            let mut p = shared.lock();
+            while !p.cancelled && !free_running && p.allowed <= u64::from(frames) {
+                p = shared.changed.wait(p).unwrap_or_else(|e| e.into_inner());
+            }
+            if p.cancelled {
+                return Err("settle thread: cancelled".into());
+            }
+        }
+        let st = backend.step_frame().map_err(|e| e.to_string())?;
+        if let Some(msg) = energy_fault(&st, ke_limit) {
+            return Err(msg);
+        }
+        frames += 1;
+        at_rest = st.at_rest;
+        substeps += u64::from(st.substeps);
+        {
+            let mut p = shared.lock();
+            p.done = u64::from(frames);
+            p.settled = settled(frames, at_rest, settle_frames, drag_frames);
+        }
+        shared.changed.notify_all();
+    }
+    Ok(Settled {
+        granules,
+        backend,
+        frames,
+        substeps,
+        particle_substeps: substeps * particles,
+    })
+}
+
+/// Lowers the calling thread's scheduling priority to the lowest (nice 19) on Linux, so a
+/// worker takes the cores' idle time and yields them to the frame loop; elsewhere nothing.
+#[cfg(target_os = "linux")]
+#[allow(unsafe_code)]
+pub(super) fn lower_thread_priority() {
+    // SAFETY: `gettid` and `setpriority` take and return plain integers and touch no memory
+    // of ours; on Linux `PRIO_PROCESS` with a thread id names that thread only. A refusal
+    // leaves the priority as it was, which is harmless.
+    unsafe {
+        let tid = libc::gettid();
+        libc::setpriority(libc::PRIO_PROCESS, tid as libc::id_t, 19);
+    }
+}
+
+/// Lowers the calling thread's scheduling priority (nothing outside Linux).
+#[cfg(not(target_os = "linux"))]
+pub(super) fn lower_thread_priority() {}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The nice value of the calling thread, from /proc (Linux).
+    #[cfg(target_os = "linux")]
+    fn thread_nice() -> i64 {
+        let stat = std::fs::read_to_string("/proc/thread-self/stat").unwrap();
+        // Fields after the command's closing parenthesis: state is field 3, nice field 19.
+        let rest = &stat[stat.rfind(')').unwrap() + 2..];
+        rest.split_whitespace().nth(16).unwrap().parse().unwrap()
+    }
+
+    #[cfg(target_os = "linux")]
+    #[test]
+    fn a_worker_thread_drops_to_the_lowest_priority_and_the_caller_keeps_its_own() {
+        let before = thread_nice();
+        let worker = std::thread::spawn(|| {
+            lower_thread_priority();
+            thread_nice()
+        })
+        .join()
+        .unwrap();
+        assert_eq!(worker, 19);
+        assert_eq!(thread_nice(), before, "the calling thread is untouched");
+    }
+
+    #[test]
+    fn the_settle_rule_waits_for_the_drag_and_takes_rest_or_the_frame_count() {
+        // settle_frames 20, drag 60: never before 60 frames, even at rest.
+        assert!(!settled(59, true, 20, 60));
+        assert!(settled(60, false, 20, 60));
+        // No drag: rest ends it early, the count ends it otherwise; never before one frame.
+        assert!(settled(3, true, 20, 0));
+        assert!(!settled(3, false, 20, 0));
+        assert!(settled(20, false, 20, 0));
+        assert!(!settled(0, true, 0, 0));
+    }
+}
