@@ -643,3 +643,47 @@ fn every_write_path_marks_the_right_rect() {
     });
     assert!(!hf.has_dirty());
 }
+
+#[test]
+fn a_crop_keeps_its_samples_where_they_lie_in_the_world() {
+    let mut hf = random_field(40, 30, 5);
+    hf.set_origin([-12.0, 7.5]);
+    let rect = Rect {
+        x0: 9,
+        z0: 4,
+        w: 13,
+        h: 11,
+    };
+    let crop = hf.crop(rect).unwrap();
+    assert_eq!((crop.width(), crop.depth()), (13, 11));
+    assert_eq!(crop.origin(), hf.sample_to_world(9, 4));
+    for z in 0..11 {
+        for x in 0..13 {
+            assert_eq!(
+                crop.get(x, z).to_bits(),
+                hf.get(x + 9, z + 4).to_bits(),
+                "sample ({x}, {z})"
+            );
+            assert_eq!(crop.sample_to_world(x, z), hf.sample_to_world(x + 9, z + 4));
+        }
+    }
+    // Outside the grid, or smaller than 2 x 2: refused.
+    assert!(matches!(
+        hf.crop(Rect {
+            x0: 35,
+            z0: 0,
+            w: 10,
+            h: 5
+        }),
+        Err(HeightfieldError::RegionOutside(..))
+    ));
+    assert!(
+        hf.crop(Rect {
+            x0: 0,
+            z0: 0,
+            w: 1,
+            h: 5
+        })
+        .is_err()
+    );
+}

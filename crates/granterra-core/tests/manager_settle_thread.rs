@@ -119,7 +119,10 @@ fn a_free_running_settle_thread_settles_while_no_simulated_time_passes() {
         );
         let r = run.m.update(&mut run.hf, run.now, 0.0);
         assert_eq!(r.frames, 0);
-        assert_eq!(r.settle_wait_ms, 0.0, "a free-running worker is never waited for");
+        assert_eq!(
+            r.settle_wait_ms, 0.0,
+            "a free-running worker is never waited for"
+        );
         run.events.extend(run.m.events_drain());
         updates += 1;
         std::thread::sleep(std::time::Duration::from_millis(2));

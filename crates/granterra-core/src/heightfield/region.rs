@@ -40,6 +40,16 @@ impl Heightfield {
         Ok(out)
     }
 
+    /// A heightfield of the samples of `rect` alone, placed where they lie in the world (its
+    /// origin at sample `(rect.x0, rect.z0)`): what a worker converting one patch needs of a
+    /// large terrain. Refuses a rectangle outside the grid or smaller than 2 x 2 samples.
+    pub fn crop(&self, rect: Rect) -> Result<Heightfield, HeightfieldError> {
+        let data = self.read_region(rect)?;
+        let mut out = Heightfield::from_vec(rect.w, rect.h, self.cell_size, data)?;
+        out.set_origin(self.sample_to_world(rect.x0, rect.z0));
+        Ok(out)
+    }
+
     /// Overwrites the heights of `rect` with `heights` (row-major, `rect.w * rect.h` values)
     /// and marks `rect` dirty. Refuses a rectangle outside the grid, a wrong length and
     /// non-finite heights; on error nothing is written.

@@ -80,9 +80,7 @@ use crate::convert::{
     GranulePatch, PatchSpec, SpliceReport, ToGranulesOptions, ToHeightfieldOptions,
     camera_for_patch, splice_depth, to_granules,
 };
-use crate::granular::{
-    BodyInit, BodyState, FRAME_DT, GranularBackend, GranularError, UploadChunk,
-};
+use crate::granular::{BodyInit, BodyState, FRAME_DT, GranularBackend, GranularError, UploadChunk};
 use crate::heightfield::{Heightfield, Rect};
 
 /// Errors of the terrain manager.
@@ -1174,10 +1172,11 @@ impl<B: GranularBackend> TerrainManager<B> {
     ) -> Result<(), String> {
         let Some(job) = self.patches[i].settle_job.as_mut() else {
             self.lease(i, hf)?;
+            let opts = self.granule_options(i);
             let plan = SettlePlan {
-                hf: hf.clone(),
+                hf: self.conversion_field(i, hf, &opts)?,
                 spec: self.patches[i].spec,
-                opts: self.granule_options(i),
+                opts,
                 sim: self.patch_sim(),
                 settle_frames: self.settings.settle_frames,
                 drag_frames: self.settings.calibration.settling.active_frames(),
@@ -1193,24 +1192,28 @@ impl<B: GranularBackend> TerrainManager<B> {
                 Err(_) => {
                     // The lease is taken; the conversion follows in this update.
                     self.patches[i].on_thread = Some(false);
-                    let g = to_granules(hf, &self.patches[i].spec, &self.granule_options(i))
+                    let opts = self.granule_options(i);
+                    let field = self.conversion_field(i, hf, &opts)?;
+                    let g = to_granules(&field, &self.patches[i].spec, &opts)
                         .map_err(|e| format!("to granules: {e}"))?;
                     report.to_granules_inline += 1;
-                    self.install(i, g)?;
+                    self.install(i, hf, g)?;
                 }
             }
             return Ok(());
         };
-        let t = Instant::now();
-        job.advance(report.frames);
-        let waited = t.elapsed().as_secs_f64() * 1e3;
+        let waited = job.advance(report.frames);
         report.settle_wait_ms += waited;
         report.settle_ms += waited;
         if !job.is_finished() {
             return Ok(());
         }
         let job = self.patches[i].settle_job.take().ok_or("no settle job")?;
-        let s = job.take()?;
+        let mut s = job.take()?;
+        s.granules.rect = self.patches[i]
+            .spec
+            .rect(hf)
+            .map_err(|e| format!("to granules: {e}"))?;
         let slot = self.patches[i].slot;
         self.pool[slot]
             .adopt(s.backend)
@@ -1255,24 +1258,44 @@ impl<B: GranularBackend> TerrainManager<B> {
             let job = self.patches[i].granules_job.take().ok_or("no job")?;
             let g = job.take()?;
             report.to_granules_finished += 1;
-            self.install(i, g)?;
+            self.install(i, hf, g)?;
             return Ok(true);
         }
         self.lease(i, hf)?;
         let opts = self.granule_options(i);
         let spec = self.patches[i].spec;
+        let field = self.conversion_field(i, hf, &opts)?;
         if self.settings.conversion_budget.to_granules_thread {
             // Where no thread can be started the conversion runs here instead.
-            if let Ok(job) = GranulesJob::spawn(hf.clone(), spec, opts.clone()) {
+            if let Ok(job) = GranulesJob::spawn(field.clone(), spec, opts.clone()) {
                 self.patches[i].granules_job = Some(job);
                 report.to_granules_started += 1;
                 return Ok(false);
             }
         }
-        let g = to_granules(hf, &spec, &opts).map_err(|e| format!("to granules: {e}"))?;
+        let g = to_granules(&field, &spec, &opts).map_err(|e| format!("to granules: {e}"))?;
         report.to_granules_inline += 1;
-        self.install(i, g)?;
+        self.install(i, hf, g)?;
         Ok(true)
+    }
+
+    /// The part of the heightfield patch `i`'s conversion reads, cropped: its samples grown
+    /// by the frozen ring's reach and two samples more. Every conversion of a patch (inline,
+    /// on the to-granules thread, on the settle thread) reads this crop, so they agree bit
+    /// for bit, and a worker copies a patch's neighbourhood, not the terrain.
+    fn conversion_field(
+        &self,
+        i: usize,
+        hf: &Heightfield,
+        opts: &ToGranulesOptions,
+    ) -> Result<Heightfield, String> {
+        let spec = &self.patches[i].spec;
+        let rect = spec.rect(hf).map_err(|e| format!("to granules: {e}"))?;
+        // The ring's columns, a granule's reach and a diameter of slack, in diameters.
+        let reach_d = opts.ring_columns as f32 * opts.calibration.column_spacing.max(1.0) + 4.0;
+        let cells = (reach_d * spec.particle_scale_m / hf.cell_size()).ceil() as usize + 2;
+        hf.crop(rect.grown_within(cells, hf.width(), hf.depth()))
+            .map_err(|e| format!("to granules: {e}"))
     }
 
     /// The lease of patch `i`: its samples and their border band, refused where they touch
@@ -1310,9 +1333,16 @@ impl<B: GranularBackend> TerrainManager<B> {
         }
     }
 
-    /// Allocates patch `i`'s backend for its granules (the pool's fixed capacity).
-    fn install(&mut self, i: usize, g: GranulePatch) -> Result<(), String> {
-        let config = self.patch_sim().config(&g, self.patches[i].spec.particle_scale_m);
+    /// Allocates patch `i`'s backend (the pool's fixed capacity) for its granules `g`, converted
+    /// from a crop of `hf`: their samples are named in `hf`'s own grid.
+    fn install(&mut self, i: usize, hf: &Heightfield, mut g: GranulePatch) -> Result<(), String> {
+        g.rect = self.patches[i]
+            .spec
+            .rect(hf)
+            .map_err(|e| format!("to granules: {e}"))?;
+        let config = self
+            .patch_sim()
+            .config(&g, self.patches[i].spec.particle_scale_m);
         let slot = self.patches[i].slot;
         self.pool[slot]
             .allocate(config)

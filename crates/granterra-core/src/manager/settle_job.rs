@@ -176,21 +176,25 @@ impl SettleJob {
     }
 
     /// Gives the worker `frames` more frames of simulated time; in lock step, waits while it
-    /// is more than one frame behind the frames given (not at all free-running).
-    pub(super) fn advance(&mut self, frames: u32) {
+    /// is more than one frame behind the frames given (not at all free-running). The time
+    /// waited, milliseconds (0 where it did not wait).
+    pub(super) fn advance(&mut self, frames: u32) -> f64 {
         let mut p = self.shared.lock();
         p.allowed += u64::from(frames);
         self.shared.changed.notify_all();
-        if self.free_running {
-            return;
+        let behind = |p: &Progress| !p.finished && !p.settled && p.done + 1 < p.allowed;
+        if self.free_running || !behind(&p) {
+            return 0.0;
         }
-        while !p.finished && !p.settled && p.done + 1 < p.allowed {
+        let t = std::time::Instant::now();
+        while behind(&p) {
             p = self
                 .shared
                 .changed
                 .wait(p)
                 .unwrap_or_else(|e| e.into_inner());
         }
+        t.elapsed().as_secs_f64() * 1e3
     }
 
     /// Whether the worker has settled the patch or stopped ([`SettleJob::take`] then waits
