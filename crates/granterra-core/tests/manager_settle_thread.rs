@@ -1,6 +1,7 @@
 //! The settle thread (`ConversionBudget::settle_thread`, issue 6: conversion without stutter):
 //! a patch converted, uploaded and settled on a worker thread in a CPU simulation of its own,
-//! adopted settled by its pooled backend. Checked on states, counters and bits, never on wall
+//! adopted settled by its pooled backend, and the revert's depth image drawn on a worker
+//! thread. Checked on states, counters and bits, never on wall
 //! time: the adopted patch is bit-identical to the one settled in frames, after settling and
 //! after its revert; in lock step it takes the simulated frames the settle takes in frames;
 //! free-running it settles while no simulated time passes; a fault on the worker aborts the
@@ -79,6 +80,17 @@ fn a_patch_settled_on_a_thread_in_lock_step_is_the_patch_settled_in_frames() {
         sum(&frames, |r| r.settle_particle_substeps)
     );
 
+    // The revert's depth image was drawn on a worker thread: taken in whole (128 rows) in
+    // one update, none drawn in bands.
+    let rows: Vec<u32> = thread
+        .reports
+        .iter()
+        .map(|r| r.revert_rows)
+        .filter(|&r| r > 0)
+        .collect();
+    assert_eq!(rows, vec![128]);
+    assert_eq!(sum(&thread, |r| u64::from(r.depth_threads_finished)), 1);
+    assert_eq!(sum(&frames, |r| u64::from(r.depth_threads_finished)), 0);
     // The same lifecycle, the same bed bit for bit, the same reverted heightfield.
     assert_eq!(b.transitions, a.transitions);
     assert!(!a.settled.is_empty());

@@ -69,7 +69,7 @@ pub use events::{EventKind, ManagerEvent, PatchId, PatchState, Reason};
 pub use settings::{ConversionBudget, ManagerSettings};
 pub use slices::{DEPTH_BAND_ROWS, SlicedDepthRender};
 
-use settle_job::{PatchSim, SettleJob, SettlePlan, energy_fault, settled};
+use settle_job::{DepthJob, PatchSim, SettleJob, SettlePlan, energy_fault, settled};
 use slices::{GranulesJob, SliceBudget};
 
 use std::time::Instant;
@@ -305,6 +305,8 @@ pub struct FrameReport {
     pub settle_threads_started: u32,
     /// Patches settled on a worker thread and adopted (they fade in from this update).
     pub settle_threads_finished: u32,
+    /// Revert depth images drawn on a worker thread and taken in (spliced this update).
+    pub depth_threads_finished: u32,
     /// Wall time this update waited for settle threads to keep step with simulated time,
     /// milliseconds (part of `convert_ms` and `settle_ms`).
     pub settle_wait_ms: f64,
@@ -344,6 +346,8 @@ struct Patch {
     on_thread: Option<bool>,
     /// The revert's depth image, drawn a few bands per update.
     revert_job: Option<SlicedDepthRender>,
+    /// The revert's depth image, drawn on a worker thread (with `settle_thread`).
+    revert_thread: Option<DepthJob>,
 }
 
 /// The terrain manager: a fixed pool of backends and the patches leased from it.
@@ -651,6 +655,7 @@ impl<B: GranularBackend> TerrainManager<B> {
             settle_job: None,
             on_thread: None,
             revert_job: None,
+            revert_thread: None,
         });
         let i = self.patches.len() - 1;
         self.transition(i, PatchState::Staging, now, Reason::Requested);
@@ -683,6 +688,7 @@ impl<B: GranularBackend> TerrainManager<B> {
             PatchState::AtRest | PatchState::Reverting => {
                 // A revert in progress is dropped: the particles move on.
                 self.patches[i].revert_job = None;
+                self.patches[i].revert_thread = None;
                 self.transition(i, PatchState::Active, now, Reason::Contact);
             }
             PatchState::FadingIn | PatchState::Settling | PatchState::Active if was_resting => {
@@ -1362,6 +1368,20 @@ impl<B: GranularBackend> TerrainManager<B> {
         slice: &mut SliceBudget,
         report: &mut FrameReport,
     ) -> Result<Option<SpliceReport>, String> {
+        // With the settle thread the image is drawn on a worker thread started at the first
+        // update and taken in at a later one (waited for in lock step).
+        if let Some(job) = self.patches[i].revert_thread.take() {
+            if !(job.is_finished() || !self.settings.conversion_budget.settle_free_running) {
+                self.patches[i].revert_thread = Some(job);
+                return Ok(None);
+            }
+            let t = Instant::now();
+            let image = job.take()?;
+            report.settle_wait_ms += t.elapsed().as_secs_f64() * 1e3;
+            report.revert_rows += image.height;
+            report.depth_threads_finished += 1;
+            return self.splice(i, hf, &image);
+        }
         if self.patches[i].revert_job.is_none() {
             let slot = self.patches[i].slot;
             let mut pos = std::mem::take(&mut self.scratch);
@@ -1378,11 +1398,20 @@ impl<B: GranularBackend> TerrainManager<B> {
                 let [w, h] = self.settings.revert_resolution;
                 let camera = camera_for_patch(hf, &p.spec, &world, radius)
                     .map_err(|e| format!("to heightfield: {e}"))?;
-                SlicedDepthRender::new(world, radius, camera, w, h)
-                    .map_err(|e| format!("to heightfield: {e}"))
+                Ok((world, radius, camera, [w, h]))
             });
             self.scratch = pos;
-            self.patches[i].revert_job = Some(job?);
+            let (world, radius, camera, size) = job?;
+            if self.settings.conversion_budget.settle_thread {
+                let threads = rayon::current_num_threads();
+                if let Ok(t) = DepthJob::spawn(world.clone(), radius, camera, size, threads) {
+                    self.patches[i].revert_thread = Some(t);
+                    return Ok(None);
+                }
+            }
+            let job = SlicedDepthRender::new(world, radius, camera, size[0], size[1])
+                .map_err(|e| format!("to heightfield: {e}"))?;
+            self.patches[i].revert_job = Some(job);
         }
         let job = self.patches[i]
             .revert_job
@@ -1406,12 +1435,22 @@ impl<B: GranularBackend> TerrainManager<B> {
             .take()
             .ok_or("no depth render")?
             .into_image();
+        self.splice(i, hf, &image)
+    }
+
+    /// Splices patch `i`'s depth image into the heightfield.
+    fn splice(
+        &self,
+        i: usize,
+        hf: &mut Heightfield,
+        image: &crate::convert::DepthImage,
+    ) -> Result<Option<SpliceReport>, String> {
         let opts = ToHeightfieldOptions {
             resolution: self.settings.revert_resolution,
             border_ring: self.settings.border_ring,
             smoothing: self.settings.revert_smoothing,
         };
-        splice_depth(hf, &self.patches[i].spec, &image, &opts)
+        splice_depth(hf, &self.patches[i].spec, image, &opts)
             .map(Some)
             .map_err(|e| format!("to heightfield: {e}"))
     }

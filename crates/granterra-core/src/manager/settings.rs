@@ -138,6 +138,7 @@ pub struct ConversionBudget {
     /// its own that the pooled backend adopts settled (`GranularBackend::adopt`); the patch
     /// then fades in from the update that takes it in. Bit-identical to the patch settled in
     /// frames. Backends that cannot adopt (the GPU one) settle in their frames as without it.
+    /// A revert's depth image is then drawn on a worker thread too, spliced at a later update.
     /// (default: false)
     pub settle_thread: bool,
     /// With `settle_thread`: the worker settles as fast as it can, on wall time. Without it

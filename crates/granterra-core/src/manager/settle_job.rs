@@ -1,7 +1,7 @@
-//! The hidden part of a patch's conversion off the frame ([`ConversionBudget::settle_thread`]):
-//! heightfield -> granules, allocation, upload and settling of one patch on a worker thread,
-//! in a CPU simulation of its own that the pooled backend then adopts settled
-//! ([`GranularBackend::adopt`]).
+//! Conversion work off the frame ([`ConversionBudget::settle_thread`]): heightfield ->
+//! granules, allocation, upload and settling of one patch on a worker thread, in a CPU
+//! simulation of its own that the pooled backend then adopts settled
+//! ([`GranularBackend::adopt`]); and a revert's depth image ([`DepthJob`]).
 //!
 //! The worker runs at the lowest scheduling priority, in a rayon pool of its own (the frame
 //! loop's pool is never handed its tasks), so it takes the cores' idle time and yields them
@@ -16,7 +16,10 @@
 use std::sync::{Arc, Condvar, Mutex, MutexGuard};
 use std::thread::JoinHandle;
 
-use crate::convert::{GranulePatch, PatchSpec, ToGranulesOptions, to_granules};
+use super::SlicedDepthRender;
+use crate::convert::{
+    DepthImage, GranulePatch, OrthoCamera, PatchSpec, ToGranulesOptions, to_granules,
+};
 use crate::granular::{CpuBackend, FrameStats, GranularBackend, Material, SimConfig, Walls};
 use crate::heightfield::Heightfield;
 
@@ -287,6 +290,68 @@ fn run(plan: SettlePlan, shared: &Shared) -> Result<Settled, String> {
         substeps,
         particle_substeps: substeps * particles,
     })
+}
+
+/// A revert's depth image drawn on a worker thread (lowest priority, a rayon pool of its
+/// own): the same image as [`SlicedDepthRender`] drawn whole, taken in by a later update.
+/// Dropping it throws the image away (a contact cancelled the revert).
+#[derive(Debug)]
+pub(super) struct DepthJob {
+    handle: JoinHandle<Result<DepthImage, String>>,
+}
+
+impl DepthJob {
+    /// Starts drawing the depth image of `positions` (world, metres, radius `radius_m`) seen
+    /// by `camera`, `width` x `height`, with `threads` workers (the sort by z included).
+    pub(super) fn spawn(
+        positions: Vec<glam::Vec3>,
+        radius_m: f32,
+        camera: OrthoCamera,
+        [width, height]: [u32; 2],
+        threads: usize,
+    ) -> std::io::Result<Self> {
+        let handle = std::thread::Builder::new()
+            .name("granterra-depth".into())
+            .spawn(move || {
+                lower_thread_priority();
+                let pool = rayon::ThreadPoolBuilder::new()
+                    .num_threads(threads.max(1))
+                    .thread_name(|k| format!("granterra-depth-{k}"))
+                    .start_handler(|_| lower_thread_priority())
+                    .build()
+                    .map_err(|e| format!("depth thread: cannot start its workers: {e}"))?;
+                pool.install(|| {
+                    let mut render =
+                        SlicedDepthRender::new(positions, radius_m, camera, width, height)
+                            .map_err(|e| format!("to heightfield: {e}"))?;
+                    while !render.is_done() {
+                        render.render_bands(usize::MAX);
+                    }
+                    Ok(render.into_image())
+                })
+            })?;
+        Ok(Self { handle })
+    }
+
+    /// Whether the image is ready (taking it will not block).
+    pub(super) fn is_finished(&self) -> bool {
+        self.handle.is_finished()
+    }
+
+    /// The image (blocks until it is drawn); a panic there is an error naming it.
+    pub(super) fn take(self) -> Result<DepthImage, String> {
+        match self.handle.join() {
+            Ok(r) => r,
+            Err(payload) => {
+                let what = payload
+                    .downcast_ref::<&str>()
+                    .map(|s| (*s).to_string())
+                    .or_else(|| payload.downcast_ref::<String>().cloned())
+                    .unwrap_or_else(|| "no message".into());
+                Err(format!("depth thread panicked: {what}"))
+            }
+        }
+    }
 }
 
 /// Lowers the calling thread's scheduling priority to the lowest (nice 19) on Linux, so a
