@@ -434,6 +434,13 @@ pub struct RunSummary {
     /// conversion early in a run, before the patches are busy, is measured against its own
     /// surroundings); none without an episode that has a baseline.
     pub stutter_ratio_local: Option<f64>,
+    /// The conversion's own share: the most conversion work one frame did on the frame loop
+    /// (`convert_ms`: to granules, settling, the depth image, the splice, shells; work on
+    /// worker threads is not in it) added to the median frame, over the median frame. Where
+    /// conversions run off the frame, `stutter_ratio` measures the stepping of the other
+    /// patches in the frames a conversion overlaps; this measures what the conversion adds to
+    /// a frame. None without conversion work.
+    pub conversion_cost_ratio: Option<f64>,
     /// Frames in which a conversion ran.
     pub conversion_frames: u64,
     /// The conversion episodes (runs of consecutive conversion frames), each with its local
@@ -476,6 +483,9 @@ impl RunSummary {
             let worst = converting.iter().map(|r| r.frame_ms).fold(0.0, f64::max);
             Some(worst / frame_ms.median)
         };
+        let worst_work = rows.iter().map(|r| r.convert_ms).fold(0.0, f64::max);
+        let conversion_cost_ratio = (worst_work > 0.0 && frame_ms.median > 0.0)
+            .then(|| (frame_ms.median + worst_work) / frame_ms.median);
         let episodes = stutter_episodes(rows);
         let stutter_ratio_local = episodes
             .iter()
@@ -510,6 +520,7 @@ impl RunSummary {
             },
             stutter_ratio,
             stutter_ratio_local,
+            conversion_cost_ratio,
             conversion_frames: converting.len() as u64,
             conversion_episodes: episodes,
             shrink: None,
@@ -588,11 +599,14 @@ mod tests {
             })
             .collect();
         assert_eq!(RunSummary::from_rows(&rows).stutter_ratio, None);
+        assert_eq!(RunSummary::from_rows(&rows).conversion_cost_ratio, None);
         rows[3].frame_ms = 40.0;
         rows[3].convert_ms = 25.0;
         rows[7].frame_ms = 80.0; // the worst frame, but not during a conversion
         let s = RunSummary::from_rows(&rows);
         assert_eq!(s.stutter_ratio, Some(4.0));
+        // The conversion's own 25 ms on a median frame of 10 ms.
+        assert_eq!(s.conversion_cost_ratio, Some(3.5));
         assert_eq!(s.conversion_frames, 1);
         assert_eq!(s.frame_ms.max, 80.0);
         assert_eq!(s.frame_ms.median, 10.0);

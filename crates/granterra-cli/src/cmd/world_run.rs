@@ -409,8 +409,8 @@ fn drive(
     )?;
 
     println!(
-        "{} frames ({:.2} s simulated, {:.1} fps median, stutter ratio {} (local {}), {} particles \
-         at most, {} backend{}) written to {}/",
+        "{} frames ({:.2} s simulated, {:.1} fps median, stutter ratio {} (local {}, conversion's \
+         own {}), {} particles at most, {} backend{}) written to {}/",
         total,
         summary.sim_time_s,
         summary.median_fps,
@@ -419,6 +419,9 @@ fn drive(
             .map_or("none (no conversion)".to_owned(), |r| format!("{r:.2}")),
         summary
             .stutter_ratio_local
+            .map_or("none".to_owned(), |r| format!("{r:.2}")),
+        summary
+            .conversion_cost_ratio
             .map_or("none".to_owned(), |r| format!("{r:.2}")),
         summary.particles_peak,
         backend,
