@@ -82,10 +82,11 @@ fn conversion_marks(rows: &[FrameRow], x: fn(&FrameRow) -> f64) -> Vec<f64> {
     rows.iter().filter(|r| r.convert_ms > 0.0).map(x).collect()
 }
 
-/// Draws a thin vertical line from 0 to `top` at each mark, with a legend entry.
-fn draw_marks<DB: DrawingBackend>(
-    chart: &mut ChartContext<'_, DB, Cartesian2d<RangedCoordf64, RangedCoordf64>>,
+/// Draws a thin vertical line from `bottom` to `top` at each mark, with a legend entry.
+fn draw_marks<DB: DrawingBackend, Y: Ranged<ValueType = f64>>(
+    chart: &mut ChartContext<'_, DB, Cartesian2d<RangedCoordf64, Y>>,
     marks: &[f64],
+    bottom: f64,
     top: f64,
 ) -> PlotResult
 where
@@ -98,7 +99,7 @@ where
         .draw_series(
             marks
                 .iter()
-                .map(|&x| PathElement::new(vec![(x, 0.0), (x, top)], CONVERSION)),
+                .map(|&x| PathElement::new(vec![(x, bottom), (x, top)], CONVERSION)),
         )?
         .label("frame with a conversion")
         .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], CONVERSION.stroke_width(2)));
@@ -124,7 +125,16 @@ fn frame_rate(rows: &[FrameRow], path: &Path) -> PlotResult {
     let avg = moving_average(&fps, 25);
     let t: Vec<f64> = rows.iter().map(|r| r.sim_time_s).collect();
     let x_max = t.last().copied().unwrap_or(1.0).max(0.02);
-    let top = y_top(fps.iter().copied(), 1.0);
+    // A log axis: headless frames with nothing to step run at 10^4-10^5 fps, the stepping
+    // ones at tens, and a spike must show in both.
+    let top = y_top(fps.iter().copied(), 100.0);
+    let bottom = fps
+        .iter()
+        .copied()
+        .filter(|v| v.is_finite() && *v > 0.0)
+        .fold(f64::INFINITY, f64::min)
+        .min(30.0)
+        * 0.8;
     let root = BitMapBackend::new(path, SIZE).into_drawing_area();
     root.fill(&WHITE)?;
     let mut chart = ChartBuilder::on(&root)
@@ -132,14 +142,21 @@ fn frame_rate(rows: &[FrameRow], path: &Path) -> PlotResult {
         .margin(16)
         .x_label_area_size(44)
         .y_label_area_size(64)
-        .build_cartesian_2d(0.0..x_max, 0.0..top)?;
+        .build_cartesian_2d(0.0..x_max, (bottom..top).log_scale())?;
     chart
         .configure_mesh()
         .x_desc("simulated time (s)")
-        .y_desc("frames per second")
+        .y_desc("frames per second (log)")
         .label_style(("sans-serif", 14))
         .draw()?;
-    draw_marks(&mut chart, &conversion_marks(rows, |r| r.sim_time_s), top)?;
+    draw_marks(
+        &mut chart,
+        &conversion_marks(rows, |r| r.sim_time_s),
+        bottom,
+        top,
+    )?;
+    let fps: Vec<f64> = fps.iter().map(|v| v.max(bottom)).collect();
+    let avg: Vec<f64> = avg.iter().map(|v| v.max(bottom)).collect();
     let light = RGBColor(120, 150, 220);
     chart
         .draw_series(LineSeries::new(
@@ -187,7 +204,12 @@ fn update_vs_render(rows: &[FrameRow], path: &Path) -> PlotResult {
         .y_desc("milliseconds")
         .label_style(("sans-serif", 14))
         .draw()?;
-    draw_marks(&mut chart, &conversion_marks(rows, |r| r.frame as f64), top)?;
+    draw_marks(
+        &mut chart,
+        &conversion_marks(rows, |r| r.frame as f64),
+        0.0,
+        top,
+    )?;
     let series: [Series; 3] = [
         ("update", RGBColor(30, 120, 40), |r| r.update_ms),
         ("render", RGBColor(200, 60, 40), |r| r.render_ms),
@@ -256,7 +278,12 @@ fn memory(rows: &[FrameRow], path: &Path) -> PlotResult {
         .y_desc("MiB")
         .label_style(("sans-serif", 14))
         .draw()?;
-    draw_marks(&mut chart, &conversion_marks(rows, |r| r.sim_time_s), top)?;
+    draw_marks(
+        &mut chart,
+        &conversion_marks(rows, |r| r.sim_time_s),
+        0.0,
+        top,
+    )?;
     for (name, color, get) in series {
         if rows.iter().all(|r| get(r) == 0.0) {
             continue;

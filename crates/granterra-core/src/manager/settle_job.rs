@@ -17,6 +17,7 @@ use std::sync::{Arc, Condvar, Mutex, MutexGuard};
 use std::thread::JoinHandle;
 
 use super::SlicedDepthRender;
+use super::slices::panic_message;
 use crate::convert::{
     DepthImage, GranulePatch, OrthoCamera, PatchSpec, ToGranulesOptions, to_granules,
 };
@@ -213,14 +214,10 @@ impl SettleJob {
         let handle = self.handle.take().ok_or("the settle thread was taken")?;
         match handle.join() {
             Ok(r) => r,
-            Err(payload) => {
-                let what = payload
-                    .downcast_ref::<&str>()
-                    .map(|s| (*s).to_string())
-                    .or_else(|| payload.downcast_ref::<String>().cloned())
-                    .unwrap_or_else(|| "no message".into());
-                Err(format!("settle thread panicked: {what}"))
-            }
+            Err(payload) => Err(format!(
+                "settle thread panicked: {}",
+                panic_message(payload.as_ref())
+            )),
         }
     }
 }
@@ -342,14 +339,10 @@ impl DepthJob {
     pub(super) fn take(self) -> Result<DepthImage, String> {
         match self.handle.join() {
             Ok(r) => r,
-            Err(payload) => {
-                let what = payload
-                    .downcast_ref::<&str>()
-                    .map(|s| (*s).to_string())
-                    .or_else(|| payload.downcast_ref::<String>().cloned())
-                    .unwrap_or_else(|| "no message".into());
-                Err(format!("depth thread panicked: {what}"))
-            }
+            Err(payload) => Err(format!(
+                "depth thread panicked: {}",
+                panic_message(payload.as_ref())
+            )),
         }
     }
 }

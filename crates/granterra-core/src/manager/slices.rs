@@ -166,16 +166,21 @@ impl GranulesJob {
     pub(super) fn take(self) -> Result<GranulePatch, String> {
         match self.handle.join() {
             Ok(r) => r.map_err(|e| format!("to granules: {e}")),
-            Err(payload) => {
-                let what = payload
-                    .downcast_ref::<&str>()
-                    .map(|s| (*s).to_string())
-                    .or_else(|| payload.downcast_ref::<String>().cloned())
-                    .unwrap_or_else(|| "no message".into());
-                Err(format!("to granules: the worker thread panicked: {what}"))
-            }
+            Err(payload) => Err(format!(
+                "to granules: the worker thread panicked: {}",
+                panic_message(payload.as_ref())
+            )),
         }
     }
+}
+
+/// The message a worker thread panicked with (`"no message"` where it gave none).
+pub(super) fn panic_message(payload: &(dyn std::any::Any + Send)) -> String {
+    payload
+        .downcast_ref::<&str>()
+        .map(|s| (*s).to_string())
+        .or_else(|| payload.downcast_ref::<String>().cloned())
+        .unwrap_or_else(|| "no message".into())
 }
 
 /// What is left of one update's conversion budget.
