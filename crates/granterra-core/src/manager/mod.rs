@@ -1371,7 +1371,7 @@ impl<B: GranularBackend> TerrainManager<B> {
         // With the settle thread the image is drawn on a worker thread started at the first
         // update and taken in at a later one (waited for in lock step).
         if let Some(job) = self.patches[i].revert_thread.take() {
-            if !(job.is_finished() || !self.settings.conversion_budget.settle_free_running) {
+            if !job.is_finished() && self.settings.conversion_budget.settle_free_running {
                 self.patches[i].revert_thread = Some(job);
                 return Ok(None);
             }
