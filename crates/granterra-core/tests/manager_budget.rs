@@ -217,12 +217,7 @@ fn a_fault_in_the_middle_of_a_sliced_settle_restores_the_lease_bit_for_bit() {
     );
     assert_eq!(run.m.backend_mut(id).map(|_| ()), None);
     assert!(bits(&run.hf) == bits(&hf0), "restored bit for bit");
-    let e = run
-        .events
-        .iter()
-        .rev()
-        .find(|e| e.reason == Reason::Fault)
-        .unwrap();
+    let e = run.last_fault();
     assert!(e.detail.as_deref().unwrap().contains("non-finite"), "{e:?}");
     assert_eq!(run.m.free_slots(), 1);
 }
@@ -242,12 +237,7 @@ fn a_failing_worker_conversion_and_a_bad_read_back_abort_with_the_lease_restored
         run.last_transition(id),
         (PatchState::Staging, PatchState::Free, Reason::Fault)
     );
-    let e = run
-        .events
-        .iter()
-        .rev()
-        .find(|e| e.reason == Reason::Fault)
-        .unwrap();
+    let e = run.last_fault();
     assert!(
         e.detail.as_deref().unwrap().starts_with("to granules: "),
         "{e:?}"

@@ -479,12 +479,7 @@ fn an_aborted_patch_restores_its_region_bit_for_bit() {
         t.last().unwrap(),
         &(PatchState::Settling, PatchState::Free, Reason::Fault)
     );
-    let e = run
-        .events
-        .iter()
-        .rev()
-        .find(|e| e.reason == Reason::Fault)
-        .unwrap();
+    let e = run.last_fault();
     assert!(e.detail.as_deref().unwrap().contains("non-finite"), "{e:?}");
     assert_eq!(
         run.reports.iter().map(|r| r.aborted.len()).sum::<usize>(),

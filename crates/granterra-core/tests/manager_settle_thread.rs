@@ -166,12 +166,7 @@ fn faults_on_the_settle_thread_abort_the_patch_with_the_lease_restored() {
     let mut run = Run::new(s, vec![CpuBackend::new()], rolling());
     let id = run.m.request_patch(CENTRE, 0.0).unwrap();
     run.until(id, PatchState::Free, 500);
-    let e = run
-        .events
-        .iter()
-        .rev()
-        .find(|e| e.reason == Reason::Fault)
-        .unwrap();
+    let e = run.last_fault();
     assert_eq!(e.from, Some(PatchState::Staging));
     assert!(
         e.detail.as_deref().unwrap().starts_with("to granules: "),
@@ -192,12 +187,7 @@ fn faults_on_the_settle_thread_abort_the_patch_with_the_lease_restored() {
         .write_region(leased, &vec![SURFACE + 5.0; leased.w * leased.h])
         .unwrap();
     run.until(id, PatchState::Free, 500);
-    let e = run
-        .events
-        .iter()
-        .rev()
-        .find(|e| e.reason == Reason::Fault)
-        .unwrap();
+    let e = run.last_fault();
     assert!(
         e.detail.as_deref().unwrap().contains("runaway energy"),
         "{e:?}"

@@ -111,6 +111,15 @@ impl<B: GranularBackend> Run<B> {
             .collect()
     }
 
+    /// The last fault logged (an abort's event, with its message in `detail`).
+    pub fn last_fault(&self) -> &ManagerEvent {
+        self.events
+            .iter()
+            .rev()
+            .find(|e| e.reason == Reason::Fault)
+            .expect("a fault was logged")
+    }
+
     /// The last transition of `id`.
     pub fn last_transition(&self, id: PatchId) -> (PatchState, PatchState, Reason) {
         *self.transitions(id).last().unwrap()
