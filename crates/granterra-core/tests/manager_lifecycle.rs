@@ -745,3 +745,41 @@ fn frames_due_follow_the_accumulated_dt_and_the_excess_is_dropped() {
     let r = m.update(&mut hf, 0.2, f64::NAN);
     assert_eq!((r.frames, r.frames_dropped), (0, 0));
 }
+
+#[test]
+fn a_request_whose_lease_would_touch_a_live_one_is_refused_up_front() {
+    // 20 m x 12 m at 0.5 m cells; a lease reaches 2 samples (1 m) past its square's samples,
+    // more than the 0.1 m margin asked for.
+    let hf = Heightfield::from_vec(40, 24, 0.5, vec![SURFACE; 40 * 24]).unwrap();
+    let settings = ManagerSettings {
+        pool_size: 2,
+        lease_margin_m: 0.1,
+        ..small_patches()
+    };
+    let mut run = Run::new(settings, vec![CpuBackend::new(), CpuBackend::new()], hf);
+    // Before any update the manager has not seen the heightfield: the margin as asked.
+    assert_eq!(run.m.lease_margin_m(), 0.1);
+    let a = run.m.request_patch(CENTRE, 0.0).unwrap();
+    run.frame();
+    assert!(run.m.patch(a).unwrap().leased.is_some());
+    assert_eq!(run.m.lease_margin_m(), 1.5, "2 + 1 cells of 0.5 m");
+    // 0.3 m of gap between the squares: more than twice the margin asked for, but the leases
+    // would overlap. Refused, with an event, and nothing aborted.
+    let near = [CENTRE[0] + 5.3, CENTRE[1]];
+    assert!(matches!(
+        run.m.request_patch(near, run.now),
+        Err(ManagerError::Overlap { existing }) if existing == a
+    ));
+    run.events.extend(run.m.events_drain());
+    assert!(run.events.iter().any(|e| e.reason == Reason::Overlap));
+    // Far enough (3.6 m of gap, over twice 1.5): leased, converted, no fault.
+    let far = [CENTRE[0] + 8.6, CENTRE[1]];
+    let b = run.m.request_patch(far, run.now).unwrap();
+    run.until(b, PatchState::Settling, 20);
+    let (la, lb) = (
+        run.m.patch(a).unwrap().leased.unwrap(),
+        run.m.patch(b).unwrap().leased.unwrap(),
+    );
+    assert!(!la.touches(&lb), "{la:?} touches {lb:?}");
+    assert!(!run.events.iter().any(|e| e.reason == Reason::Fault));
+}

@@ -366,6 +366,8 @@ pub struct TerrainManager<B: GranularBackend> {
     body_scratch: Vec<BodyState>,
     /// Time from the request to the end of settling of the last patch that settled, seconds.
     last_ready_s: Option<f64>,
+    /// The heightfield's cell size, metres, from the last update (the leases' reach).
+    cell_m: Option<f32>,
 }
 
 impl<B: GranularBackend> TerrainManager<B> {
@@ -393,6 +395,7 @@ impl<B: GranularBackend> TerrainManager<B> {
             scratch: Vec::new(),
             body_scratch: Vec::new(),
             last_ready_s: None,
+            cell_m: None,
             settings,
         })
     }
@@ -405,6 +408,20 @@ impl<B: GranularBackend> TerrainManager<B> {
     pub fn ready_estimate_s(&self) -> f64 {
         let nominal = self.settings.nominal_ready_s();
         self.last_ready_s.map_or(nominal, |m| m.max(nominal))
+    }
+
+    /// The margin each square grows by in the overlap check of a request, metres:
+    /// `lease_margin_m`, but at least `border_ring + 1` cells of the heightfield once an
+    /// update has seen it (the world's gap between a travelling object's patches). A lease
+    /// reaches `border_ring` samples past the samples inside its square, so two squares
+    /// more than `2 border_ring + 1` cells apart have leases that do not touch; leases that
+    /// touch are refused at conversion (a fault), so a request whose lease would is refused
+    /// here instead.
+    pub fn lease_margin_m(&self) -> f32 {
+        let reach = self
+            .cell_m
+            .map_or(0.0, |c| (self.settings.border_ring as f32 + 1.0) * c);
+        self.settings.lease_margin_m.max(reach)
     }
 
     /// The settings.
@@ -593,7 +610,7 @@ impl<B: GranularBackend> TerrainManager<B> {
             self.notify_contact(id, now)?;
             return Ok(id);
         }
-        let margin = self.settings.lease_margin_m;
+        let margin = self.lease_margin_m();
         if let Some(p) = self.patches.iter().find(|p| {
             let reach = half + 0.5 * p.spec.size_m + 2.0 * margin;
             (x - p.spec.center_m[0]).abs() < reach && (z - p.spec.center_m[1]).abs() < reach
@@ -833,6 +850,7 @@ impl<B: GranularBackend> TerrainManager<B> {
     /// within the byte budget, and moves patches along their lifecycle. Faults abort the patch and restore its region; they never fail the call.
     pub fn update(&mut self, hf: &mut Heightfield, now: f64, dt: f64) -> FrameReport {
         let mut report = FrameReport::default();
+        self.cell_m = Some(hf.cell_size());
         // Frames due.
         if dt.is_finite() && dt > 0.0 {
             self.accum_s += dt;

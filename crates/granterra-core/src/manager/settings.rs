@@ -60,8 +60,9 @@ pub struct ManagerSettings {
     /// speed has blown up and is aborted, m/s. (default: 100.0)
     pub max_speed_m_s: f32,
     /// Two live patches whose squares, each grown by this margin, overlap are refused, metres.
-    /// It should cover the frozen boundary ring and the border blend (`border_ring` cells).
-    /// (default: 2.0)
+    /// It should cover the frozen boundary ring and the border blend (`border_ring` cells);
+    /// the manager takes at least `border_ring + 1` heightfield cells
+    /// (`TerrainManager::lease_margin_m`). (default: 2.0)
     pub lease_margin_m: f32,
     /// Height of every pooled simulation's neighbour grid, metres, fixed so that every lease
     /// allocates the same capacity; particles above it are clamped into the top cells (slower,
