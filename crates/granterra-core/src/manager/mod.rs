@@ -1140,7 +1140,10 @@ impl<B: GranularBackend> TerrainManager<B> {
             let t = Instant::now();
             let r = self.stage_on_thread(i, hf, now, report);
             report.convert_ms += t.elapsed().as_secs_f64() * 1e3;
-            return r;
+            if r.is_err() || self.patches[i].on_thread == Some(true) {
+                return r;
+            }
+            // No thread could be started: the patch converts and settles in frames.
         }
         if self.patches[i].granules.is_none() {
             let t = Instant::now();
@@ -1183,8 +1186,8 @@ impl<B: GranularBackend> TerrainManager<B> {
     }
 
     /// A staging patch converted and settled on a worker thread: at its first update the
-    /// lease and the worker's start (where no thread can be started the patch converts and
-    /// settles in frames instead); then each update gives the worker its frames (waiting in
+    /// lease and the worker's start (where no thread can be started, `on_thread` turns false
+    /// and the patch converts and settles in frames instead); then each update gives the worker its frames (waiting in
     /// lock step) and, once it has finished, the pooled backend adopts the settled
     /// simulation and the patch goes through settling to fading in.
     fn stage_on_thread(
@@ -1209,20 +1212,11 @@ impl<B: GranularBackend> TerrainManager<B> {
                 threads: rayon::current_num_threads(),
             };
             match SettleJob::spawn(plan) {
-                Ok(job) => {
+                Some(job) => {
                     self.patches[i].settle_job = Some(job);
                     report.settle_threads_started += 1;
                 }
-                Err(_) => {
-                    // The lease is taken; the conversion follows in this update.
-                    self.patches[i].on_thread = Some(false);
-                    let opts = self.granule_options(i);
-                    let field = self.conversion_field(i, hf, &opts)?;
-                    let g = to_granules(&field, &self.patches[i].spec, &opts)
-                        .map_err(|e| format!("to granules: {e}"))?;
-                    report.to_granules_inline += 1;
-                    self.install(i, hf, g)?;
-                }
+                None => self.patches[i].on_thread = Some(false),
             }
             return Ok(());
         };
@@ -1234,10 +1228,7 @@ impl<B: GranularBackend> TerrainManager<B> {
         }
         let job = self.patches[i].settle_job.take().ok_or("no settle job")?;
         let mut s = job.take()?;
-        s.granules.rect = self.patches[i]
-            .spec
-            .rect(hf)
-            .map_err(|e| format!("to granules: {e}"))?;
+        self.place(i, hf, &mut s.granules)?;
         let slot = self.patches[i].slot;
         self.pool[slot]
             .adopt(s.backend)
@@ -1322,9 +1313,23 @@ impl<B: GranularBackend> TerrainManager<B> {
             .map_err(|e| format!("to granules: {e}"))
     }
 
+    /// Names the samples of granules `g` of patch `i`, converted from a crop of `hf`, in
+    /// `hf`'s own grid (what the revert overwrites).
+    fn place(&self, i: usize, hf: &Heightfield, g: &mut GranulePatch) -> Result<(), String> {
+        g.rect = self.patches[i]
+            .spec
+            .rect(hf)
+            .map_err(|e| format!("to granules: {e}"))?;
+        Ok(())
+    }
+
     /// The lease of patch `i`: its samples and their border band, refused where they touch
-    /// another patch's lease; the snapshot an abort restores.
+    /// another patch's lease; the snapshot an abort restores. Taken once: a patch that falls
+    /// back from its settle thread to frames keeps the lease it has.
     fn lease(&mut self, i: usize, hf: &Heightfield) -> Result<(), String> {
+        if self.patches[i].snapshot.is_some() {
+            return Ok(());
+        }
         let rect = self.patches[i]
             .spec
             .rect(hf)
@@ -1360,10 +1365,7 @@ impl<B: GranularBackend> TerrainManager<B> {
     /// Allocates patch `i`'s backend (the pool's fixed capacity) for its granules `g`, converted
     /// from a crop of `hf`: their samples are named in `hf`'s own grid.
     fn install(&mut self, i: usize, hf: &Heightfield, mut g: GranulePatch) -> Result<(), String> {
-        g.rect = self.patches[i]
-            .spec
-            .rect(hf)
-            .map_err(|e| format!("to granules: {e}"))?;
+        self.place(i, hf, &mut g)?;
         let config = self
             .patch_sim()
             .config(&g, self.patches[i].spec.particle_scale_m);
@@ -1419,12 +1421,16 @@ impl<B: GranularBackend> TerrainManager<B> {
                 Ok((world, radius, camera, [w, h]))
             });
             self.scratch = pos;
-            let (world, radius, camera, size) = job?;
+            let (mut world, radius, camera, size) = job?;
             if self.settings.conversion_budget.settle_thread {
                 let threads = rayon::current_num_threads();
-                if let Ok(t) = DepthJob::spawn(world.clone(), radius, camera, size, threads) {
-                    self.patches[i].revert_thread = Some(t);
-                    return Ok(None);
+                match DepthJob::spawn(world, radius, camera, size, threads) {
+                    Ok(t) => {
+                        self.patches[i].revert_thread = Some(t);
+                        return Ok(None);
+                    }
+                    // No thread: drawn here in bands.
+                    Err(back) => world = back,
                 }
             }
             let job = SlicedDepthRender::new(world, radius, camera, size[0], size[1])

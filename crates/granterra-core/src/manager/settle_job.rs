@@ -16,10 +16,9 @@
 use std::sync::{Arc, Condvar, Mutex, MutexGuard};
 use std::thread::JoinHandle;
 
-use super::SlicedDepthRender;
 use super::slices::panic_message;
 use crate::convert::{
-    DepthImage, GranulePatch, OrthoCamera, PatchSpec, ToGranulesOptions, to_granules,
+    DepthImage, GranulePatch, OrthoCamera, PatchSpec, ToGranulesOptions, depth_render, to_granules,
 };
 use crate::granular::{CpuBackend, FrameStats, GranularBackend, Material, SimConfig, Walls};
 use crate::heightfield::Heightfield;
@@ -154,25 +153,19 @@ pub(super) struct SettleJob {
 }
 
 impl SettleJob {
-    /// Starts the worker.
-    pub(super) fn spawn(plan: SettlePlan) -> std::io::Result<Self> {
+    /// Starts the worker; where no thread can be started, nothing runs (the plan is dropped).
+    pub(super) fn spawn(plan: SettlePlan) -> Option<Self> {
         let shared = Arc::new(Shared::default());
         let free_running = plan.free_running;
-        let s = Arc::clone(&shared);
-        let handle = std::thread::Builder::new()
-            .name("granterra-settle".into())
-            .spawn(move || {
-                let _finish = FinishOnDrop(Arc::clone(&s));
-                lower_thread_priority();
-                let pool = rayon::ThreadPoolBuilder::new()
-                    .num_threads(plan.threads.max(1))
-                    .thread_name(|k| format!("granterra-settle-{k}"))
-                    .start_handler(|_| lower_thread_priority())
-                    .build()
-                    .map_err(|e| format!("settle thread: cannot start its workers: {e}"))?;
-                pool.install(|| run(plan, &s))
-            })?;
-        Ok(Self {
+        let threads = plan.threads;
+        // The guard travels with the plan: however the worker ends (its pool refused, an
+        // error, a panic), it is marked finished, so an update waiting on it wakes.
+        let input = (plan, FinishOnDrop(Arc::clone(&shared)));
+        let handle = spawn_worker("settle", threads, input, |(plan, finish)| {
+            run(plan, &finish.0)
+        })
+        .ok()?;
+        Some(Self {
             handle: Some(handle),
             shared,
             free_running,
@@ -211,14 +204,10 @@ impl SettleJob {
     /// The settled patch (blocks until the worker ends); a fault, an error or a panic there
     /// is an error naming it.
     pub(super) fn take(mut self) -> Result<Settled, String> {
-        let handle = self.handle.take().ok_or("the settle thread was taken")?;
-        match handle.join() {
-            Ok(r) => r,
-            Err(payload) => Err(format!(
-                "settle thread panicked: {}",
-                panic_message(payload.as_ref())
-            )),
-        }
+        join(
+            self.handle.take().ok_or("the settle thread was taken")?,
+            "settle",
+        )
     }
 }
 
@@ -290,7 +279,8 @@ fn run(plan: SettlePlan, shared: &Shared) -> Result<Settled, String> {
 }
 
 /// A revert's depth image drawn on a worker thread (lowest priority, a rayon pool of its
-/// own): the same image as [`SlicedDepthRender`] drawn whole, taken in by a later update.
+/// own): the image [`crate::convert::depth_render`] draws (bit-identical to
+/// [`super::SlicedDepthRender`]'s, however sliced), taken in by a later update.
 /// Dropping it throws the image away (a contact cancelled the revert).
 #[derive(Debug)]
 pub(super) struct DepthJob {
@@ -299,34 +289,20 @@ pub(super) struct DepthJob {
 
 impl DepthJob {
     /// Starts drawing the depth image of `positions` (world, metres, radius `radius_m`) seen
-    /// by `camera`, `width` x `height`, with `threads` workers (the sort by z included).
+    /// by `camera`, `width` x `height`, with `threads` workers
+    /// ([`crate::convert::depth_render`]: the sort by z included). Where no thread can be
+    /// started the positions come back.
     pub(super) fn spawn(
         positions: Vec<glam::Vec3>,
         radius_m: f32,
         camera: OrthoCamera,
         [width, height]: [u32; 2],
         threads: usize,
-    ) -> std::io::Result<Self> {
-        let handle = std::thread::Builder::new()
-            .name("granterra-depth".into())
-            .spawn(move || {
-                lower_thread_priority();
-                let pool = rayon::ThreadPoolBuilder::new()
-                    .num_threads(threads.max(1))
-                    .thread_name(|k| format!("granterra-depth-{k}"))
-                    .start_handler(|_| lower_thread_priority())
-                    .build()
-                    .map_err(|e| format!("depth thread: cannot start its workers: {e}"))?;
-                pool.install(|| {
-                    let mut render =
-                        SlicedDepthRender::new(positions, radius_m, camera, width, height)
-                            .map_err(|e| format!("to heightfield: {e}"))?;
-                    while !render.is_done() {
-                        render.render_bands(usize::MAX);
-                    }
-                    Ok(render.into_image())
-                })
-            })?;
+    ) -> Result<Self, Vec<glam::Vec3>> {
+        let handle = spawn_worker("depth", threads, positions, move |positions| {
+            depth_render(&positions, radius_m, &camera, width, height)
+                .map_err(|e| format!("to heightfield: {e}"))
+        })?;
         Ok(Self { handle })
     }
 
@@ -337,14 +313,53 @@ impl DepthJob {
 
     /// The image (blocks until it is drawn); a panic there is an error naming it.
     pub(super) fn take(self) -> Result<DepthImage, String> {
-        match self.handle.join() {
-            Ok(r) => r,
-            Err(payload) => Err(format!(
-                "depth thread panicked: {}",
-                panic_message(payload.as_ref())
-            )),
-        }
+        join(self.handle, "depth")
     }
+}
+
+/// Runs `work(input)` on a new thread `granterra-NAME` at the lowest scheduling priority, in
+/// a rayon pool of `threads` workers of its own (so the frame loop's pool is never handed
+/// its tasks). Where no thread can be started, `input` comes back unused.
+fn spawn_worker<I: Send + 'static, T: Send + 'static>(
+    name: &'static str,
+    threads: usize,
+    input: I,
+    work: impl FnOnce(I) -> Result<T, String> + Send + 'static,
+) -> Result<JoinHandle<Result<T, String>>, I> {
+    let (tx, rx) = std::sync::mpsc::channel::<I>();
+    let spawned = std::thread::Builder::new()
+        .name(format!("granterra-{name}"))
+        .spawn(move || {
+            let input = rx
+                .recv()
+                .map_err(|_| format!("{name} thread: no work handed over"))?;
+            lower_thread_priority();
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads.max(1))
+                .thread_name(move |k| format!("granterra-{name}-{k}"))
+                .start_handler(|_| lower_thread_priority())
+                .build()
+                .map_err(|e| format!("{name} thread: cannot start its workers: {e}"))?;
+            pool.install(|| work(input))
+        });
+    match spawned {
+        Ok(handle) => {
+            // The thread waits for this; where it has already gone, its result says why.
+            let _ = tx.send(input);
+            Ok(handle)
+        }
+        Err(_) => Err(input),
+    }
+}
+
+/// A worker's result (blocks until it ends); a panic there is an error naming the worker.
+fn join<T>(handle: JoinHandle<Result<T, String>>, name: &str) -> Result<T, String> {
+    handle.join().unwrap_or_else(|payload| {
+        Err(format!(
+            "{name} thread panicked: {}",
+            panic_message(payload.as_ref())
+        ))
+    })
 }
 
 /// Lowers the calling thread's scheduling priority to the lowest (nice 19) on Linux, so a
