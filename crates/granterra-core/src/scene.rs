@@ -368,6 +368,9 @@ pub struct ObjectSpec {
     pub position: [f32; 3],
     /// Initial velocity, m/s. (default: [0.0, 0.0, 0.0])
     pub velocity: [f32; 3],
+    /// Initial orientation: rotations about the world x, y and z axes, degrees, applied in
+    /// that order (x first), about the mesh origin. (default: [0.0, 0.0, 0.0])
+    pub rotation_deg: [f32; 3],
     /// Time the object appears, seconds. (default: 0.0)
     pub spawn_at_s: f32,
     /// Time between repetitions of the object, seconds; 0 spawns it once. (default: 0.0)
@@ -392,6 +395,8 @@ pub struct ObjectSpawn {
     pub position: [f32; 3],
     /// Velocity, m/s.
     pub velocity: [f32; 3],
+    /// Orientation: rotations about the world x, y and z axes, degrees, x first.
+    pub rotation_deg: [f32; 3],
 }
 
 impl ObjectSpec {
@@ -413,6 +418,7 @@ impl Default for ObjectSpec {
             density_kg_m3: 700.0,
             position: [0.0, 10.0, 0.0],
             velocity: [0.0; 3],
+            rotation_deg: [0.0; 3],
             spawn_at_s: 0.0,
             repeat_every_s: 0.0,
             repeat_count: 1,
@@ -720,6 +726,7 @@ impl Scene {
             v.positive(&f("density_kg_m3"), o.density_kg_m3)?;
             v.finite_all(&f("position"), &o.position)?;
             v.finite_all(&f("velocity"), &o.velocity)?;
+            v.finite_all(&f("rotation_deg"), &o.rotation_deg)?;
             v.non_negative(&f("spawn_at_s"), o.spawn_at_s)?;
             v.non_negative(&f("repeat_every_s"), o.repeat_every_s)?;
             if o.repeat_count == 0 {
@@ -807,6 +814,7 @@ impl Scene {
                     time_s: o.spawn_at_s + kf * o.repeat_every_s,
                     position: [0, 1, 2].map(|a| o.position[a] + kf * o.repeat_step_m[a]),
                     velocity: o.velocity,
+                    rotation_deg: o.rotation_deg,
                 });
             }
         }

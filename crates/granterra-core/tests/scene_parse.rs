@@ -531,6 +531,11 @@ fn bad_world_fields_are_refused_by_name() {
             "object[0].repeat_step_m[1]",
         ),
         (
+            "rotation",
+            format!("{obj}rotation_deg = [0.0, nan, 0.0]\n"),
+            "object[0].rotation_deg[1]",
+        ),
+        (
             "patch-scale",
             "[[patch]]\nsize_m = 4.0\nparticle_scale_m = 3.0\n".to_owned(),
             "patch[0].particle_scale_m",

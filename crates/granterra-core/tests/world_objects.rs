@@ -499,3 +499,48 @@ fn bad_world_options_are_errors_naming_the_option() {
     .to_string();
     assert!(msg.contains("object[0].mesh"), "{msg}");
 }
+
+#[test]
+fn an_object_spawns_with_its_rotation_about_its_mesh_origin() {
+    // A 0.4 x 2 x 0.4 m post whose mesh origin is at its foot, laid along +z by 90 degrees
+    // about x and turned 30 degrees about y: its foot stays at the spawn position and its
+    // top points along (sin 30, 0, cos 30).
+    let mut post = cuboid([0.4, 2.0, 0.4]);
+    for p in &mut post.positions {
+        p[1] += 1.0;
+    }
+    let path = dir().join("post.obj");
+    post.write_obj(&path, "test post").unwrap();
+    let text = format!(
+        r#"{FLAT}
+[manager]
+pool_size = 1
+patch_size_m = 5.0
+patch_depth_m = 0.75
+particle_scale_m = 0.25
+[[object]]
+mesh = "{}"
+position = [10.0, 8.0, 10.0]
+rotation_deg = [90.0, 30.0, 0.0]
+"#,
+        path.display()
+    );
+    let sc = scene(&text);
+    assert_eq!(sc.objects[0].rotation_deg, [90.0, 30.0, 0.0]);
+    assert_eq!(sc.object_spawns()[0].rotation_deg, [90.0, 30.0, 0.0]);
+    let opts = WorldOptions {
+        manager: Some(fast_settings(&sc)),
+        ..Default::default()
+    };
+    let mut world = World::from_scene(&sc, vec![CpuBackend::new()], opts).unwrap();
+    world.step(Vec3::new(10.0, 20.0, -10.0));
+    let t = world.objects()[0].transform;
+    let foot = t.transform_point3(Vec3::ZERO);
+    let top = t.transform_point3(Vec3::new(0.0, 2.0, 0.0));
+    let axis = (top - foot) / 2.0;
+    let want = Vec3::new(30f32.to_radians().sin(), 0.0, 30f32.to_radians().cos());
+    println!("foot {foot}, axis {axis}");
+    // One 20 ms frame of free fall from rest moves it 2 mm down.
+    assert!((foot - Vec3::new(10.0, 8.0, 10.0)).length() < 0.01, "foot at {foot}");
+    assert!((axis - want).length() < 1e-4, "axis {axis}, want {want}");
+}

@@ -419,6 +419,12 @@ fn xz(v: Vec3) -> [f32; 2] {
     [v.x, v.z]
 }
 
+/// A spawn's orientation from its `rotation_deg`: about the world x, then y, then z axis.
+fn spawn_orientation(rotation_deg: [f32; 3]) -> Quat {
+    let [x, y, z] = rotation_deg.map(f32::to_radians);
+    (Quat::from_rotation_z(z) * Quat::from_rotation_y(y) * Quat::from_rotation_x(x)).normalize()
+}
+
 /// The horizontal footprint of a body at its orientation, relative to its centre of mass:
 /// the least and greatest x and z of its contact points, `[x_lo, z_lo, x_hi, z_hi]`.
 fn footprint(orientation: Quat, shape: &RigidShape) -> [f32; 4] {
@@ -801,11 +807,12 @@ impl<B: GranularBackend> World<B> {
             self.next_spawn += 1;
             let model = self.object_model[sp.object];
             let shape = Arc::clone(&self.models[model].shape);
-            let com = Vec3::from(sp.position) + shape.center_of_mass_m;
+            let q = spawn_orientation(sp.rotation_deg);
+            let com = Vec3::from(sp.position) + q * shape.center_of_mass_m;
             let body = RigidBody::new(
                 &shape,
                 com,
-                Quat::IDENTITY,
+                q,
                 Vec3::from(sp.velocity),
                 Vec3::ZERO,
             );
