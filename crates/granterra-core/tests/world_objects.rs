@@ -541,6 +541,9 @@ rotation_deg = [90.0, 30.0, 0.0]
     let want = Vec3::new(30f32.to_radians().sin(), 0.0, 30f32.to_radians().cos());
     println!("foot {foot}, axis {axis}");
     // One 20 ms frame of free fall from rest moves it 2 mm down.
-    assert!((foot - Vec3::new(10.0, 8.0, 10.0)).length() < 0.01, "foot at {foot}");
+    assert!(
+        (foot - Vec3::new(10.0, 8.0, 10.0)).length() < 0.01,
+        "foot at {foot}"
+    );
     assert!((axis - want).length() < 1e-4, "axis {axis}, want {want}");
 }

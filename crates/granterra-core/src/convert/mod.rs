@@ -32,7 +32,8 @@ pub use to_granules::{
     GRANULE_RECORD_BYTES, GranuleChunk, GranulePatch, GranuleRecord, ToGranulesOptions, to_granules,
 };
 pub use to_heightfield::{
-    Smoothing, SpliceReport, ToHeightfieldOptions, camera_for_patch, splice_depth, to_heightfield,
+    SampledDepth, Smoothing, SpliceReport, ToHeightfieldOptions, camera_for_patch,
+    sample_depth_in_window, splice_depth, splice_sampled, to_heightfield,
 };
 
 use crate::granular::GranularError;
@@ -107,6 +108,9 @@ pub enum ConvertError {
         /// Values provided.
         got: usize,
     },
+    /// A splice's sampled heights or terrain window do not fit its patch.
+    #[error("{0}")]
+    Mismatch(String),
     /// Writing into the heightfield failed.
     #[error("heightfield: {0}")]
     Heightfield(#[from] HeightfieldError),

@@ -7,7 +7,7 @@ use rayon::prelude::*;
 use super::depth::{DepthImage, OrthoCamera, check_size, depth_render};
 use super::patch::PatchSpec;
 use super::{ConvertError, positive};
-use crate::heightfield::{Heightfield, Rect};
+use crate::heightfield::{HeightWindow, Heightfield, Rect};
 
 /// Options of [`to_heightfield`] and [`splice_depth`].
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -151,28 +151,101 @@ pub fn splice_depth(
     image: &DepthImage,
     opts: &ToHeightfieldOptions,
 ) -> Result<SpliceReport, ConvertError> {
-    image.validate()?;
     let rect = spec.rect(hf)?;
+    let sampled = sample_depth(&*hf, rect, spec, image)?;
+    splice_sampled(hf, spec, &sampled, opts)
+}
+
+/// A depth image reduced to the heightfield's samples over a patch: steps 1 and 2 of
+/// [`splice_depth`] ([`sample_depth_in_window`]), what [`splice_sampled`] writes.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SampledDepth {
+    /// The patch's samples, in the heightfield's indices.
+    pub rect: Rect,
+    /// The new height of each sample of `rect`, row by row, before any smoothing.
+    pub heights: Vec<f32>,
+    /// Fraction of the image's pixels a particle covered.
+    pub covered_fraction: f32,
+}
+
+/// What steps 1 and 2 of a splice read of the terrain: a whole heightfield or a
+/// [`HeightWindow`] of it, which give the same bits.
+trait TerrainSamples: Sync {
+    fn sample_bilinear(&self, wx: f32, wz: f32) -> f32;
+    fn sample_to_world(&self, x: usize, z: usize) -> [f32; 2];
+    fn cell_size(&self) -> f32;
+}
+
+impl TerrainSamples for Heightfield {
+    fn sample_bilinear(&self, wx: f32, wz: f32) -> f32 {
+        Heightfield::sample_bilinear(self, wx, wz)
+    }
+    fn sample_to_world(&self, x: usize, z: usize) -> [f32; 2] {
+        Heightfield::sample_to_world(self, x, z)
+    }
+    fn cell_size(&self) -> f32 {
+        Heightfield::cell_size(self)
+    }
+}
+
+impl TerrainSamples for HeightWindow {
+    fn sample_bilinear(&self, wx: f32, wz: f32) -> f32 {
+        HeightWindow::sample_bilinear(self, wx, wz)
+    }
+    fn sample_to_world(&self, x: usize, z: usize) -> [f32; 2] {
+        HeightWindow::sample_to_world(self, x, z)
+    }
+    fn cell_size(&self) -> f32 {
+        HeightWindow::cell_size(self)
+    }
+}
+
+/// Steps 1 and 2 of [`splice_depth`] for the patch's samples `rect` (`spec.rect` of the
+/// heightfield `window` was taken from), reading the terrain from `window` alone: the
+/// pixels' heights (the bedrock under empty ones) and their means at the samples, bit for
+/// bit what [`splice_depth`] computes from the whole heightfield. The window must hold the
+/// samples under the image's box ([`Heightfield::window_over`] of the camera's `min_xz`,
+/// `max_xz`); errors: a bad image, a `rect` or a camera box outside the window.
+pub fn sample_depth_in_window(
+    window: &HeightWindow,
+    rect: Rect,
+    spec: &PatchSpec,
+    image: &DepthImage,
+) -> Result<SampledDepth, ConvertError> {
+    let cam = &image.camera;
+    if !window.holds(rect, cam.min_xz, cam.max_xz) {
+        return Err(ConvertError::Mismatch(format!(
+            "the terrain window {:?} does not hold the patch's samples {rect:?} and its image's box",
+            window.rect()
+        )));
+    }
+    sample_depth(window, rect, spec, image)
+}
+
+fn sample_depth<T: TerrainSamples>(
+    hf: &T,
+    rect: Rect,
+    spec: &PatchSpec,
+    image: &DepthImage,
+) -> Result<SampledDepth, ConvertError> {
+    image.validate()?;
     let cam = &image.camera;
     let (w, h) = (image.width as usize, image.height as usize);
     let [dx, dz] = cam.pixel_size(image.width, image.height);
     // Pixel heights, bedrock where no particle was drawn.
     let mut heights = vec![0.0f32; w * h];
-    {
-        let hf_ro: &Heightfield = hf;
-        heights.par_chunks_mut(w).enumerate().for_each(|(j, row)| {
-            let z = cam.min_xz[1] + (j as f32 + 0.5) * dz;
-            for (i, out) in row.iter_mut().enumerate() {
-                *out = match image.height_at(i as u32, j as u32) {
-                    Some(y) => y,
-                    None => {
-                        let x = cam.min_xz[0] + (i as f32 + 0.5) * dx;
-                        hf_ro.sample_bilinear(x, z) - spec.depth_m
-                    }
-                };
-            }
-        });
-    }
+    heights.par_chunks_mut(w).enumerate().for_each(|(j, row)| {
+        let z = cam.min_xz[1] + (j as f32 + 0.5) * dz;
+        for (i, out) in row.iter_mut().enumerate() {
+            *out = match image.height_at(i as u32, j as u32) {
+                Some(y) => y,
+                None => {
+                    let x = cam.min_xz[0] + (i as f32 + 0.5) * dx;
+                    hf.sample_bilinear(x, z) - spec.depth_m
+                }
+            };
+        }
+    });
     let c = hf.cell_size();
     let pixel_range = |centre: f32, min: f32, step: f32, n: usize| -> (usize, usize) {
         let a = ((centre - 0.5 * c - min) / step - 0.5).ceil();
@@ -204,6 +277,31 @@ pub fn splice_depth(
             sampled.push((acc / ((i1 - i0 + 1) * (j1 - j0 + 1)) as f64) as f32);
         }
     }
+    Ok(SampledDepth {
+        rect,
+        heights: sampled,
+        covered_fraction: image.covered() as f32 / (w * h) as f32,
+    })
+}
+
+/// Steps 3 and 4 of [`splice_depth`]: writes a patch's sampled heights into the heightfield
+/// with the smoothing and the border blend, and reports the volumes. Errors: samples of
+/// another rectangle than the patch's or of the wrong length; nothing is written then.
+pub fn splice_sampled(
+    hf: &mut Heightfield,
+    spec: &PatchSpec,
+    sampled: &SampledDepth,
+    opts: &ToHeightfieldOptions,
+) -> Result<SpliceReport, ConvertError> {
+    let rect = spec.rect(hf)?;
+    if sampled.rect != rect || sampled.heights.len() != rect.w * rect.h {
+        return Err(ConvertError::Mismatch(format!(
+            "{} sampled heights over {:?} for the patch's samples {rect:?}",
+            sampled.heights.len(),
+            sampled.rect
+        )));
+    }
+    let sampled_h = &sampled.heights;
     let k = opts.border_ring;
     let blended = rect.grown_within(k, hf.width(), hf.depth());
     let datum = hf
@@ -211,24 +309,24 @@ pub fn splice_depth(
         .iter()
         .copied()
         .fold(f32::INFINITY, f32::min)
-        .min(sampled.iter().copied().fold(f32::INFINITY, f32::min))
+        .min(sampled_h.iter().copied().fold(f32::INFINITY, f32::min))
         - spec.depth_m;
     let volume_before_m3 = hf.region_volume(blended, datum)?;
     match opts.smoothing {
         Smoothing::Heights => {
-            hf.write_region(rect, &sampled)?;
+            hf.write_region(rect, sampled_h)?;
             hf.gaussian_3x3(rect)?;
             if k > 0 {
                 hf.gaussian_3x3_border(blended, 2 * k)?;
             }
         }
-        Smoothing::Change => smooth_change(hf, rect, blended, &sampled, k)?,
+        Smoothing::Change => smooth_change(hf, rect, blended, sampled_h, k)?,
     }
     let volume_after_m3 = hf.region_volume(blended, datum)?;
     Ok(SpliceReport {
         rect,
         blended,
-        covered_fraction: image.covered() as f32 / (w * h) as f32,
+        covered_fraction: sampled.covered_fraction,
         volume_before_m3,
         volume_after_m3,
     })

@@ -27,6 +27,7 @@ pub use dirty::{DirtyTracker, Rect};
 pub use generate::{GeneratorKind, GeneratorSpec, NoiseKind, generate};
 pub use io::{LoadOptions, load, save_npy, save_png16, save_tiff_f32};
 pub use region::GAUSSIAN_3X3;
+pub use sample::HeightWindow;
 
 use std::path::PathBuf;
 

@@ -4,7 +4,7 @@
 //! `gz = (wz - origin[1]) / cell_size`; points outside the grid are clamped onto its edge, so
 //! the terrain continues flat-extended beyond its last row and column.
 
-use super::Heightfield;
+use super::{Heightfield, HeightfieldError, Rect};
 
 impl Heightfield {
     /// Continuous grid coordinates of a world point, clamped to `[0, width - 1] x [0, depth - 1]`.
@@ -30,19 +30,50 @@ impl Heightfield {
     /// Bilinear height at grid coordinates (already clamped to the grid).
     #[inline]
     fn bilinear_grid(&self, gx: f64, gz: f64) -> f64 {
-        // Cell index: the last cell is used for points on the far edge.
-        let ix = (gx.floor() as usize).min(self.width - 2);
-        let iz = (gz.floor() as usize).min(self.depth - 2);
-        let fx = gx - ix as f64;
-        let fz = gz - iz as f64;
-        let i = iz * self.width + ix;
-        let h00 = f64::from(self.data[i]);
-        let h10 = f64::from(self.data[i + 1]);
-        let h01 = f64::from(self.data[i + self.width]);
-        let h11 = f64::from(self.data[i + self.width + 1]);
-        let a = h00 + (h10 - h00) * fx;
-        let b = h01 + (h11 - h01) * fx;
-        a + (b - a) * fz
+        bilinear(
+            &self.data,
+            self.full_rect(),
+            [self.width, self.depth],
+            gx,
+            gz,
+        )
+    }
+
+    /// The samples of `rect` with this grid's placement: a [`HeightWindow`] samples them
+    /// bit-identically to the whole grid. Refuses a rectangle outside the grid or smaller
+    /// than 2 x 2 samples.
+    pub fn window(&self, rect: Rect) -> Result<HeightWindow, HeightfieldError> {
+        if rect.w < 2 || rect.h < 2 {
+            return Err(HeightfieldError::InvalidSize {
+                width: rect.w,
+                depth: rect.h,
+                reason: "a window needs at least 2 x 2 samples",
+            });
+        }
+        Ok(HeightWindow {
+            data: self.read_region(rect)?,
+            rect,
+            grid: [self.width, self.depth],
+            cell_size: self.cell_size,
+            origin: self.origin,
+        })
+    }
+
+    /// The window over the samples that bilinear heights at world points within
+    /// `[min_xz, max_xz]` read (one sample more on each side, clamped to the grid): what the
+    /// splice of a patch whose depth image spans that box needs of a large terrain.
+    pub fn window_over(
+        &self,
+        min_xz: [f32; 2],
+        max_xz: [f32; 2],
+    ) -> Result<HeightWindow, HeightfieldError> {
+        self.window(box_samples(
+            self.origin,
+            self.cell_size,
+            [self.width, self.depth],
+            min_xz,
+            max_xz,
+        ))
     }
 
     /// Height at world `(wx, wz)` by bilinear interpolation of the four surrounding samples,
@@ -77,6 +108,136 @@ impl Heightfield {
     }
 }
 
+/// The samples bilinear heights at world points within `[min_xz, max_xz]` read, one more on
+/// each side, clamped to a `grid` placed at `origin` with `cell` spacing.
+fn box_samples(
+    origin: [f32; 2],
+    cell: f32,
+    [width, depth]: [usize; 2],
+    min_xz: [f32; 2],
+    max_xz: [f32; 2],
+) -> Rect {
+    let g = |v: f32, o: f32, n: usize| {
+        clamp_nan(
+            (f64::from(v) - f64::from(o)) / f64::from(cell),
+            (n - 1) as f64,
+        )
+    };
+    let lo = |v: f32, o: f32, n: usize| (g(v, o, n).floor() as usize).saturating_sub(1);
+    let hi = |v: f32, o: f32, n: usize| ((g(v, o, n).floor() as usize) + 2).min(n - 1);
+    let (x0, z0) = (
+        lo(min_xz[0], origin[0], width),
+        lo(min_xz[1], origin[1], depth),
+    );
+    let (x1, z1) = (
+        hi(max_xz[0], origin[0], width),
+        hi(max_xz[1], origin[1], depth),
+    );
+    Rect {
+        x0,
+        z0,
+        w: x1 + 1 - x0,
+        h: z1 + 1 - z0,
+    }
+}
+
+/// Bilinear height at grid coordinates `(gx, gz)` (clamped to a `grid` of samples) from the
+/// samples of a window of that grid: `rect` in the grid's indices, stored row by row. The
+/// same operations for the whole grid and for any window holding the four samples, so the
+/// same bits; a cell outside the window is pinned to its nearest one.
+#[inline]
+fn bilinear(data: &[f32], rect: Rect, [width, depth]: [usize; 2], gx: f64, gz: f64) -> f64 {
+    // Cell index: the last cell is used for points on the far edge.
+    let ix = (gx.floor() as usize).min(width - 2);
+    let iz = (gz.floor() as usize).min(depth - 2);
+    let ix = ix.clamp(rect.x0, rect.x1() - 2);
+    let iz = iz.clamp(rect.z0, rect.z1() - 2);
+    let fx = gx - ix as f64;
+    let fz = gz - iz as f64;
+    let stride = rect.w;
+    let i = (iz - rect.z0) * stride + (ix - rect.x0);
+    let h00 = f64::from(data[i]);
+    let h10 = f64::from(data[i + 1]);
+    let h01 = f64::from(data[i + stride]);
+    let h11 = f64::from(data[i + stride + 1]);
+    let a = h00 + (h10 - h00) * fx;
+    let b = h01 + (h11 - h01) * fx;
+    a + (b - a) * fz
+}
+
+/// A window of a heightfield's samples that keeps the whole grid's placement: world
+/// coordinates, sample indices and bilinear heights are the whole grid's, bit for bit, as
+/// long as the samples read lie inside it ([`Heightfield::window`], [`Heightfield::window_over`]).
+/// What a worker thread holds of a large terrain to splice a patch into it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct HeightWindow {
+    data: Vec<f32>,
+    rect: Rect,
+    grid: [usize; 2],
+    cell_size: f32,
+    origin: [f32; 2],
+}
+
+impl HeightWindow {
+    /// The samples it holds, in the whole grid's indices.
+    pub fn rect(&self) -> Rect {
+        self.rect
+    }
+
+    /// Sample spacing, metres.
+    pub fn cell_size(&self) -> f32 {
+        self.cell_size
+    }
+
+    /// Whether it holds `rect` and every sample bilinear heights within `[min_xz, max_xz]`
+    /// read ([`Heightfield::window_over`]'s samples).
+    pub fn holds(&self, rect: Rect, min_xz: [f32; 2], max_xz: [f32; 2]) -> bool {
+        let w = self.rect;
+        let b = box_samples(self.origin, self.cell_size, self.grid, min_xz, max_xz);
+        [rect, b]
+            .iter()
+            .all(|r| r.x0 >= w.x0 && r.z0 >= w.z0 && r.x1() <= w.x1() && r.z1() <= w.z1())
+    }
+
+    /// World (x, z) of sample `(x, z)` of the whole grid, as [`Heightfield::sample_to_world`].
+    #[inline]
+    pub fn sample_to_world(&self, x: usize, z: usize) -> [f32; 2] {
+        [
+            self.origin[0] + x as f32 * self.cell_size,
+            self.origin[1] + z as f32 * self.cell_size,
+        ]
+    }
+
+    /// Height at world `(wx, wz)` as [`Heightfield::sample_bilinear`] gives it, where the
+    /// four samples around the point lie in the window (elsewhere the window's nearest cell
+    /// is extended: a caller's error, checked in debug builds).
+    pub fn sample_bilinear(&self, wx: f32, wz: f32) -> f32 {
+        let c = f64::from(self.cell_size);
+        let [w, d] = self.grid;
+        let gx = clamp_nan(
+            (f64::from(wx) - f64::from(self.origin[0])) / c,
+            (w - 1) as f64,
+        );
+        let gz = clamp_nan(
+            (f64::from(wz) - f64::from(self.origin[1])) / c,
+            (d - 1) as f64,
+        );
+        debug_assert!(
+            {
+                let (ix, iz) = (
+                    (gx.floor() as usize).min(w - 2),
+                    (gz.floor() as usize).min(d - 2),
+                );
+                let r = self.rect;
+                ix >= r.x0 && ix + 2 <= r.x1() && iz >= r.z0 && iz + 2 <= r.z1()
+            },
+            "({wx}, {wz}) reads samples outside the window {:?}",
+            self.rect
+        );
+        bilinear(&self.data, self.rect, self.grid, gx, gz) as f32
+    }
+}
+
 /// Clamps to `[0, max]`, mapping NaN to 0.
 #[inline]
 fn clamp_nan(v: f64, max: f64) -> f64 {
@@ -86,6 +247,93 @@ fn clamp_nan(v: f64, max: f64) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_window_samples_the_bits_of_the_whole_grid_and_knows_what_it_holds() {
+        let data: Vec<f32> = (0..40 * 30)
+            .map(|k| ((k * 7919) % 101) as f32 * 0.013)
+            .collect();
+        let mut hf = Heightfield::from_vec(40, 30, 0.126, data).unwrap();
+        hf.set_origin([3.7, -1.3]);
+        let (lo, hi) = (
+            [3.7 + 11.3 * 0.126, -1.3 + 6.2 * 0.126],
+            [3.7 + 19.9 * 0.126, -1.3 + 13.5 * 0.126],
+        );
+        let win = hf.window_over(lo, hi).unwrap();
+        assert_eq!(
+            win.rect(),
+            Rect {
+                x0: 10,
+                z0: 5,
+                w: 12,
+                h: 11
+            }
+        );
+        for k in 0..500 {
+            let (a, b) = ((k * 37 % 101) as f32 / 100.0, (k * 53 % 97) as f32 / 96.0);
+            let (x, z) = (lo[0] + a * (hi[0] - lo[0]), lo[1] + b * (hi[1] - lo[1]));
+            assert_eq!(
+                win.sample_bilinear(x, z).to_bits(),
+                hf.sample_bilinear(x, z).to_bits()
+            );
+        }
+        assert_eq!(win.sample_to_world(17, 9), hf.sample_to_world(17, 9));
+        assert!(win.holds(
+            Rect {
+                x0: 12,
+                z0: 6,
+                w: 6,
+                h: 6
+            },
+            lo,
+            hi
+        ));
+        assert!(!win.holds(
+            Rect {
+                x0: 12,
+                z0: 6,
+                w: 12,
+                h: 6
+            },
+            lo,
+            hi
+        ));
+        assert!(!win.holds(
+            Rect {
+                x0: 12,
+                z0: 6,
+                w: 2,
+                h: 2
+            },
+            [lo[0] - 1.0, lo[1]],
+            hi
+        ));
+        // At the grid's corner the window is clamped to it.
+        let corner = hf.window_over([3.0, -2.0], [3.9, -1.0]).unwrap();
+        assert_eq!((corner.rect().x0, corner.rect().z0), (0, 0));
+        assert_eq!(
+            corner.sample_bilinear(3.0, -2.0),
+            hf.sample_bilinear(3.0, -2.0)
+        );
+        assert!(
+            hf.window(Rect {
+                x0: 0,
+                z0: 0,
+                w: 1,
+                h: 5
+            })
+            .is_err()
+        );
+        assert!(
+            hf.window(Rect {
+                x0: 39,
+                z0: 0,
+                w: 2,
+                h: 5
+            })
+            .is_err()
+        );
+    }
 
     #[test]
     fn corners_and_clamping() {

@@ -69,7 +69,7 @@ pub use events::{EventKind, ManagerEvent, PatchId, PatchState, Reason};
 pub use settings::{ConversionBudget, ManagerSettings};
 pub use slices::{DEPTH_BAND_ROWS, SlicedDepthRender};
 
-use settle_job::{DepthJob, PatchSim, SettleJob, SettlePlan, energy_fault, settled};
+use settle_job::{DepthInput, DepthJob, PatchSim, SettleJob, SettlePlan, energy_fault, settled};
 use slices::{GranulesJob, SliceBudget};
 
 use std::time::Instant;
@@ -78,7 +78,7 @@ use glam::Vec3;
 
 use crate::convert::{
     GranulePatch, PatchSpec, SpliceReport, ToGranulesOptions, ToHeightfieldOptions,
-    camera_for_patch, splice_depth, to_granules,
+    camera_for_patch, splice_depth, splice_sampled, to_granules,
 };
 use crate::granular::{BodyInit, BodyState, FRAME_DT, GranularBackend, GranularError, UploadChunk};
 use crate::heightfield::{Heightfield, Rect};
@@ -1396,11 +1396,11 @@ impl<B: GranularBackend> TerrainManager<B> {
                 return Ok(None);
             }
             let t = Instant::now();
-            let image = job.take()?;
+            let sampled = job.take()?;
             report.settle_wait_ms += t.elapsed().as_secs_f64() * 1e3;
-            report.revert_rows += image.height;
+            report.revert_rows += self.settings.revert_resolution[1];
             report.depth_threads_finished += 1;
-            return self.splice(i, hf, &image);
+            return self.splice_samples(i, hf, &sampled);
         }
         if self.patches[i].revert_job.is_none() {
             let slot = self.patches[i].slot;
@@ -1423,14 +1423,31 @@ impl<B: GranularBackend> TerrainManager<B> {
             self.scratch = pos;
             let (mut world, radius, camera, size) = job?;
             if self.settings.conversion_budget.settle_thread {
+                // The worker reads the terrain under the image from a window of it, so the
+                // frame loop only writes the samples it hands back.
+                let spec = self.patches[i].spec;
+                let to_hf = |e: String| format!("to heightfield: {e}");
+                let rect = spec.rect(hf).map_err(|e| to_hf(e.to_string()))?;
+                let window = hf
+                    .window_over(camera.min_xz, camera.max_xz)
+                    .map_err(|e| to_hf(e.to_string()))?;
+                let input = DepthInput {
+                    positions: world,
+                    radius_m: radius,
+                    camera,
+                    size,
+                    spec,
+                    rect,
+                    window,
+                };
                 let threads = rayon::current_num_threads();
-                match DepthJob::spawn(world, radius, camera, size, threads) {
+                match DepthJob::spawn(input, threads) {
                     Ok(t) => {
                         self.patches[i].revert_thread = Some(t);
                         return Ok(None);
                     }
                     // No thread: drawn here in bands.
-                    Err(back) => world = back,
+                    Err(back) => world = back.positions,
                 }
             }
             let job = SlicedDepthRender::new(world, radius, camera, size[0], size[1])
@@ -1462,6 +1479,27 @@ impl<B: GranularBackend> TerrainManager<B> {
         self.splice(i, hf, &image)
     }
 
+    /// Writes patch `i`'s sampled heights (from its [`DepthJob`]) into the heightfield.
+    fn splice_samples(
+        &self,
+        i: usize,
+        hf: &mut Heightfield,
+        sampled: &crate::convert::SampledDepth,
+    ) -> Result<Option<SpliceReport>, String> {
+        splice_sampled(hf, &self.patches[i].spec, sampled, &self.splice_options())
+            .map(Some)
+            .map_err(|e| format!("to heightfield: {e}"))
+    }
+
+    /// The splice's options from the settings.
+    fn splice_options(&self) -> ToHeightfieldOptions {
+        ToHeightfieldOptions {
+            resolution: self.settings.revert_resolution,
+            border_ring: self.settings.border_ring,
+            smoothing: self.settings.revert_smoothing,
+        }
+    }
+
     /// Splices patch `i`'s depth image into the heightfield.
     fn splice(
         &self,
@@ -1469,12 +1507,7 @@ impl<B: GranularBackend> TerrainManager<B> {
         hf: &mut Heightfield,
         image: &crate::convert::DepthImage,
     ) -> Result<Option<SpliceReport>, String> {
-        let opts = ToHeightfieldOptions {
-            resolution: self.settings.revert_resolution,
-            border_ring: self.settings.border_ring,
-            smoothing: self.settings.revert_smoothing,
-        };
-        splice_depth(hf, &self.patches[i].spec, image, &opts)
+        splice_depth(hf, &self.patches[i].spec, image, &self.splice_options())
             .map(Some)
             .map_err(|e| format!("to heightfield: {e}"))
     }

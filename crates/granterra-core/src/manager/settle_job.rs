@@ -18,10 +18,11 @@ use std::thread::JoinHandle;
 
 use super::slices::panic_message;
 use crate::convert::{
-    DepthImage, GranulePatch, OrthoCamera, PatchSpec, ToGranulesOptions, depth_render, to_granules,
+    GranulePatch, OrthoCamera, PatchSpec, SampledDepth, ToGranulesOptions, depth_render,
+    sample_depth_in_window, to_granules,
 };
 use crate::granular::{CpuBackend, FrameStats, GranularBackend, Material, SimConfig, Walls};
-use crate::heightfield::Heightfield;
+use crate::heightfield::{HeightWindow, Heightfield, Rect};
 
 /// Everything the worker needs to settle a patch as the manager would in frames.
 #[derive(Debug, Clone)]
@@ -279,40 +280,50 @@ fn run(plan: SettlePlan, shared: &Shared) -> Result<Settled, String> {
 }
 
 /// A revert's depth image drawn on a worker thread (lowest priority, a rayon pool of its
-/// own): the image [`crate::convert::depth_render`] draws (bit-identical to
-/// [`super::SlicedDepthRender`]'s, however sliced), taken in by a later update.
-/// Dropping it throws the image away (a contact cancelled the revert).
+/// own) and reduced there to the heightfield's samples over the patch
+/// ([`crate::convert::sample_depth_in_window`], from a window of the terrain): the image
+/// [`crate::convert::depth_render`] draws (bit-identical to [`super::SlicedDepthRender`]'s,
+/// however sliced) and the samples [`crate::convert::splice_depth`] would take of it, taken
+/// in by a later update, which only writes them. Dropping it throws them away (a contact
+/// cancelled the revert).
 #[derive(Debug)]
 pub(super) struct DepthJob {
-    handle: JoinHandle<Result<DepthImage, String>>,
+    handle: JoinHandle<Result<SampledDepth, String>>,
+}
+
+/// What a [`DepthJob`] draws and samples: the particles (world, metres) and their radius,
+/// the camera and image size, the patch, its samples and the terrain window around them.
+pub(super) struct DepthInput {
+    pub positions: Vec<glam::Vec3>,
+    pub radius_m: f32,
+    pub camera: OrthoCamera,
+    pub size: [u32; 2],
+    pub spec: PatchSpec,
+    pub rect: Rect,
+    pub window: HeightWindow,
 }
 
 impl DepthJob {
-    /// Starts drawing the depth image of `positions` (world, metres, radius `radius_m`) seen
-    /// by `camera`, `width` x `height`, with `threads` workers
+    /// Starts drawing and sampling `input` with `threads` workers
     /// ([`crate::convert::depth_render`]: the sort by z included). Where no thread can be
-    /// started the positions come back.
-    pub(super) fn spawn(
-        positions: Vec<glam::Vec3>,
-        radius_m: f32,
-        camera: OrthoCamera,
-        [width, height]: [u32; 2],
-        threads: usize,
-    ) -> Result<Self, Vec<glam::Vec3>> {
-        let handle = spawn_worker("depth", threads, positions, move |positions| {
-            depth_render(&positions, radius_m, &camera, width, height)
+    /// started the input comes back.
+    pub(super) fn spawn(input: DepthInput, threads: usize) -> Result<Self, DepthInput> {
+        let handle = spawn_worker("depth", threads, input, move |d: DepthInput| {
+            let [width, height] = d.size;
+            depth_render(&d.positions, d.radius_m, &d.camera, width, height)
+                .and_then(|image| sample_depth_in_window(&d.window, d.rect, &d.spec, &image))
                 .map_err(|e| format!("to heightfield: {e}"))
         })?;
         Ok(Self { handle })
     }
 
-    /// Whether the image is ready (taking it will not block).
+    /// Whether the samples are ready (taking them will not block).
     pub(super) fn is_finished(&self) -> bool {
         self.handle.is_finished()
     }
 
-    /// The image (blocks until it is drawn); a panic there is an error naming it.
-    pub(super) fn take(self) -> Result<DepthImage, String> {
+    /// The samples (blocks until they are done); a panic there is an error naming it.
+    pub(super) fn take(self) -> Result<SampledDepth, String> {
         join(self.handle, "depth")
     }
 }

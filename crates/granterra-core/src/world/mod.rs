@@ -809,13 +809,7 @@ impl<B: GranularBackend> World<B> {
             let shape = Arc::clone(&self.models[model].shape);
             let q = spawn_orientation(sp.rotation_deg);
             let com = Vec3::from(sp.position) + q * shape.center_of_mass_m;
-            let body = RigidBody::new(
-                &shape,
-                com,
-                q,
-                Vec3::from(sp.velocity),
-                Vec3::ZERO,
-            );
+            let body = RigidBody::new(&shape, com, q, Vec3::from(sp.velocity), Vec3::ZERO);
             self.objects.push(Object {
                 id: self.next_object,
                 model,
