@@ -547,3 +547,27 @@ rotation_deg = [90.0, 30.0, 0.0]
     );
     assert!((axis - want).length() < 1e-4, "axis {axis}, want {want}");
 }
+
+#[test]
+fn a_coarse_copy_of_a_shape_keeps_its_mass_and_a_spread_of_its_points() {
+    let mesh = uv_sphere(0.5, 48, 24);
+    let shape = shape_of(&mesh, 700.0);
+    assert!(shape.points.len() > 500, "{} points", shape.points.len());
+    let coarse = shape.with_at_most(128);
+    let n = coarse.points.len();
+    assert!((64..=128).contains(&n), "{n} points");
+    assert!(coarse.points.iter().all(|p| shape.points.contains(p)));
+    assert_eq!(
+        (coarse.mass_kg, coarse.inertia_kg_m2, coarse.radius_m),
+        (shape.mass_kg, shape.inertia_kg_m2, shape.radius_m)
+    );
+    // Spread over the sphere: points below and above its centre, on either side.
+    for axis in [Vec3::X, Vec3::Y, Vec3::Z] {
+        let d: Vec<f32> = coarse.points.iter().map(|p| p.dot(axis)).collect();
+        let (lo, hi) = d
+            .iter()
+            .fold((0.0f32, 0.0f32), |(a, b), &v| (a.min(v), b.max(v)));
+        assert!(lo < -0.4 && hi > 0.4, "{axis}: {lo}..{hi}");
+    }
+    assert_eq!(shape.with_at_most(10_000).points, shape.points);
+}

@@ -149,6 +149,8 @@ struct Travelled {
     /// particles) the frame before and after, the objects left in it, whether its sim holds
     /// granules only, the view's object particles and particles, and `particles_removed`.
     first_leave: Option<FirstLeave>,
+    /// Frame of each path prediction (`WorldFrame::paths_predicted`).
+    path_frames: Vec<u64>,
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -202,6 +204,7 @@ spawn_at_s = 0.4
         settled_out: false,
         patches_end: 0,
         first_leave: None,
+        path_frames: Vec::new(),
     };
     let mut settled_out = false;
     while world.time_s() < max_s {
@@ -242,6 +245,9 @@ spawn_at_s = 0.4
             });
         }
         out.events.extend(f.events.iter().cloned());
+        for _ in 0..f.paths_predicted {
+            out.path_frames.push(f.frame);
+        }
         let live = world.manager().patches();
         for (k, info) in live.iter().enumerate() {
             if !out.rects.iter().any(|r| r.0 == info.id.0) {
@@ -352,6 +358,7 @@ fn measure_travel_speeds() {
         let t = std::time::Instant::now();
         let r = travel(s.trim().parse().unwrap(), 20.0);
         println!("{} [{:.1} s wall]", r.summary(), t.elapsed().as_secs_f64());
+        println!("paths predicted at frames {:?}", r.path_frames);
         println!("events: {:#?}", describe(&r.events));
     }
 }
@@ -365,6 +372,15 @@ fn measure_travel_speeds() {
 fn check(r: &Travelled) {
     let seq = describe(&r.events);
     let what = format!("{} m/s: {}\nevents: {seq:#?}", r.speed, r.summary());
+    // A path is predicted when the object leaves a patch or asks again, not every frame
+    // (a path whose end falls short of the next patch is not predicted again for
+    // `retry_after_s`): each costs `travel_horizon_s` of rigid steps.
+    let closest = r.path_frames.windows(2).map(|w| w[1] - w[0]).min();
+    assert!(
+        closest.is_none_or(|d| d >= 10),
+        "paths predicted at frames {:?}: {what}",
+        r.path_frames
+    );
     assert!(
         r.settled_out,
         "its last patch did not revert with it: {what}"
@@ -482,14 +498,16 @@ fn a_travelling_object_ends_at_rest_in_a_patch_over_a_range_of_speeds() {
     // 10% sand) and the sand brakes it: 4.0 and 5.0 m/s stopped in the first patch; 5.5-8.0
     // travelled (`measure_travel_speeds`).
     let mut travelled = 0;
-    for speed in [5.5, 6.5, 7.5] {
+    // 5.4 m/s leaves through +z with a path that stops short of the patch it may have next.
+    for speed in [5.4, 5.5, 6.5, 7.5] {
         let r = travel(speed, 20.0);
         println!("{}", r.summary());
+        println!("paths predicted at frames {:?}", r.path_frames);
         print_marks(&r);
         check(&r);
         travelled += usize::from(r.first_leave.is_some());
     }
-    assert!(travelled >= 2, "only {travelled} of the runs travelled");
+    assert!(travelled >= 3, "only {travelled} of the runs travelled");
 }
 
 #[test]

@@ -286,6 +286,9 @@ pub struct WorldFrame {
     pub objects: usize,
     /// Objects on a patch.
     pub objects_on_patches: usize,
+    /// Travelling objects' paths predicted this frame ([`predict_path`], the dearest part
+    /// of `objects_ms`).
+    pub paths_predicted: u32,
 }
 
 /// An object as the renderer sees it.
@@ -332,6 +335,8 @@ struct Model {
     mesh: usize,
     density_kg_m3: f32,
     shape: Arc<RigidShape>,
+    /// The shape with at most [`PATH_POINTS`] contact points, for [`predict_path`].
+    path_shape: RigidShape,
     /// Whether the mass came from the closed mesh.
     volume_m3: f32,
 }
@@ -357,6 +362,11 @@ enum Request {
     Pending(PatchId),
     /// Refused at this time (retry after `retry_after_s` while still moving).
     Refused(f64),
+    /// A travelling object's path was seen at this time to stop short of the nearest patch
+    /// it may have ahead: predicted again after `retry_after_s` while it moves (a path is
+    /// [`predict_path`]'s `travel_horizon_s` of rigid steps, too dear for every frame); at
+    /// rest it asks for a patch centred on it at once.
+    NoneAhead(f64),
 }
 
 /// A side of a patch's square an object left through.
@@ -409,6 +419,12 @@ struct Object {
     /// The live patch an object at rest waits for to go (its event is sent once per patch).
     blocked_by: Option<PatchId>,
 }
+
+/// Most contact points of the shape a travelling object's path is predicted with
+/// ([`predict_path`]: `travel_horizon_s` of rigid steps of a copy, in one frame). A shape's
+/// own reach 1,024; this coarser copy of it makes a 3 s path about 8 times cheaper and moves
+/// where it stops by little (the contact force is shared among the points touching).
+const PATH_POINTS: usize = 128;
 
 /// Gap left between an entering object's shell and the granules under it, particle
 /// diameters.
@@ -468,6 +484,8 @@ pub struct World<B: GranularBackend> {
     frame: u64,
     events: Vec<Event>,
     shell_ms: f64,
+    /// Paths predicted in the frame being stepped.
+    paths_predicted: u32,
     /// Particle positions read back (reused).
     scratch: Vec<[f32; 3]>,
 }
@@ -521,10 +539,12 @@ impl<B: GranularBackend> World<B> {
                 Some(&k) => k,
                 None => {
                     let props = mass_properties(&meshes[m], o.density_kg_m3).map_err(mesh_err)?;
+                    let shape = RigidShape::from_mesh(&meshes[m], &props);
                     models.push(Model {
                         mesh: m,
                         density_kg_m3: o.density_kg_m3,
-                        shape: Arc::new(RigidShape::from_mesh(&meshes[m], &props)),
+                        path_shape: shape.with_at_most(PATH_POINTS),
+                        shape: Arc::new(shape),
                         volume_m3: props.volume_m3 as f32,
                     });
                     model_index.insert(mkey, models.len() - 1);
@@ -620,6 +640,7 @@ impl<B: GranularBackend> World<B> {
             frame: 0,
             events: Vec::new(),
             shell_ms: 0.0,
+            paths_predicted: 0,
             scratch: Vec::new(),
         })
     }
@@ -777,6 +798,7 @@ impl<B: GranularBackend> World<B> {
         self.time_s = self.frame as f64 * f64::from(dt);
         let now = self.time_s;
         self.shell_ms = 0.0;
+        self.paths_predicted = 0;
         let t_objects = Instant::now();
 
         // Hand-placed patches, at the first frame.
@@ -914,6 +936,7 @@ impl<B: GranularBackend> World<B> {
             particles_drawn: report.particles_drawn,
             objects: self.objects.len(),
             objects_on_patches,
+            paths_predicted: self.paths_predicted,
             report,
         }
     }
@@ -943,6 +966,11 @@ impl<B: GranularBackend> World<B> {
         match o.request {
             Request::Pending(_) => return,
             Request::Refused(at) if now - at < f64::from(self.options.retry_after_s) => return,
+            Request::NoneAhead(at)
+                if !at_rest && now - at < f64::from(self.options.retry_after_s) =>
+            {
+                return;
+            }
             _ => {}
         }
         if at_rest {
@@ -1055,9 +1083,11 @@ impl<B: GranularBackend> World<B> {
         }
         // Where it goes on the heightfield (its friction there), until it rests or for
         // `travel_horizon_s`: `u` ahead of it along the side's axis, `w` across.
+        self.paths_predicted += 1;
+        let path_shape = &self.models[self.objects[i].model].path_shape;
         let path = predict_path(
             body,
-            shape,
+            path_shape,
             &self.hf,
             &self.options.rigid,
             self.options.travel_horizon_s,
@@ -1074,6 +1104,7 @@ impl<B: GranularBackend> World<B> {
             if us < span(uc).0 {
                 // It stops short of the nearest square it can have: no patch ahead; once at
                 // rest it asks for one centred on it (when the patch it left has gone).
+                self.objects[i].request = Request::NoneAhead(now);
                 return;
             }
             // The square holds where it stops (moved on from the nearest if need be).

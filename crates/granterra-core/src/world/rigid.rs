@@ -76,6 +76,16 @@ pub const MAX_CONTACT_POINTS: usize = 1024;
 pub const FACE_SAMPLE_FRACTION: f32 = 1.0 / 6.0;
 
 impl RigidShape {
+    /// The same body felt at every k-th of its contact points, at most `n` (at least 1): a
+    /// cheaper copy for predictions. Mass, inertia and radius are kept.
+    pub fn with_at_most(&self, n: usize) -> RigidShape {
+        let k = self.points.len().div_ceil(n.max(1)).max(1);
+        RigidShape {
+            points: self.points.iter().copied().step_by(k).collect(),
+            ..self.clone()
+        }
+    }
+
     /// The shape of a mesh (metres, already scaled) with its mass properties. Contact points:
     /// its distinct vertices, and points on its faces at most [`FACE_SAMPLE_FRACTION`] of
     /// its bounding box's largest side apart (a barycentric grid on each triangle longer
