@@ -373,17 +373,23 @@ fn join<T>(handle: JoinHandle<Result<T, String>>, name: &str) -> Result<T, Strin
     })
 }
 
-/// Lowers the calling thread's scheduling priority to the lowest (nice 19) on Linux, so a
-/// worker takes the cores' idle time and yields them to the frame loop; elsewhere nothing.
+/// Lowers the calling thread's scheduling priority to the lowest on Linux: the idle policy
+/// (`SCHED_IDLE`: it runs only on a core no other thread wants, and a waking thread of the
+/// frame loop or the GPU driver takes the core back at once), and nice 19 where the policy
+/// is refused. A worker then takes the cores' idle time and yields them to the frame loop;
+/// elsewhere nothing.
 #[cfg(target_os = "linux")]
 #[allow(unsafe_code)]
 pub(super) fn lower_thread_priority() {
-    // SAFETY: `gettid` and `setpriority` take and return plain integers and touch no memory
-    // of ours; on Linux `PRIO_PROCESS` with a thread id names that thread only. A refusal
-    // leaves the priority as it was, which is harmless.
+    // SAFETY: `gettid`, `setpriority` and `sched_setscheduler` take plain integers and a
+    // pointer to a live `sched_param` on our stack, which they only read; on Linux
+    // `PRIO_PROCESS` with a thread id, and `sched_setscheduler` with 0, name the calling
+    // thread only. A refusal leaves the priority as it was, which is harmless.
     unsafe {
         let tid = libc::gettid();
         libc::setpriority(libc::PRIO_PROCESS, tid as libc::id_t, 19);
+        let param = libc::sched_param { sched_priority: 0 };
+        libc::sched_setscheduler(0, libc::SCHED_IDLE, &param);
     }
 }
 
@@ -404,18 +410,30 @@ mod tests {
         rest.split_whitespace().nth(16).unwrap().parse().unwrap()
     }
 
+    /// The scheduling policy of the calling thread, from /proc (Linux; field 41).
+    #[cfg(target_os = "linux")]
+    fn thread_policy() -> i64 {
+        let stat = std::fs::read_to_string("/proc/thread-self/stat").unwrap();
+        let rest = &stat[stat.rfind(')').unwrap() + 2..];
+        rest.split_whitespace().nth(38).unwrap().parse().unwrap()
+    }
+
     #[cfg(target_os = "linux")]
     #[test]
     fn a_worker_thread_drops_to_the_lowest_priority_and_the_caller_keeps_its_own() {
-        let before = thread_nice();
+        let before = (thread_nice(), thread_policy());
         let worker = std::thread::spawn(|| {
             lower_thread_priority();
-            thread_nice()
+            (thread_nice(), thread_policy())
         })
         .join()
         .unwrap();
-        assert_eq!(worker, 19);
-        assert_eq!(thread_nice(), before, "the calling thread is untouched");
+        assert_eq!(worker, (19, i64::from(libc::SCHED_IDLE)));
+        assert_eq!(
+            (thread_nice(), thread_policy()),
+            before,
+            "the calling thread is untouched"
+        );
     }
 
     #[test]
