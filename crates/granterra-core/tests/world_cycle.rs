@@ -168,6 +168,10 @@ density_kg_m3 = 3000.0
     assert!(drawn_with_object > 0);
     let entered_ev = kinds(&events, "object_entered_patch")[0];
     println!("entered: {:?}", entered_ev.fields);
+    // It enters falling, above the bed: it is not moved down onto it (a jump of up to a
+    // particle), it falls there itself.
+    let lift = entered_ev.fields["lift_m"].as_f64().unwrap();
+    assert!(lift >= 0.0, "a falling object moved {lift} m at its entry");
     // The timers are filled in.
     assert!(frames.iter().any(|f| f.convert_ms > 0.0));
     assert!(frames.iter().any(|f| f.upload_bytes > 0));

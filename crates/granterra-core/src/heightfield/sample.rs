@@ -278,36 +278,10 @@ mod tests {
             );
         }
         assert_eq!(win.sample_to_world(17, 9), hf.sample_to_world(17, 9));
-        assert!(win.holds(
-            Rect {
-                x0: 12,
-                z0: 6,
-                w: 6,
-                h: 6
-            },
-            lo,
-            hi
-        ));
-        assert!(!win.holds(
-            Rect {
-                x0: 12,
-                z0: 6,
-                w: 12,
-                h: 6
-            },
-            lo,
-            hi
-        ));
-        assert!(!win.holds(
-            Rect {
-                x0: 12,
-                z0: 6,
-                w: 2,
-                h: 2
-            },
-            [lo[0] - 1.0, lo[1]],
-            hi
-        ));
+        let r = |x0, z0, w, h| Rect { x0, z0, w, h };
+        assert!(win.holds(r(12, 6, 6, 6), lo, hi));
+        assert!(!win.holds(r(12, 6, 12, 6), lo, hi));
+        assert!(!win.holds(r(12, 6, 2, 2), [lo[0] - 1.0, lo[1]], hi));
         // At the grid's corner the window is clamped to it.
         let corner = hf.window_over([3.0, -2.0], [3.9, -1.0]).unwrap();
         assert_eq!((corner.rect().x0, corner.rect().z0), (0, 0));
@@ -315,24 +289,8 @@ mod tests {
             corner.sample_bilinear(3.0, -2.0),
             hf.sample_bilinear(3.0, -2.0)
         );
-        assert!(
-            hf.window(Rect {
-                x0: 0,
-                z0: 0,
-                w: 1,
-                h: 5
-            })
-            .is_err()
-        );
-        assert!(
-            hf.window(Rect {
-                x0: 39,
-                z0: 0,
-                w: 2,
-                h: 5
-            })
-            .is_err()
-        );
+        assert!(hf.window(r(0, 0, 1, 5)).is_err());
+        assert!(hf.window(r(39, 0, 2, 5)).is_err());
     }
 
     #[test]

@@ -33,7 +33,9 @@
 //!    [`crate::granular::BodyInit::Object`]; position in sim units, moved up (or down, at
 //!    most a particle) until its shell's particles just touch the granules under it, pair by
 //!    pair, so it sits on the bed's surface (`lift_m` in the event; half a particle up where
-//!    no granule lies under it); velocity divided by the scale by the backend). A resting
+//!    no granule lies under it; an object falling faster than `contact_speed_m_s` is only
+//!    moved up, out of the granules, and falls onto them itself); velocity divided by the
+//!    scale by the backend). A resting
 //!    object whose shell set on the bed would reach above the grid gives up
 //!    (`object_on_heightfield`, `grid_height`). Its mass and inertia in sim units take one particle's mass as the mass of a
 //!    sphere of the particle diameter at [`WorldOptions::grain_density_kg_m3`].
@@ -1374,8 +1376,10 @@ impl<B: GranularBackend> World<B> {
         // Set on the bed's surface: moved up (or down, at most a particle) until its shell's
         // particles just touch the granules' (a freshly settled bed may stand above or below
         // the heightfield it came from, and a coarse shell's particles reach below the mesh);
-        // half a particle up where no granule lies under it.
+        // half a particle up where no granule lies under it. A falling object is only moved
+        // up, out of the granules: it comes down onto them itself, without a jump.
         let body = &self.objects[i].body;
+        let falling = body.velocity(shape).y < -self.options.contact_speed_m_s;
         let (p, q, top_y) = (body.position, body.orientation, body.top_y(shape));
         let shell_w: Vec<Vec3> = shell
             .offsets_m
@@ -1387,7 +1391,7 @@ impl<B: GranularBackend> World<B> {
             lo = lo.min(*w);
             hi = hi.max(*w);
         }
-        let mut lift = 0.5 * s;
+        let mut lift = if falling { 0.0 } else { 0.5 * s };
         let mut pos = std::mem::take(&mut self.scratch);
         if lo.is_finite() && self.manager.read_positions(id, &mut pos).is_ok() {
             let (a, b) = (lo - Vec3::splat(s), hi + Vec3::splat(s));
@@ -1406,7 +1410,8 @@ impl<B: GranularBackend> World<B> {
                 }
             }
             if need.is_finite() {
-                lift = (need + ENTRY_CLEARANCE * s).max(-s);
+                let least = if falling { 0.0 } else { -s };
+                lift = (need + ENTRY_CLEARANCE * s).max(least);
             }
         }
         self.scratch = pos;
