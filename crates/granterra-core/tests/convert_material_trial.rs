@@ -142,7 +142,28 @@ fn damped_modes() -> Vec<bool> {
 
 fn base_calibration(damped: bool) -> Calibration {
     if damped {
-        Calibration::damped()
+        let mut c = Calibration::damped();
+        // `GRANTERRA_TRIAL_DRAG="rate,hold,release"`: another settling drag for the damped runs.
+        if let Ok(g) = std::env::var("GRANTERRA_TRIAL_DRAG") {
+            let f: Vec<f32> = g
+                .split(',')
+                .map(|x| {
+                    x.trim().parse().unwrap_or_else(|_| {
+                        panic!("GRANTERRA_TRIAL_DRAG={g:?}: {x:?}: not a number")
+                    })
+                })
+                .collect();
+            assert!(
+                f.len() == 3,
+                "GRANTERRA_TRIAL_DRAG={g:?}: expected rate,hold,release"
+            );
+            c.settling = granterra_core::granular::material::SettlingDrag {
+                rate: f[0],
+                hold_frames: f[1] as u32,
+                release_frames: f[2] as u32,
+            };
+        }
+        c
     } else {
         Calibration::undamped()
     }
