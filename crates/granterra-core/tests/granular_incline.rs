@@ -32,7 +32,7 @@ fn without_rolling_resistance_a_granule_tips_down_thirty_degrees_but_holds_twent
 
 #[test]
 fn sand_granule_slides_or_tips_down_fifty_degrees() {
-    // Above the friction angle (mu = 1) nothing holds it.
+    // Far above the bedrock's friction angle (mu = 0.6, 31 degrees) nothing holds it.
     let d = drift_on_incline(50.0, &MaterialSpec::default());
     println!("sand on 50 degrees: moved {d:.3} diameters in 2 s");
     assert!(d > 1.0, "moved {d} diameters");
@@ -41,8 +41,9 @@ fn sand_granule_slides_or_tips_down_fifty_degrees() {
 #[test]
 fn low_friction_granule_slides_on_thirty_degrees_unless_the_bedrock_grips() {
     // Friction 0.25, rolling 0.1 pours at 30-35 degrees but a lone granule slides on bedrock
-    // steeper than 13 degrees; rough bedrock (its own friction 1.0, rolling 0.3, the preset's
-    // values) holds it on 30 without changing the granule-granule contacts.
+    // steeper than 13 degrees (its bedrock follows the overridden coefficients); rough
+    // bedrock (its own friction 1.0, rolling 0.3) holds it on 30 without changing the
+    // granule-granule contacts.
     let low = MaterialSpec {
         friction: Some(0.25),
         rolling_friction: Some(0.1),

@@ -37,7 +37,7 @@ fn body_positions(s: &GranularSim) -> Vec<Vec3> {
 ///
 /// For calibration, `GRANTERRA_SETTLE_MATERIAL="friction=0.6,rolling=0.15,damping=50"` runs it
 /// with a candidate material (keys `friction`, `rolling`, `kroll`, `damping`, `stiffness`,
-/// `shear_stiffness`, `shear_viscosity`); the older `GRANTERRA_FRICTION` and `GRANTERRA_ROLL`
+/// `shear_stiffness`, `shear_viscosity`, `bedrock_friction`, `bedrock_rolling`); the older `GRANTERRA_FRICTION` and `GRANTERRA_ROLL`
 /// set the friction and the rolling resistance alone.
 #[test]
 fn settled_stack_stays_put_for_ten_seconds() {
@@ -66,6 +66,8 @@ fn settled_stack_stays_put_for_ten_seconds() {
                 "stiffness" => &mut material.stiffness,
                 "shear_stiffness" => &mut material.shear_stiffness,
                 "shear_viscosity" => &mut material.shear_viscosity,
+                "bedrock_friction" => &mut material.bedrock_friction,
+                "bedrock_rolling" => &mut material.bedrock_rolling_friction,
                 _ => panic!("GRANTERRA_SETTLE_MATERIAL: unknown key {k:?}"),
             };
             *slot = Some(x);

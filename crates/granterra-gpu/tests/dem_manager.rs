@@ -181,9 +181,11 @@ fn a_patch_cycles_through_the_manager_on_the_gpu_as_on_the_cpu() {
          {mean_cg:+.2e} m",
         cpu.frames, gpu.frames
     );
-    // The round trip of a small patch on rolling terrain (measured 0.26 / +0.15 diameters on
-    // both backends: the conversion's error, not the stepper's).
-    assert!(rms_g < 0.4 * s && mean_g.abs() < 0.25 * s, "gpu round trip");
+    // The round trip of a small patch on rolling terrain, reverted as soon as the loose rest
+    // rule allows (measured 0.39 / +0.25 diameters on both backends with the sand preset,
+    // 0.26 / +0.15 with the former one: the conversion's error on a bed 12 diameters wide,
+    // not the stepper's).
+    assert!(rms_g < 0.5 * s && mean_g.abs() < 0.35 * s, "gpu round trip");
     assert!(
         (rms_g - rms_c).abs() < 0.02 * s,
         "the same round trip as the cpu's"

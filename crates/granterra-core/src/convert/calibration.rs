@@ -1,31 +1,40 @@
 //! The packing constants that make a settled stack's surface sit at the heightfield's height.
 //!
-//! Measured with the CPU stepper (sand preset) by `tests/convert_calibrate.rs` (an ignored
-//! test that prints the numbers): flat patches of two depths are stacked, settled until at
-//! rest, rendered top-down and sampled like [`super::to_heightfield`] does. The rendered
-//! surface above the bedrock, `H`, is linear in the granules per unit area `n / a^2`:
-//! `H = volume_per_granule * n / a^2 + surface_offset`; the two runs give both constants.
+//! Measured with the CPU stepper (sand preset) by `tests/convert_calibrate.rs` and
+//! `tests/convert_material_trial.rs` (ignored tests that print the numbers): flat patches of
+//! two depths are stacked, settled, rendered top-down and sampled like
+//! [`super::to_heightfield`] does. The rendered surface above the bedrock, `H`, is linear in
+//! the granules per unit area `n / a^2`: `H = volume_per_granule * n / a^2 + surface_offset`;
+//! the two runs give both constants.
 //!
-//! Without the drag ([`Calibration::undamped`]), measured (4 and 8 diameters deep, 40 x 40
-//! diameter patch, 1 m cells, 0.25 m particles,
-//! the sand preset with friction 1.0 and rolling resistance 0.3): after 100 frames
-//! 3.298 d^3 and 0.356 d, after 200 frames 3.292 d^3 and 0.361 d (the surface stops sinking
-//! after about 100 frames). With the earlier sand (friction 0.5, no rolling resistance) the
-//! same runs gave 3.18 d^3 and 0.36 d.
+//! The sand preset is friction 0.2, rolling resistance 0.1, on bedrock 0.6 / 0.2 (calibrated
+//! to pour at 30-35 degrees, docs/dem-repose.md). Its constants:
+//! - The default ([`Calibration::default`], also [`Calibration::damped`]), with the settling
+//!   drag [`SETTLING_DRAG`] (2 / t0 for 50 frames, released over 10; see [`SettlingDrag`]):
+//!   3.105 d^3, surface 0.414 d, slope 0.37. The flat measurement (4 and 8 diameters deep,
+//!   40 x 40 diameter patch, 1 m cells, 0.25 m particles, 100 frames) gives 3.120 d^3 and
+//!   0.445 d; round trips with 3.105 / 0.414 (measured for friction 0.25 / rolling 0.1)
+//!   come back flat within -0.007..-0.012 d of the terrain (seeds 0-2), so those are kept.
+//!   The slope offset zeroes the 20- and 30-degree means between them (0.39: 20 degrees
+//!   -0.008..-0.024 d; 0.42: both lower by 0.013 and 0.024 d). Round trips (seeds 0, 1, 2;
+//!   RMS d / volume): flat 0.031-0.038 / -0.32..-0.47%, 20 degrees 0.056-0.066 /
+//!   +0.05..+0.32%, 30 degrees 0.079-0.082 / -0.06..+0.40%, rough 0.053-0.058 /
+//!   +0.07..+0.41% (the 30-degree bed's centroid goes 0.3-0.5 d downhill and still creeps
+//!   after the drag).
+//! - The drag was chosen by 30-degree round trips with this material (`hold + release`
+//!   frames): 0.5 / t0 for 40 + 20 (the former drag) 0.107 d (0.112-0.116 d in other
+//!   sittings); 1 / t0 for 40 + 20 0.080 d; 2 / t0 for 40 + 20 0.075-0.081 d with 20 degrees
+//!   at up to -0.96%; 3 / t0 for 45 + 15 20 degrees at -0.90..-1.08%; 2 / t0 for 60 + 20
+//!   0.064-0.066 d (but 20 frames longer to settle). 2 / t0 for 50 + 10 keeps the former
+//!   60 frames.
+//! - Without the drag ([`Calibration::undamped`], the paper's plain settling): 3.0946 d^3
+//!   measured, the surface 0.353 d (the measured 0.393 less the flat round trip's -0.040 d
+//!   mean), slope 0.40. Its 30-degree bed flows (0.2 d and more).
 //!
-//! The default ([`Calibration::default`], also [`Calibration::damped`]): the same measurement
-//! with the settling drag [`SETTLING_DRAG`]
-//! (0.5 / t0 for 40 frames, released over 20; see [`SettlingDrag`]) gave 3.174 d^3 and
-//! 0.570 d after 100 frames, 3.172 d^3 and 0.572 d after 200: the damped bed packs denser in
-//! the bulk but its top stands higher. Round trips (tests/convert_roundtrip.rs) with 3.17 /
-//! 0.57 / 0.34 came out 0.017 d low on flat ground and 0.036 d low at 30 degrees (the border
-//! band included in the volume), so the surface and slope offsets are 0.56 and 0.32 (0.55 /
-//! 0.31 gave +0.042 d at 20 degrees: the rounded granule counts move a run's mean by a few
-//! hundredths of a diameter). With it the 40 d test patch's round trips pass at 30 degrees
-//! (0.061 d, -0.86%; 0.13 d without). The drag was chosen by round trips at 30 degrees (RMS
-//! about the mean, 100 frames, the undamped constants): none 0.128 / 0.135 d (seeds 0 / 1),
-//! 0.5 / t0 0.088 / 0.104 d, 1 / t0 0.088-0.094 d, 2, 4 and 8 / t0 0.100, 0.103 and 0.106 d
-//! (seed 0); printed by `measure_settling` in tests/convert_calibrate.rs.
+//! The former preset (friction 1.0, rolling 0.3, poured at 44 degrees) had 3.17 d^3 / 0.55 d
+//! / 0.32 with the drag 0.5 / t0 for 40 + 20 frames (flat 0.045 d / -0.97%, 30 degrees
+//! 0.071 d / -0.00%) and 3.30 / 0.36 / 0.34 without it (30 degrees 0.116 d). The sections
+//! below were measured with it; their mechanisms hold, their digits are its.
 //!
 //! Since the frozen ring is placed after the live granules (below), its surface offset is
 //! 0.55: flat 0.045 d / -0.97%, 30 degrees 0.071 d / -0.00% (0.56 gave flat -1.17% with the
@@ -66,9 +75,9 @@ use crate::granular::material::SettlingDrag;
 
 /// The settling drag of a converted patch (measured, see the module documentation).
 pub const SETTLING_DRAG: SettlingDrag = SettlingDrag {
-    rate: 0.5,
-    hold_frames: 40,
-    release_frames: 20,
+    rate: 2.0,
+    hold_frames: 50,
+    release_frames: 10,
 };
 
 /// Constants of the stacking, sim units (particle diameters).
@@ -116,10 +125,10 @@ pub const COLUMN_SPACING: f32 = 1.5;
 /// above the other at `sqrt 2`; the small gap lets each layer drop into place.
 pub const PLACING_SPACING: f32 = 1.45;
 /// Settled bed volume per granule, diameters^3, with the settling drag (measured, see the
-/// module documentation): a sphere packing fraction of `4 (pi / 6) / 3.17 = 0.66`.
-pub const VOLUME_PER_GRANULE: f32 = 3.17;
+/// module documentation): a sphere packing fraction of `4 (pi / 6) / 3.105 = 0.67`.
+pub const VOLUME_PER_GRANULE: f32 = 3.105;
 /// Rendered surface above the bulk level, diameters, with the settling drag (measured).
-pub const SURFACE_OFFSET: f32 = 0.55;
+pub const SURFACE_OFFSET: f32 = 0.414;
 /// Column jitter, +- diameters.
 pub const COLUMN_JITTER: f32 = 0.03;
 /// Extra rendered surface height per unit of slope, diameters (measured): on a slope the
@@ -128,8 +137,9 @@ pub const COLUMN_JITTER: f32 = 0.03;
 /// Round trips 4 diameters deep left the surface 0.158 d high at 20 degrees and 0.241 d high
 /// at 30 degrees without this term and without the settling drag; with 0.42 it stood 0.046 d
 /// and 0.044 d low (removing granules also removes some of the creep), which interpolates to
-/// 0.33-0.35 undamped ([`Calibration::undamped`]: 0.34); with the drag 0.32.
-pub const SLOPE_OFFSET: f32 = 0.32;
+/// 0.33-0.35 undamped; with the drag 0.32 (the former preset). The sand preset with its drag:
+/// 0.37 (module documentation).
+pub const SLOPE_OFFSET: f32 = 0.37;
 
 impl Default for Calibration {
     fn default() -> Self {
@@ -148,19 +158,18 @@ impl Default for Calibration {
 
 impl Calibration {
     /// The default: the bed settles under the settling drag [`SETTLING_DRAG`], with its
-    /// constants (see the module documentation): 3.17 d^3, surface 0.55 d, slope 0.32.
+    /// constants (see the module documentation): 3.105 d^3, surface 0.414 d, slope 0.37.
     pub fn damped() -> Self {
         Self::default()
     }
     /// The calibration of a bed settled without the settling drag (the paper's plain
-    /// settling), with its own constants: 3.30 d^3, surface 0.36 d, slope 0.34. Sloped beds
-    /// creep downhill while they pack without the drag (30 degrees: 0.116 d RMS, see
-    /// tests/convert_roundtrip.rs).
+    /// settling), with its own constants: 3.0946 d^3, surface 0.353 d, slope 0.40. Sloped
+    /// beds creep downhill while they pack without the drag (see tests/convert_roundtrip.rs).
     pub fn undamped() -> Self {
         Self {
-            volume_per_granule: 3.30,
-            surface_offset: 0.36,
-            slope_offset: 0.34,
+            volume_per_granule: 3.0946,
+            surface_offset: 0.353,
+            slope_offset: 0.40,
             settling: SettlingDrag::OFF,
             ..Self::default()
         }

@@ -57,7 +57,7 @@ pub struct MaterialSpec {
     /// restitution about 0.58 at an impact speed of `sqrt(g d)`; restitution falls slowly with
     /// speed, see docs/dem-model.md).
     pub damping: Option<f32>,
-    /// Coulomb friction coefficient `mu`, dimensionless (sand 1.0).
+    /// Coulomb friction coefficient `mu`, dimensionless (sand 0.2; its bedrock 0.6).
     pub friction: Option<f32>,
     /// Tangential viscosity `k_t`, in weights x t0 per diameter: Bell's velocity cap, and the
     /// dashpot of the spring model (sand 50).
@@ -65,7 +65,7 @@ pub struct MaterialSpec {
     /// Tangential spring stiffness `k_s` of the spring model (scaled by `xi^(1/2)`), in
     /// weights per diameter^(3/2) (sand 4e3).
     pub shear_stiffness: Option<f32>,
-    /// Rolling resistance coefficient `mu_r` (dimensionless, 0 turns it off), sand 0.3. With
+    /// Rolling resistance coefficient `mu_r` (dimensionless, 0 turns it off), sand 0.1 (its bedrock 0.2). With
     /// the spring shear model it is static (an elastic-plastic rolling spring with contact
     /// history): each contact accumulates the rolling part `w_roll` of the two bodies'
     /// relative rotation into an angle `theta` and opposes it with the torque
@@ -80,11 +80,13 @@ pub struct MaterialSpec {
     /// Coulomb friction coefficient of particle-bedrock contacts only, dimensionless: the
     /// bedrock under a granular layer is rough (compacted or cemented material), not a smooth
     /// plane, so it may grip harder than granule on granule. Walls and particle-particle
-    /// contacts keep [`friction`](Self::friction). Unset: the resolved `friction` (every preset).
+    /// contacts keep [`friction`](Self::friction). Unset: the preset's (sand 0.6, gravel and
+    /// rubble their `friction`), or the overridden `friction` where `friction` is set.
     pub bedrock_friction: Option<f32>,
     /// Rolling resistance coefficient of particle-bedrock contacts only, dimensionless (0 turns
     /// it off there), the same law as [`rolling_friction`](Self::rolling_friction), with the
-    /// same rolling viscosity. Unset: the resolved `rolling_friction` (every preset).
+    /// same rolling viscosity. Unset: the preset's (sand 0.2, gravel and rubble their
+    /// `rolling_friction`), or the overridden `rolling_friction` where that is set.
     pub bedrock_rolling_friction: Option<f32>,
     /// Which shear law: `"bell"` or `"spring"` (sand: `spring`, see docs/dem-repose.md).
     pub shear_model: Option<ShearModel>,
@@ -146,9 +148,23 @@ impl MaterialSpec {
         m.shear_model = self.shear_model.unwrap_or(m.shear_model);
         m.rolling_friction = o(self.rolling_friction, m.rolling_friction);
         m.rolling_viscosity = o(self.rolling_viscosity, m.rolling_viscosity);
-        // The bedrock's coefficients follow the resolved particle ones unless set.
-        m.bedrock_friction = o(self.bedrock_friction, m.friction);
-        m.bedrock_rolling_friction = o(self.bedrock_rolling_friction, m.rolling_friction);
+        // The bedrock's coefficients are the preset's unless set, or follow overridden
+        // particle ones.
+        let bed = |v: Option<f32>, particle: Option<f32>, resolved: f32, preset: f32| {
+            v.unwrap_or(if particle.is_some() { resolved } else { preset })
+        };
+        m.bedrock_friction = bed(
+            self.bedrock_friction,
+            self.friction,
+            m.friction,
+            m.bedrock_friction,
+        );
+        m.bedrock_rolling_friction = bed(
+            self.bedrock_rolling_friction,
+            self.rolling_friction,
+            m.rolling_friction,
+            m.bedrock_rolling_friction,
+        );
         m.substeps_per_contact = o(self.substeps_per_contact, m.substeps_per_contact);
         m.reference_overlap = o(self.reference_overlap, m.reference_overlap);
         m.rest_speed = o(self.rest_speed, m.rest_speed);
@@ -177,10 +193,10 @@ pub struct Material {
     pub rolling_friction: f32,
     /// See [`MaterialSpec::rolling_viscosity`].
     pub rolling_viscosity: f32,
-    /// See [`MaterialSpec::bedrock_friction`]; every preset sets it to its `friction`.
+    /// See [`MaterialSpec::bedrock_friction`] (sand 0.6; gravel and rubble their `friction`).
     pub bedrock_friction: f32,
-    /// See [`MaterialSpec::bedrock_rolling_friction`]; every preset sets it to its
-    /// `rolling_friction`.
+    /// See [`MaterialSpec::bedrock_rolling_friction`] (sand 0.2; gravel and rubble their
+    /// `rolling_friction`).
     pub bedrock_rolling_friction: f32,
     /// See [`MaterialSpec::substeps_per_contact`].
     pub substeps_per_contact: f32,
@@ -297,14 +313,14 @@ impl Material {
         let sand = Self {
             stiffness: 1.0e4,
             damping: 100.0,
-            friction: 1.0,
+            friction: 0.2,
             shear_viscosity: 50.0,
             shear_stiffness: 4.0e3,
             shear_model: ShearModel::Spring,
-            rolling_friction: 0.3,
+            rolling_friction: 0.1,
             rolling_viscosity: 10.0,
-            bedrock_friction: 1.0,
-            bedrock_rolling_friction: 0.3,
+            bedrock_friction: 0.6,
+            bedrock_rolling_friction: 0.2,
             substeps_per_contact: 20.0,
             reference_overlap: 0.02,
             rest_speed: 0.02,
@@ -317,7 +333,9 @@ impl Material {
                 stiffness: 2.0e4,
                 damping: 150.0,
                 friction: 1.1,
+                rolling_friction: 0.3,
                 bedrock_friction: 1.1,
+                bedrock_rolling_friction: 0.3,
                 shear_stiffness: 8.0e3,
                 ..sand
             },
@@ -464,8 +482,15 @@ mod tests {
     }
 
     #[test]
-    fn bedrock_coefficients_default_to_the_resolved_particle_ones() {
-        for preset in [Preset::Sand, Preset::Gravel, Preset::Rubble] {
+    fn bedrock_coefficients_default_to_the_presets_or_the_overridden_particle_ones() {
+        // Sand's bedrock grips harder than its granules (docs/dem-repose.md).
+        let sand = MaterialSpec::default().resolve().unwrap();
+        assert_eq!((sand.friction, sand.rolling_friction), (0.2, 0.1));
+        assert_eq!(
+            (sand.bedrock_friction, sand.bedrock_rolling_friction),
+            (0.6, 0.2)
+        );
+        for preset in [Preset::Gravel, Preset::Rubble] {
             let m = Material::preset(preset);
             assert_eq!(m.bedrock_friction, m.friction, "{preset:?}");
             assert_eq!(m.bedrock_rolling_friction, m.rolling_friction, "{preset:?}");
