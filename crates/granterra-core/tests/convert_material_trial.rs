@@ -140,19 +140,24 @@ fn damped_modes() -> Vec<bool> {
     }
 }
 
+/// The comma-separated numbers of `part` of the variable `var` (whose whole value is `g`);
+/// a bad one panics naming the variable and the value.
+fn numbers(var: &str, g: &str, part: &str) -> Vec<f32> {
+    part.split(',')
+        .map(|x| {
+            x.trim()
+                .parse()
+                .unwrap_or_else(|_| panic!("{var}={g:?}: {x:?}: not a number"))
+        })
+        .collect()
+}
+
 fn base_calibration(damped: bool) -> Calibration {
     if damped {
         let mut c = Calibration::damped();
         // `GRANTERRA_TRIAL_DRAG="rate,hold,release"`: another settling drag for the damped runs.
         if let Ok(g) = std::env::var("GRANTERRA_TRIAL_DRAG") {
-            let f: Vec<f32> = g
-                .split(',')
-                .map(|x| {
-                    x.trim().parse().unwrap_or_else(|_| {
-                        panic!("GRANTERRA_TRIAL_DRAG={g:?}: {x:?}: not a number")
-                    })
-                })
-                .collect();
+            let f = numbers("GRANTERRA_TRIAL_DRAG", &g, &g);
             assert!(
                 f.len() == 3,
                 "GRANTERRA_TRIAL_DRAG={g:?}: expected rate,hold,release"
@@ -382,14 +387,7 @@ fn constants(material: Material, name: &str, damped: bool) -> Calibration {
             .get(usize::from(damped))
             .or(pairs.first())
             .unwrap_or_else(|| panic!("GRANTERRA_TRIAL_CONSTANTS={g:?}: empty"));
-        let f: Vec<f32> = pick
-            .split(',')
-            .map(|x| {
-                x.trim().parse().unwrap_or_else(|_| {
-                    panic!("GRANTERRA_TRIAL_CONSTANTS={g:?}: {x:?}: not a number")
-                })
-            })
-            .collect();
+        let f = numbers("GRANTERRA_TRIAL_CONSTANTS", g, pick);
         assert!(
             f.len() == 2 || f.len() == 3,
             "GRANTERRA_TRIAL_CONSTANTS={g:?}: expected volume_per_granule,surface_offset[,slope_offset]"
