@@ -42,6 +42,16 @@ cell_size_m = 0.5
 base_m = 3.0
 "#;
 
+/// A pool of one 5 m patch of 0.25 m particles, 0.75 m deep, asked for 0.5 s ahead.
+const POOL_OF_ONE: &str = "[manager]
+pool_size = 1
+patch_size_m = 5.0
+patch_depth_m = 0.75
+lookahead_s = 0.5
+particle_scale_m = 0.25
+revert_after_s = 60.0
+";
+
 fn fast_settings(scene: &Scene) -> ManagerSettings {
     ManagerSettings {
         settle_frames: 20,
@@ -187,14 +197,7 @@ fn a_patch_is_asked_for_early_enough_to_take_a_high_drop_before_it_lands() {
     let cube = cube_obj(0.8);
     let text = format!(
         r#"{FLAT}
-[manager]
-pool_size = 1
-patch_size_m = 5.0
-patch_depth_m = 0.75
-lookahead_s = 0.5
-particle_scale_m = 0.25
-revert_after_s = 60.0
-[[object]]
+{POOL_OF_ONE}[[object]]
 mesh = "{}"
 position = [10.0, 13.4, 10.0]
 density_kg_m3 = 900.0
@@ -258,14 +261,7 @@ fn the_prediction_asks_for_a_patch_before_the_contact_and_a_full_pool_leaves_the
     // Pool of one, taken by a patch placed by hand far from where the second object lands.
     let text = format!(
         r#"{FLAT}
-[manager]
-pool_size = 1
-patch_size_m = 5.0
-patch_depth_m = 0.75
-lookahead_s = 0.5
-particle_scale_m = 0.25
-revert_after_s = 60.0
-[[patch]]
+{POOL_OF_ONE}[[patch]]
 center = [4.0, 4.0]
 size_m = 5.0
 [[object]]
@@ -513,12 +509,7 @@ fn an_object_spawns_with_its_rotation_about_its_mesh_origin() {
     post.write_obj(&path, "test post").unwrap();
     let text = format!(
         r#"{FLAT}
-[manager]
-pool_size = 1
-patch_size_m = 5.0
-patch_depth_m = 0.75
-particle_scale_m = 0.25
-[[object]]
+{POOL_OF_ONE}[[object]]
 mesh = "{}"
 position = [10.0, 8.0, 10.0]
 rotation_deg = [90.0, 30.0, 0.0]

@@ -10,21 +10,19 @@ impl Heightfield {
     /// Continuous grid coordinates of a world point, clamped to `[0, width - 1] x [0, depth - 1]`.
     #[inline]
     pub fn world_to_grid(&self, wx: f32, wz: f32) -> [f64; 2] {
-        let gx = (f64::from(wx) - f64::from(self.origin[0])) / f64::from(self.cell_size);
-        let gz = (f64::from(wz) - f64::from(self.origin[1])) / f64::from(self.cell_size);
-        [
-            clamp_nan(gx, (self.width - 1) as f64),
-            clamp_nan(gz, (self.depth - 1) as f64),
-        ]
+        to_grid(
+            self.origin,
+            self.cell_size,
+            [self.width, self.depth],
+            wx,
+            wz,
+        )
     }
 
     /// World (x, z) of sample `(x, z)`, metres.
     #[inline]
     pub fn sample_to_world(&self, x: usize, z: usize) -> [f32; 2] {
-        [
-            self.origin[0] + x as f32 * self.cell_size,
-            self.origin[1] + z as f32 * self.cell_size,
-        ]
+        to_world(self.origin, self.cell_size, x, z)
     }
 
     /// Bilinear height at grid coordinates (already clamped to the grid).
@@ -117,22 +115,13 @@ fn box_samples(
     min_xz: [f32; 2],
     max_xz: [f32; 2],
 ) -> Rect {
-    let g = |v: f32, o: f32, n: usize| {
-        clamp_nan(
-            (f64::from(v) - f64::from(o)) / f64::from(cell),
-            (n - 1) as f64,
-        )
-    };
-    let lo = |v: f32, o: f32, n: usize| (g(v, o, n).floor() as usize).saturating_sub(1);
-    let hi = |v: f32, o: f32, n: usize| ((g(v, o, n).floor() as usize) + 2).min(n - 1);
-    let (x0, z0) = (
-        lo(min_xz[0], origin[0], width),
-        lo(min_xz[1], origin[1], depth),
-    );
-    let (x1, z1) = (
-        hi(max_xz[0], origin[0], width),
-        hi(max_xz[1], origin[1], depth),
-    );
+    let grid = [width, depth];
+    let [ax, az] = to_grid(origin, cell, grid, min_xz[0], min_xz[1]);
+    let [bx, bz] = to_grid(origin, cell, grid, max_xz[0], max_xz[1]);
+    let lo = |g: f64| (g.floor() as usize).saturating_sub(1);
+    let hi = |g: f64, n: usize| ((g.floor() as usize) + 2).min(n - 1);
+    let (x0, z0) = (lo(ax), lo(az));
+    let (x1, z1) = (hi(bx, width), hi(bz, depth));
     Rect {
         x0,
         z0,
@@ -202,26 +191,15 @@ impl HeightWindow {
     /// World (x, z) of sample `(x, z)` of the whole grid, as [`Heightfield::sample_to_world`].
     #[inline]
     pub fn sample_to_world(&self, x: usize, z: usize) -> [f32; 2] {
-        [
-            self.origin[0] + x as f32 * self.cell_size,
-            self.origin[1] + z as f32 * self.cell_size,
-        ]
+        to_world(self.origin, self.cell_size, x, z)
     }
 
     /// Height at world `(wx, wz)` as [`Heightfield::sample_bilinear`] gives it, where the
     /// four samples around the point lie in the window (elsewhere the window's nearest cell
     /// is extended: a caller's error, checked in debug builds).
     pub fn sample_bilinear(&self, wx: f32, wz: f32) -> f32 {
-        let c = f64::from(self.cell_size);
         let [w, d] = self.grid;
-        let gx = clamp_nan(
-            (f64::from(wx) - f64::from(self.origin[0])) / c,
-            (w - 1) as f64,
-        );
-        let gz = clamp_nan(
-            (f64::from(wz) - f64::from(self.origin[1])) / c,
-            (d - 1) as f64,
-        );
+        let [gx, gz] = to_grid(self.origin, self.cell_size, self.grid, wx, wz);
         debug_assert!(
             {
                 let (ix, iz) = (
@@ -236,6 +214,24 @@ impl HeightWindow {
         );
         bilinear(&self.data, self.rect, self.grid, gx, gz) as f32
     }
+}
+
+/// Continuous grid coordinates of world `(wx, wz)` on a `grid` of samples placed at
+/// `origin` with `cell` spacing, clamped to it: what the heightfield and its windows share.
+#[inline]
+fn to_grid(origin: [f32; 2], cell: f32, [width, depth]: [usize; 2], wx: f32, wz: f32) -> [f64; 2] {
+    let gx = (f64::from(wx) - f64::from(origin[0])) / f64::from(cell);
+    let gz = (f64::from(wz) - f64::from(origin[1])) / f64::from(cell);
+    [
+        clamp_nan(gx, (width - 1) as f64),
+        clamp_nan(gz, (depth - 1) as f64),
+    ]
+}
+
+/// World (x, z) of sample `(x, z)` of a grid placed at `origin` with `cell` spacing, metres.
+#[inline]
+fn to_world(origin: [f32; 2], cell: f32, x: usize, z: usize) -> [f32; 2] {
+    [origin[0] + x as f32 * cell, origin[1] + z as f32 * cell]
 }
 
 /// Clamps to `[0, max]`, mapping NaN to 0.

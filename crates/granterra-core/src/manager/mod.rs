@@ -350,6 +350,12 @@ struct Patch {
     revert_thread: Option<DepthJob>,
 }
 
+/// What a revert splices: the whole depth image, or the samples a worker took of it.
+enum SpliceFrom<'a> {
+    Image(&'a crate::convert::DepthImage),
+    Samples(&'a crate::convert::SampledDepth),
+}
+
 /// The terrain manager: a fixed pool of backends and the patches leased from it.
 #[derive(Debug)]
 pub struct TerrainManager<B: GranularBackend> {
@@ -1400,7 +1406,7 @@ impl<B: GranularBackend> TerrainManager<B> {
             report.settle_wait_ms += t.elapsed().as_secs_f64() * 1e3;
             report.revert_rows += self.settings.revert_resolution[1];
             report.depth_threads_finished += 1;
-            return self.splice_samples(i, hf, &sampled);
+            return self.splice(i, hf, SpliceFrom::Samples(&sampled));
         }
         if self.patches[i].revert_job.is_none() {
             let slot = self.patches[i].slot;
@@ -1476,40 +1482,29 @@ impl<B: GranularBackend> TerrainManager<B> {
             .take()
             .ok_or("no depth render")?
             .into_image();
-        self.splice(i, hf, &image)
+        self.splice(i, hf, SpliceFrom::Image(&image))
     }
 
-    /// Writes patch `i`'s sampled heights (from its [`DepthJob`]) into the heightfield.
-    fn splice_samples(
-        &self,
-        i: usize,
-        hf: &mut Heightfield,
-        sampled: &crate::convert::SampledDepth,
-    ) -> Result<Option<SpliceReport>, String> {
-        splice_sampled(hf, &self.patches[i].spec, sampled, &self.splice_options())
-            .map(Some)
-            .map_err(|e| format!("to heightfield: {e}"))
-    }
-
-    /// The splice's options from the settings.
-    fn splice_options(&self) -> ToHeightfieldOptions {
-        ToHeightfieldOptions {
-            resolution: self.settings.revert_resolution,
-            border_ring: self.settings.border_ring,
-            smoothing: self.settings.revert_smoothing,
-        }
-    }
-
-    /// Splices patch `i`'s depth image into the heightfield.
+    /// Splices patch `i`'s revert into the heightfield: its depth image whole, or the samples
+    /// its [`DepthJob`] took of it.
     fn splice(
         &self,
         i: usize,
         hf: &mut Heightfield,
-        image: &crate::convert::DepthImage,
+        from: SpliceFrom<'_>,
     ) -> Result<Option<SpliceReport>, String> {
-        splice_depth(hf, &self.patches[i].spec, image, &self.splice_options())
-            .map(Some)
-            .map_err(|e| format!("to heightfield: {e}"))
+        let spec = &self.patches[i].spec;
+        let opts = ToHeightfieldOptions {
+            resolution: self.settings.revert_resolution,
+            border_ring: self.settings.border_ring,
+            smoothing: self.settings.revert_smoothing,
+        };
+        match from {
+            SpliceFrom::Image(image) => splice_depth(hf, spec, image, &opts),
+            SpliceFrom::Samples(sampled) => splice_sampled(hf, spec, sampled, &opts),
+        }
+        .map(Some)
+        .map_err(|e| format!("to heightfield: {e}"))
     }
 
     /// Restores the snapshot, logs the fault and returns the backend to the pool.

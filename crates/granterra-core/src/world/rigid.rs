@@ -81,8 +81,11 @@ impl RigidShape {
     pub fn with_at_most(&self, n: usize) -> RigidShape {
         let k = self.points.len().div_ceil(n.max(1)).max(1);
         RigidShape {
+            mass_kg: self.mass_kg,
+            inertia_kg_m2: self.inertia_kg_m2,
+            center_of_mass_m: self.center_of_mass_m,
             points: self.points.iter().copied().step_by(k).collect(),
-            ..self.clone()
+            radius_m: self.radius_m,
         }
     }
 
