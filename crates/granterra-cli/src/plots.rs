@@ -123,6 +123,19 @@ fn frame_rate(rows: &[FrameRow], path: &Path) -> PlotResult {
         })
         .collect();
     let avg = moving_average(&fps, 25);
+    // A paced run (its frames wait for the next 20 ms tick) also gets the rate it shows:
+    // 1000 / interval.
+    let paced = rows.iter().any(|r| r.interval_ms > r.frame_ms + 1.0);
+    let shown: Vec<f64> = rows
+        .iter()
+        .map(|r| {
+            if r.interval_ms > 0.0 {
+                1000.0 / r.interval_ms
+            } else {
+                0.0
+            }
+        })
+        .collect();
     let t: Vec<f64> = rows.iter().map(|r| r.sim_time_s).collect();
     let x_max = t.last().copied().unwrap_or(1.0).max(0.02);
     // A log axis: headless frames with nothing to step run at 10^4-10^5 fps, the stepping
@@ -172,6 +185,19 @@ fn frame_rate(rows: &[FrameRow], path: &Path) -> PlotResult {
         ))?
         .label("mean of 25 frames (0.5 s)")
         .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLUE.stroke_width(2)));
+    if paced {
+        let shown: Vec<f64> = shown.iter().map(|v| v.max(bottom)).collect();
+        let green = RGBColor(20, 140, 60);
+        chart
+            .draw_series(LineSeries::new(
+                t.iter().copied().zip(shown.iter().copied()),
+                green.stroke_width(2),
+            ))?
+            .label("shown, paced to 20 ms (1000 / interval)")
+            .legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 20, y)], green.stroke_width(2))
+            });
+    }
     chart
         .configure_series_labels()
         .label_font(("sans-serif", 14))

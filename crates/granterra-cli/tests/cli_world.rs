@@ -262,6 +262,20 @@ fn a_realtime_run_paces_its_frames_to_twenty_milliseconds() {
         wall_s >= 0.99 * paced_s,
         "wall {wall_s} s < paced {paced_s} s"
     );
+    // Each frame's interval is its work and its wait for the next tick: at least 20 ms, and
+    // the work's own where that overran; the paced ratio is taken over the intervals.
+    let iv = header.iter().position(|h| *h == "interval_ms").unwrap();
+    let intervals: Vec<f64> = csv
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').nth(iv).unwrap().parse().unwrap())
+        .collect();
+    for (i, w) in intervals.iter().zip(&work) {
+        assert!(*i >= w.max(19.9) - 1e-3, "interval {i} ms, work {w} ms");
+    }
+    let median = summary["interval_ms"]["median"].as_f64().unwrap();
+    assert!(median >= 19.9, "median interval {median} ms");
+    assert!(summary["stutter_ratio_paced"].as_f64().unwrap() >= 1.0);
     std::fs::remove_dir_all(&dir).ok();
 }
 

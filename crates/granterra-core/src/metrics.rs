@@ -90,6 +90,18 @@ pub struct FrameRow {
     pub gpu_bytes: u64,
     /// Terrain triangles drawn (0 without rendering).
     pub triangles: u64,
+    /// Wall time from this frame's start to the next frame's, milliseconds: the frame's work
+    /// and, in a paced run, its wait for the next 20 ms tick (the interval a display paced
+    /// to the frames shows it for; about `frame_ms` in an unpaced run).
+    pub interval_ms: f64,
+    /// Frames the drawn patches owe at the end of the frame under a step budget
+    /// (`StepBudget`; 0 without one).
+    pub patch_frames_owed: u64,
+    /// Frames due that the drawn patches skipped in this frame under a step budget (their
+    /// clocks fell behind the world's; 0 without one).
+    pub patch_frames_skipped: u64,
+    /// Frames the patches stepped in this frame (drawn and hidden), over all patches.
+    pub patch_frames_stepped: u64,
 }
 
 impl FrameRow {
@@ -104,7 +116,7 @@ impl FrameRow {
 }
 
 /// The columns of `metrics.csv`, in order.
-pub const CSV_COLUMNS: [&str; 20] = [
+pub const CSV_COLUMNS: [&str; 24] = [
     "frame",
     "sim_time_s",
     "frame_ms",
@@ -125,6 +137,10 @@ pub const CSV_COLUMNS: [&str; 20] = [
     "rss_bytes",
     "gpu_bytes",
     "triangles",
+    "interval_ms",
+    "patch_frames_owed",
+    "patch_frames_skipped",
+    "patch_frames_stepped",
 ];
 
 /// Writer of `metrics.csv`: a header line, then one line per frame.
@@ -153,7 +169,7 @@ impl MetricsCsv {
         let p = &r.patches;
         writeln!(
             self.out,
-            "{},{:.4},{:.4},{:.4},{:.4},{:.4},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
+            "{},{:.4},{:.4},{:.4},{:.4},{:.4},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{:.4},{},{},{}",
             r.frame,
             r.sim_time_s,
             r.frame_ms,
@@ -173,7 +189,11 @@ impl MetricsCsv {
             r.sim_bytes,
             r.rss_bytes,
             r.gpu_bytes,
-            r.triangles
+            r.triangles,
+            r.interval_ms,
+            r.patch_frames_owed,
+            r.patch_frames_skipped,
+            r.patch_frames_stepped
         )
         .map_err(|source| MetricsError::Io {
             path: self.path.clone(),
@@ -441,6 +461,19 @@ pub struct RunSummary {
     /// patches in the frames a conversion overlaps; this measures what the conversion adds to
     /// a frame. None without conversion work.
     pub conversion_cost_ratio: Option<f64>,
+    /// Frame intervals (`FrameRow::interval_ms`: start to start, the pacing wait included).
+    pub interval_ms: MsStats,
+    /// The stutter ratio of the intervals: the longest interval of a frame during a
+    /// conversion over the median interval. In a run paced to 20 ms frames it is what the
+    /// paced display shows (a frame whose work fits in its 20 ms is shown for 20 ms, one that
+    /// overruns for longer); in an unpaced run it follows `stutter_ratio`. None when no
+    /// conversion happened.
+    pub stutter_ratio_paced: Option<f64>,
+    /// Patch frames stepped over the run, over all patches (hidden and drawn).
+    pub patch_frames_stepped: u64,
+    /// Patch frames skipped under a step budget over the run: simulated time the drawn
+    /// patches lost against the world's (0 without a budget).
+    pub patch_frames_skipped: u64,
     /// Frames in which a conversion ran.
     pub conversion_frames: u64,
     /// The conversion episodes (runs of consecutive conversion frames), each with its local
@@ -486,6 +519,11 @@ impl RunSummary {
         let worst_work = rows.iter().map(|r| r.convert_ms).fold(0.0, f64::max);
         let conversion_cost_ratio = (worst_work > 0.0 && frame_ms.median > 0.0)
             .then(|| (frame_ms.median + worst_work) / frame_ms.median);
+        let interval_ms = MsStats::of(rows.iter().map(|r| r.interval_ms));
+        let stutter_ratio_paced = (!converting.is_empty() && interval_ms.median > 0.0).then(|| {
+            let worst = converting.iter().map(|r| r.interval_ms).fold(0.0, f64::max);
+            worst / interval_ms.median
+        });
         let episodes = stutter_episodes(rows);
         let stutter_ratio_local = episodes
             .iter()
@@ -521,6 +559,10 @@ impl RunSummary {
             stutter_ratio,
             stutter_ratio_local,
             conversion_cost_ratio,
+            interval_ms,
+            stutter_ratio_paced,
+            patch_frames_stepped: rows.iter().map(|r| r.patch_frames_stepped).sum(),
+            patch_frames_skipped: rows.iter().map(|r| r.patch_frames_skipped).sum(),
             conversion_frames: converting.len() as u64,
             conversion_episodes: episodes,
             shrink: None,
@@ -613,6 +655,34 @@ mod tests {
         assert_eq!(s.frame_ms_converting.max, 40.0);
         assert_eq!(s.convert_ms.max, 25.0);
         assert_eq!(s.median_fps, 100.0);
+    }
+
+    #[test]
+    fn the_paced_ratio_takes_the_intervals() {
+        // Paced to 20 ms: work of 2 ms idle and 15 ms stepping is shown for 20 ms each; a
+        // conversion frame whose work overran to 26 ms is shown for 26 ms.
+        let mut rows: Vec<FrameRow> = (0..20)
+            .map(|i| FrameRow {
+                frame: i,
+                frame_ms: if i % 2 == 0 { 2.0 } else { 15.0 },
+                interval_ms: 20.0,
+                patch_frames_stepped: 1,
+                patch_frames_skipped: u64::from(i % 2 == 1),
+                ..Default::default()
+            })
+            .collect();
+        rows[5].patches.staging = 1;
+        rows[5].frame_ms = 26.0;
+        rows[5].interval_ms = 26.0;
+        let s = RunSummary::from_rows(&rows);
+        assert_eq!(s.interval_ms.median, 20.0);
+        assert_eq!(s.stutter_ratio_paced, Some(1.3));
+        // The work's ratio takes the median of the work (nearest rank: an idle frame's).
+        assert_eq!(s.frame_ms.median, 2.0);
+        assert_eq!(s.stutter_ratio, Some(13.0));
+        assert_eq!((s.patch_frames_stepped, s.patch_frames_skipped), (20, 10));
+        rows[5].patches.staging = 0;
+        assert_eq!(RunSummary::from_rows(&rows).stutter_ratio_paced, None);
     }
 
     #[test]

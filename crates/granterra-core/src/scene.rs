@@ -197,6 +197,16 @@ pub struct ManagerSpec {
     /// A patch converted and settled on a worker thread and adopted settled by its pooled
     /// simulation (`ConversionBudget::settle_thread`). (default: false)
     pub settle_thread: bool,
+    /// Wall time per frame for stepping the drawn patches, milliseconds from the frame's
+    /// start; patches that need more fall behind the world (`StepBudget`). (default: none,
+    /// every patch steps every frame)
+    pub step_budget_ms: Option<f32>,
+    /// Deterministic budget of the drawn patches' stepping per frame, particle-substeps.
+    /// (default: none)
+    pub step_budget_particle_substeps: Option<u64>,
+    /// Most frames a patch falls behind under a step budget before frames are skipped.
+    /// (default: 2)
+    pub step_max_lag_frames: u32,
 }
 
 /// The default `[manager] scale_bands`.
@@ -256,6 +266,9 @@ impl Default for ManagerSpec {
             revert_budget_rows: None,
             to_granules_thread: false,
             settle_thread: false,
+            step_budget_ms: None,
+            step_budget_particle_substeps: None,
+            step_max_lag_frames: 2,
         }
     }
 }
@@ -611,6 +624,18 @@ impl Scene {
                 "manager.settle_budget_particle_substeps",
                 "must be at least 1",
             ));
+        }
+        if let Some(ms) = m.step_budget_ms {
+            v.positive("manager.step_budget_ms", ms)?;
+        }
+        if m.step_budget_particle_substeps == Some(0) {
+            return Err(self.invalid(
+                "manager.step_budget_particle_substeps",
+                "must be at least 1",
+            ));
+        }
+        if m.step_max_lag_frames == 0 {
+            return Err(self.invalid("manager.step_max_lag_frames", "must be at least 1"));
         }
         if let Some(r) = m.revert_budget_rows {
             if r < 8 {

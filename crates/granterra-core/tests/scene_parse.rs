@@ -516,6 +516,26 @@ fn bad_world_fields_are_refused_by_name() {
             "manager.particle_scale_m",
         ),
         (
+            "step-budget",
+            "[manager]\nstep_budget_ms = -14.0\n".to_owned(),
+            "manager.step_budget_ms",
+        ),
+        (
+            "step-budget-nan",
+            "[manager]\nstep_budget_ms = nan\n".to_owned(),
+            "manager.step_budget_ms",
+        ),
+        (
+            "step-budget-units",
+            "[manager]\nstep_budget_particle_substeps = 0\n".to_owned(),
+            "manager.step_budget_particle_substeps",
+        ),
+        (
+            "step-lag",
+            "[manager]\nstep_max_lag_frames = 0\n".to_owned(),
+            "manager.step_max_lag_frames",
+        ),
+        (
             "repeat-count",
             format!("{obj}repeat_every_s = 1.0\nrepeat_count = 0\n"),
             "object[0].repeat_count",

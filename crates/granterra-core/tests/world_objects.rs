@@ -562,3 +562,31 @@ fn a_coarse_copy_of_a_shape_keeps_its_mass_and_a_spread_of_its_points() {
     }
     assert_eq!(shape.with_at_most(10_000).points, shape.points);
 }
+
+#[test]
+fn a_wall_time_step_budget_applies_to_paced_worlds_only() {
+    // The scene's step budget in milliseconds paces a frame loop tied to a display; an
+    // unpaced (lock-step) world steps every patch every frame, deterministic. The
+    // deterministic budget and the lag apply to both.
+    let text = format!(
+        "{FLAT}{POOL_OF_ONE}step_budget_ms = 12.0\nstep_budget_particle_substeps = 5000\n\
+         step_max_lag_frames = 3\n"
+    );
+    let sc = scene(&text);
+    let budget = |realtime: bool| {
+        let opts = WorldOptions {
+            realtime,
+            ..WorldOptions::default()
+        };
+        let w = World::from_scene(&sc, vec![CpuBackend::new()], opts).unwrap();
+        w.manager().settings().step_budget
+    };
+    let paced = budget(true);
+    assert_eq!(paced.ms, Some(12.0));
+    assert_eq!(paced.particle_substeps, Some(5000));
+    assert_eq!(paced.max_lag_frames, 3);
+    let unpaced = budget(false);
+    assert_eq!(unpaced.ms, None);
+    assert_eq!(unpaced.particle_substeps, Some(5000));
+    assert_eq!(unpaced.max_lag_frames, 3);
+}

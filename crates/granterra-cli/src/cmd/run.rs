@@ -242,6 +242,8 @@ pub fn run_scene(scene: Scene, s: &Settings, inputs: &[PathBuf]) -> Result<()> {
             image = img;
         }
         row.frame_ms = t_frame.elapsed().as_secs_f64() * 1e3;
+        // Unpaced: the interval is the frame's work.
+        row.interval_ms = row.frame_ms;
         row.rss_bytes = rss_bytes();
         // Writing the PNG is output, not part of the frame's cost.
         if let (Some(img), Some(dir)) = (image, &frames_dir) {

@@ -307,6 +307,9 @@ fn drive(
             particles_drawn: wf.particles_drawn as u64,
             objects: wf.objects as u64,
             sim_bytes: world.sim_bytes(),
+            patch_frames_owed: u64::from(wf.report.step_frames_owed),
+            patch_frames_skipped: u64::from(wf.report.step_frames_skipped),
+            patch_frames_stepped: u64::from(wf.report.patch_frames_stepped),
             ..Default::default()
         };
         // Streamed: each frame's events reach the file at the frame's end, so a run that
@@ -341,15 +344,20 @@ fn drive(
                 .with_context(|| format!("{}: cannot write the frame", p.display()))?;
             frames_written += 1;
         }
-        csv.write_row(&row)?;
-        rows.push(row);
-        bar.inc(1);
+        // The interval: the frame's work and its wait for the next 20 ms tick (writing a PNG
+        // shortens the wait, it is not counted).
+        row.interval_ms = row.frame_ms;
         if s.realtime {
             let frame = std::time::Duration::from_secs_f32(granterra_core::granular::FRAME_DT);
             if let Some(rest) = frame.checked_sub(t_frame.elapsed()) {
+                let t_wait = Instant::now();
                 std::thread::sleep(rest);
+                row.interval_ms += t_wait.elapsed().as_secs_f64() * 1e3;
             }
         }
+        csv.write_row(&row)?;
+        rows.push(row);
+        bar.inc(1);
     }
     bar.finish_and_clear();
     let wall_s = wall.elapsed().as_secs_f64();
@@ -409,14 +417,18 @@ fn drive(
     )?;
 
     println!(
-        "{} frames ({:.2} s simulated, {:.1} fps median, stutter ratio {} (local {}, conversion's \
-         own {}), {} particles at most, {} backend{}) written to {}/",
+        "{} frames ({:.2} s simulated, {:.1} fps median, stutter ratio {}{} (local {}, \
+         conversion's own {}), {} particles at most{}, {} backend{}) written to {}/",
         total,
         summary.sim_time_s,
         summary.median_fps,
         summary
             .stutter_ratio
             .map_or("none (no conversion)".to_owned(), |r| format!("{r:.2}")),
+        match (s.realtime, summary.stutter_ratio_paced) {
+            (true, Some(r)) => format!(", paced {r:.2}"),
+            _ => String::new(),
+        },
         summary
             .stutter_ratio_local
             .map_or("none".to_owned(), |r| format!("{r:.2}")),
@@ -424,6 +436,17 @@ fn drive(
             .conversion_cost_ratio
             .map_or("none".to_owned(), |r| format!("{r:.2}")),
         summary.particles_peak,
+        if summary.patch_frames_skipped > 0 {
+            let kept = summary.patch_frames_stepped as f64
+                / (summary.patch_frames_stepped + summary.patch_frames_skipped) as f64;
+            format!(
+                ", {} patch frames skipped under the step budget ({:.0}% kept)",
+                summary.patch_frames_skipped,
+                kept * 100.0
+            )
+        } else {
+            String::new()
+        },
         backend,
         match &summary.adapter {
             Some(a) => format!(", {a}"),

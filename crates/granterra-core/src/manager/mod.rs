@@ -66,7 +66,7 @@ mod settle_job;
 mod slices;
 
 pub use events::{EventKind, ManagerEvent, PatchId, PatchState, Reason};
-pub use settings::{ConversionBudget, ManagerSettings};
+pub use settings::{ConversionBudget, ManagerSettings, StepBudget};
 pub use slices::{DEPTH_BAND_ROWS, SlicedDepthRender};
 
 use settle_job::{DepthInput, DepthJob, PatchSim, SettleJob, SettlePlan, energy_fault, settled};
@@ -310,6 +310,17 @@ pub struct FrameReport {
     /// Wall time this update waited for settle threads to keep step with simulated time,
     /// milliseconds (part of `convert_ms` and `settle_ms`).
     pub settle_wait_ms: f64,
+    /// Substeps of the drawn patches taken, over all drawn patches.
+    pub step_substeps: u32,
+    /// Particle-substeps (particles x substeps) of the drawn patches' stepping: the work
+    /// `StepBudget::particle_substeps` bounds.
+    pub step_particle_substeps: u64,
+    /// Frames due that drawn patches skipped under a [`StepBudget`], owing more than
+    /// `max_lag_frames` (simulated time they lost against the world's), over all patches.
+    pub step_frames_skipped: u32,
+    /// Frames the drawn patches still owe at the end of the update under a [`StepBudget`]
+    /// (a frame begun counts as owed), over all patches.
+    pub step_frames_owed: u32,
 }
 
 /// A live patch.
@@ -348,6 +359,18 @@ struct Patch {
     revert_job: Option<SlicedDepthRender>,
     /// The revert's depth image, drawn on a worker thread (with `settle_thread`).
     revert_thread: Option<DepthJob>,
+    /// Frames due and not yet stepped under a step budget (drawn patches only).
+    owed_frames: u32,
+    /// Substeps of its current frame taken under a step budget (0 between frames).
+    taken_in_frame: u32,
+    /// The update that last gave this patch substeps under a step budget.
+    served_update: u64,
+    /// The slice that last gave this patch substeps (the tie-break: the one served longest
+    /// ago first).
+    served_slice: u64,
+    /// Wall time of one of its substeps, milliseconds, from the last slice (a timed step
+    /// budget sizes the next slice with it).
+    ms_per_substep: Option<f64>,
 }
 
 /// What a revert splices: the whole depth image, or the samples a worker took of it.
@@ -374,6 +397,9 @@ pub struct TerrainManager<B: GranularBackend> {
     last_ready_s: Option<f64>,
     /// The heightfield's cell size, metres, from the last update (the leases' reach).
     cell_m: Option<f32>,
+    /// Updates run, and slices of a step budget given: the step budget's clocks.
+    updates: u64,
+    slices: u64,
 }
 
 impl<B: GranularBackend> TerrainManager<B> {
@@ -402,6 +428,8 @@ impl<B: GranularBackend> TerrainManager<B> {
             body_scratch: Vec::new(),
             last_ready_s: None,
             cell_m: None,
+            updates: 0,
+            slices: 0,
             settings,
         })
     }
@@ -679,6 +707,11 @@ impl<B: GranularBackend> TerrainManager<B> {
             on_thread: None,
             revert_job: None,
             revert_thread: None,
+            owed_frames: 0,
+            taken_in_frame: 0,
+            served_update: 0,
+            served_slice: 0,
+            ms_per_substep: None,
         });
         let i = self.patches.len() - 1;
         self.transition(i, PatchState::Staging, now, Reason::Requested);
@@ -855,7 +888,21 @@ impl<B: GranularBackend> TerrainManager<B> {
     /// settling ones within the conversion budget, converts and uploads staging patches
     /// within the byte budget, and moves patches along their lifecycle. Faults abort the patch and restore its region; they never fail the call.
     pub fn update(&mut self, hf: &mut Heightfield, now: f64, dt: f64) -> FrameReport {
+        self.update_in_frame(hf, now, dt, Instant::now())
+    }
+
+    /// [`Self::update`] within a frame that began at `frame_start`: a wall-time
+    /// [`StepBudget`] counts from there, so the caller's own work earlier in the frame uses
+    /// it up first.
+    pub fn update_in_frame(
+        &mut self,
+        hf: &mut Heightfield,
+        now: f64,
+        dt: f64,
+        frame_start: Instant,
+    ) -> FrameReport {
         let mut report = FrameReport::default();
+        self.updates += 1;
         self.cell_m = Some(hf.cell_size());
         // Frames due.
         if dt.is_finite() && dt > 0.0 {
@@ -904,8 +951,9 @@ impl<B: GranularBackend> TerrainManager<B> {
         }
 
         // Stepping: hidden settling in substeps within the budget, the drawn patches in whole
-        // frames.
+        // frames, or within the step budget.
         let t = Instant::now();
+        let budgeted = self.settings.step_budget.is_limited();
         let mut i = 0;
         while i < self.patches.len() {
             let state = self.patches[i].state;
@@ -913,7 +961,12 @@ impl<B: GranularBackend> TerrainManager<B> {
                 state,
                 PatchState::Settling | PatchState::FadingIn | PatchState::Active
             );
-            if !steps || report.frames == 0 {
+            if !steps {
+                self.patches[i].owed_frames = 0;
+                i += 1;
+                continue;
+            }
+            if report.frames == 0 && !(budgeted && state != PatchState::Settling) {
                 i += 1;
                 continue;
             }
@@ -922,6 +975,9 @@ impl<B: GranularBackend> TerrainManager<B> {
                 let r = self.settle(i, now, report.frames, &mut slice, &mut report);
                 report.settle_ms += t_settle.elapsed().as_secs_f64() * 1e3;
                 r
+            } else if budgeted {
+                self.owe(i, report.frames, &mut report);
+                Ok(())
             } else {
                 self.step(i, now, report.frames, &mut report)
             };
@@ -929,6 +985,9 @@ impl<B: GranularBackend> TerrainManager<B> {
                 Ok(()) => i += 1,
                 Err(msg) => self.abort(i, hf, now, msg, &mut report),
             }
+        }
+        if budgeted {
+            self.step_within_budget(hf, now, frame_start, &mut report);
         }
         // Hidden settling is conversion work: it counts in convert_ms, not step_ms.
         report.step_ms = (t.elapsed().as_secs_f64() * 1e3 - report.settle_ms).max(0.0);
@@ -1028,6 +1087,8 @@ impl<B: GranularBackend> TerrainManager<B> {
         for _ in 0..frames {
             let st = self.pool[slot].step_frame().map_err(|e| e.to_string())?;
             report.patch_frames_stepped += 1;
+            report.step_substeps += st.substeps;
+            report.step_particle_substeps += st.particles as u64 * u64::from(st.substeps);
             self.check_energy(i, &st)?;
             at_rest = st.at_rest;
         }
@@ -1041,6 +1102,147 @@ impl<B: GranularBackend> TerrainManager<B> {
             _ => {}
         }
         Ok(())
+    }
+
+    /// Under a step budget: patch `i` owes the `frames` due, at most `max_lag_frames` (the
+    /// rest are skipped and counted).
+    fn owe(&mut self, i: usize, frames: u32, report: &mut FrameReport) {
+        let lag = self.settings.step_budget.max_lag_frames;
+        let p = &mut self.patches[i];
+        let owed = p.owed_frames.saturating_add(frames);
+        report.step_frames_skipped += owed.saturating_sub(lag);
+        p.owed_frames = owed.min(lag);
+    }
+
+    /// Steps the drawn patches' owed frames in substeps while the step budget lasts: the
+    /// patch furthest behind first (owed frames less the part of its current frame taken),
+    /// the one served longest ago among equals; each owing patch at least one substep. A
+    /// frame ends (energy check, rest) with its last substep.
+    fn step_within_budget(
+        &mut self,
+        hf: &mut Heightfield,
+        now: f64,
+        frame_start: Instant,
+        report: &mut FrameReport,
+    ) {
+        let budget = self.settings.step_budget;
+        let mut ps_left = budget.particle_substeps;
+        let update = self.updates;
+        let elapsed_ms = || frame_start.elapsed().as_secs_f64() * 1e3;
+        let mut exhausted = false;
+        let mut stepped: Vec<PatchId> = Vec::new();
+        loop {
+            exhausted |= budget.ms.is_some_and(|ms| elapsed_ms() >= ms) || ps_left == Some(0);
+            // Once the budget is spent, only the patches not served this update yet (their
+            // one substep).
+            let pool = &self.pool;
+            let behind = |p: &Patch| {
+                let spf = pool[p.slot].stats().substeps_per_frame.max(1);
+                f64::from(p.owed_frames) - f64::from(p.taken_in_frame) / f64::from(spf)
+            };
+            let pick = self
+                .patches
+                .iter()
+                .enumerate()
+                .filter(|(_, p)| {
+                    matches!(p.state, PatchState::FadingIn | PatchState::Active)
+                        && p.owed_frames > 0
+                        && !(exhausted && p.served_update == update)
+                })
+                .max_by(|(_, a), (_, b)| {
+                    behind(a)
+                        .total_cmp(&behind(b))
+                        .then(b.served_slice.cmp(&a.served_slice))
+                })
+                .map(|(i, _)| i);
+            let Some(i) = pick else { break };
+            let slot = self.patches[i].slot;
+            let particles = self.pool[slot].stats().particles.max(1);
+            let mut n = u64::MAX;
+            if !exhausted {
+                if let Some(left) = ps_left {
+                    n = n.min(left / particles as u64);
+                }
+                if let Some(ms) = budget.ms {
+                    // Half of what is left at the last slice's pace, then measured again:
+                    // a slice that runs slower than the last (a core taken, an object
+                    // entered) overruns the budget by little.
+                    n = n.min(match self.patches[i].ms_per_substep {
+                        Some(per) => (0.5 * (ms - elapsed_ms()).max(0.0) / per.max(1e-6)) as u64,
+                        None => 1,
+                    });
+                }
+            }
+            if exhausted || n == 0 {
+                if self.patches[i].served_update == update {
+                    // Too little left for another substep of this one: the budget is spent.
+                    exhausted = true;
+                    continue;
+                }
+                n = 1;
+            }
+            let t = Instant::now();
+            let r = self.pool[slot].step_substeps(n.min(u64::from(u32::MAX)) as u32);
+            let ms = t.elapsed().as_secs_f64() * 1e3;
+            self.slices += 1;
+            let p = &mut self.patches[i];
+            p.served_update = update;
+            p.served_slice = self.slices;
+            let s = match r {
+                Ok(s) => s,
+                Err(e) => {
+                    self.abort(i, hf, now, e.to_string(), report);
+                    continue;
+                }
+            };
+            if s.substeps > 0 {
+                p.ms_per_substep = Some(ms / f64::from(s.substeps));
+            }
+            p.taken_in_frame += s.substeps;
+            report.step_substeps += s.substeps;
+            let ps = particles as u64 * u64::from(s.substeps);
+            report.step_particle_substeps += ps;
+            if let Some(left) = &mut ps_left {
+                *left = left.saturating_sub(ps);
+            }
+            let id = p.id;
+            if !stepped.contains(&id) {
+                stepped.push(id);
+                report.particles_active += self.pool[slot].stats().particles;
+            }
+            match s.frame {
+                Some(st) => {
+                    report.patch_frames_stepped += 1;
+                    if let Err(msg) = self.check_energy(i, &st) {
+                        self.abort(i, hf, now, msg, report);
+                        continue;
+                    }
+                    let p = &mut self.patches[i];
+                    p.owed_frames -= 1;
+                    p.taken_in_frame = 0;
+                    if st.at_rest {
+                        // At rest it steps no more until woken; it owes nothing.
+                        p.owed_frames = 0;
+                        if p.state == PatchState::Active {
+                            self.transition(i, PatchState::AtRest, now, Reason::CameToRest);
+                        }
+                    }
+                }
+                // Nothing taken and no frame ended (cannot happen with a frame owed): never
+                // spin on it.
+                None if s.substeps == 0 => self.patches[i].owed_frames = 0,
+                None => {}
+            }
+        }
+        for i in 0..self.patches.len() {
+            if self.patches[i].state == PatchState::FadingIn {
+                self.finish_fade(i, now);
+            }
+            let p = &self.patches[i];
+            if matches!(p.state, PatchState::FadingIn | PatchState::Active) {
+                report.step_frames_owed += p.owed_frames;
+            }
+        }
     }
 
     /// A non-finite or runaway kinetic energy in a frame's statistics is a fault.

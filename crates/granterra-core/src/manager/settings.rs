@@ -87,6 +87,9 @@ pub struct ManagerSettings {
     /// do: the stutter budget (see [`ConversionBudget`]). (default: unlimited, the old
     /// behaviour: each conversion whole in one update, settling at one frame per frame due)
     pub conversion_budget: ConversionBudget,
+    /// How much stepping of the drawn patches (fading in, active) one update may do (see
+    /// [`StepBudget`]). (default: unlimited: every drawn patch steps every frame due)
+    pub step_budget: StepBudget,
     /// Seed of the granule placement. (default: 0)
     pub seed: u64,
     /// The granular material. (default: sand)
@@ -148,6 +151,92 @@ pub struct ConversionBudget {
     /// patch takes the simulated time it takes in frames, however fast the frames run. For
     /// frame loops paced to wall time (`granterra run --realtime`). (default: false)
     pub settle_free_running: bool,
+}
+
+/// The per-update budget of the drawn patches' stepping, so that a frame loop paced to the
+/// display keeps its frame time when the patches need more than the machine gives them
+/// (the physics time budget of a real-time engine: a simulation that cannot keep up runs
+/// slower than the world instead of stretching the frame).
+///
+/// Without a budget every drawn patch steps each 20 ms frame due, whole, in the update, and
+/// the frame takes what the stepping takes. With one, the frames due are owed to each
+/// drawn patch and stepped in substeps (`GranularBackend::step_substeps`: a frame stepped in
+/// slices is bit-identical to one stepped whole) while the budget lasts, the patch that owes
+/// the most frames first (the one served longest ago among equals). A frame's rest
+/// detection, energy check and the move to at rest run when its last substep is taken. A
+/// patch owes at most `max_lag_frames` frames: the frames due beyond that are skipped (the
+/// patch's clock falls behind the world's, its sand moves in slow motion) and counted in
+/// [`super::FrameReport::step_frames_skipped`]. Each owing patch takes at least one substep
+/// per update, so every patch progresses (and a budget below one substep is exceeded by it).
+///
+/// `ms` runs from the start of the frame where the caller gives it
+/// ([`super::TerrainManager::update_in_frame`]: the world's objects and the manager's other
+/// work use it up first), else from the start of the update. `particle_substeps` is the
+/// deterministic budget for tests and reproducible runs. Backends that keep the trait's
+/// default `step_substeps` (the GPU one: a frame is submitted without waiting) step whole
+/// frames, and a submission costs little of a wall-time budget.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StepBudget {
+    /// Wall time for the drawn patches' stepping, milliseconds from the frame's start.
+    /// (default: none, no time limit)
+    pub ms: Option<f64>,
+    /// Particle-substeps (particles x substeps) of the drawn patches' stepping per update.
+    /// (default: none, no limit)
+    pub particle_substeps: Option<u64>,
+    /// Most frames a drawn patch owes before the frames due beyond are skipped; at least 1.
+    /// (default: 2)
+    pub max_lag_frames: u32,
+}
+
+impl Default for StepBudget {
+    fn default() -> Self {
+        Self {
+            ms: None,
+            particle_substeps: None,
+            max_lag_frames: 2,
+        }
+    }
+}
+
+impl StepBudget {
+    /// No limit: every drawn patch steps every frame due (the default).
+    pub fn unlimited() -> Self {
+        Self::default()
+    }
+
+    /// Whether a limit is set.
+    pub fn is_limited(&self) -> bool {
+        self.ms.is_some() || self.particle_substeps.is_some()
+    }
+
+    /// Refuses a non-positive or non-finite time, zero particle-substeps and a lag under one
+    /// frame, naming the field.
+    pub fn validate(&self) -> Result<(), ManagerError> {
+        if let Some(ms) = self.ms {
+            if !(ms.is_finite() && ms > 0.0) {
+                return Err(ManagerError::InvalidSetting {
+                    field: "manager.step_budget_ms",
+                    value: ms,
+                    reason: "must be positive and finite",
+                });
+            }
+        }
+        if self.particle_substeps == Some(0) {
+            return Err(ManagerError::InvalidSetting {
+                field: "manager.step_budget_particle_substeps",
+                value: 0.0,
+                reason: "must be at least 1",
+            });
+        }
+        if self.max_lag_frames == 0 {
+            return Err(ManagerError::InvalidSetting {
+                field: "manager.step_max_lag_frames",
+                value: 0.0,
+                reason: "must be at least 1",
+            });
+        }
+        Ok(())
+    }
 }
 
 impl ConversionBudget {
@@ -222,6 +311,7 @@ impl Default for ManagerSettings {
             revert_smoothing: Smoothing::Change,
             max_frames_per_update: 2,
             conversion_budget: ConversionBudget::default(),
+            step_budget: StepBudget::default(),
             seed: 0,
             material: Material::default(),
             calibration: Calibration::default(),
@@ -248,6 +338,11 @@ impl ManagerSettings {
                 to_granules_thread: spec.to_granules_thread,
                 settle_thread: spec.settle_thread,
                 settle_free_running: false,
+            },
+            step_budget: StepBudget {
+                ms: spec.step_budget_ms.map(f64::from),
+                particle_substeps: spec.step_budget_particle_substeps,
+                max_lag_frames: spec.step_max_lag_frames,
             },
             ..Self::default()
         }
@@ -350,6 +445,7 @@ impl ManagerSettings {
             }
         }
         self.conversion_budget.validate()?;
+        self.step_budget.validate()?;
         if self.max_frames_per_update == 0 {
             return bad("manager.max_frames_per_update", 0.0, "must be at least 1");
         }

@@ -598,6 +598,10 @@ impl<B: GranularBackend> World<B> {
         settings.particle_scale_m = finest;
         if options.realtime {
             settings.conversion_budget.settle_free_running = true;
+        } else {
+            // A wall-time step budget is for frame loops paced to a display: unpaced, every
+            // patch steps every frame (deterministic).
+            settings.step_budget.ms = None;
         }
         settings.material = scene
             .material
@@ -878,7 +882,10 @@ impl<B: GranularBackend> World<B> {
 
         // The manager.
         let t_manager = Instant::now();
-        let report = self.manager.update(&mut self.hf, now, f64::from(dt));
+        // A step budget counts from the frame's start: the objects' work above uses it first.
+        let report = self
+            .manager
+            .update_in_frame(&mut self.hf, now, f64::from(dt), t_objects);
         let manager_ms = t_manager.elapsed().as_secs_f64() * 1e3;
         let mut events: Vec<Event> = self
             .manager
