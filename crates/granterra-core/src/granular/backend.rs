@@ -262,7 +262,15 @@ impl GranularBackend for CpuBackend {
         }
         // The same stepper, so the simulation is taken over as it stands (histories and
         // rest clock included): it goes on exactly as if it had been stepped here.
-        *self = settled;
+        let old = std::mem::replace(self, settled);
+        // The previous patch's simulation holds the pool's whole capacity: freeing it costs
+        // the caller's frame milliseconds, so it is freed on a thread of its own (inline
+        // where none can be started).
+        if old.sim.is_some() {
+            let _ = std::thread::Builder::new()
+                .name("granterra-free".into())
+                .spawn(move || drop(old));
+        }
         Ok(())
     }
 

@@ -368,10 +368,13 @@ struct Patch {
     /// The slice that last gave this patch substeps (the tie-break: the one served longest
     /// ago first).
     served_slice: u64,
-    /// Wall time of one of its substeps, milliseconds, from the last slice (a timed step
-    /// budget sizes the next slice with it).
+    /// Wall time of one of its substeps, milliseconds: the slowest recent slice's pace (a
+    /// timed step budget sizes the next slice with it).
     ms_per_substep: Option<f64>,
 }
+
+/// Longest slice of substeps a timed step budget plans at once, milliseconds.
+const STEP_SLICE_MS: f64 = 2.0;
 
 /// What a revert splices: the whole depth image, or the samples a worker took of it.
 enum SpliceFrom<'a> {
@@ -1164,11 +1167,12 @@ impl<B: GranularBackend> TerrainManager<B> {
                     n = n.min(left / particles as u64);
                 }
                 if let Some(ms) = budget.ms {
-                    // Half of what is left at the last slice's pace, then measured again:
-                    // a slice that runs slower than the last (a core taken, an object
-                    // entered) overruns the budget by little.
+                    // Half of what is left, at most STEP_SLICE_MS, at the slowest recent
+                    // pace, then the clock is read again: a slice that runs slower than
+                    // planned (a core taken, a neighbour-list rebuild) overruns by little.
+                    let plan = (0.5 * (ms - elapsed_ms())).clamp(0.0, STEP_SLICE_MS);
                     n = n.min(match self.patches[i].ms_per_substep {
-                        Some(per) => (0.5 * (ms - elapsed_ms()).max(0.0) / per.max(1e-6)) as u64,
+                        Some(per) => (plan / per.max(1e-6)) as u64,
                         None => 1,
                     });
                 }
@@ -1196,7 +1200,11 @@ impl<B: GranularBackend> TerrainManager<B> {
                 }
             };
             if s.substeps > 0 {
-                p.ms_per_substep = Some(ms / f64::from(s.substeps));
+                // The slowest recent pace: up at once where a slice ran slow, down by a
+                // quarter a slice, so that a burst of slow substeps (a neighbour-list
+                // rebuild, a core taken) does not overrun the next slices.
+                let per = ms / f64::from(s.substeps);
+                p.ms_per_substep = Some(p.ms_per_substep.map_or(per, |old| per.max(0.75 * old)));
             }
             p.taken_in_frame += s.substeps;
             report.step_substeps += s.substeps;
