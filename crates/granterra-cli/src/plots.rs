@@ -112,30 +112,13 @@ type Series = (&'static str, RGBColor, fn(&FrameRow) -> f64);
 type PlotResult = std::result::Result<(), Box<dyn std::error::Error>>;
 
 fn frame_rate(rows: &[FrameRow], path: &Path) -> PlotResult {
-    let fps: Vec<f64> = rows
-        .iter()
-        .map(|r| {
-            if r.frame_ms > 0.0 {
-                1000.0 / r.frame_ms
-            } else {
-                0.0
-            }
-        })
-        .collect();
+    let rate = |ms: f64| if ms > 0.0 { 1000.0 / ms } else { 0.0 };
+    let fps: Vec<f64> = rows.iter().map(|r| rate(r.frame_ms)).collect();
     let avg = moving_average(&fps, 25);
     // A paced run (its frames wait for the next 20 ms tick) also gets the rate it shows:
     // 1000 / interval.
     let paced = rows.iter().any(|r| r.interval_ms > r.frame_ms + 1.0);
-    let shown: Vec<f64> = rows
-        .iter()
-        .map(|r| {
-            if r.interval_ms > 0.0 {
-                1000.0 / r.interval_ms
-            } else {
-                0.0
-            }
-        })
-        .collect();
+    let shown: Vec<f64> = rows.iter().map(|r| rate(r.interval_ms)).collect();
     let t: Vec<f64> = rows.iter().map(|r| r.sim_time_s).collect();
     let x_max = t.last().copied().unwrap_or(1.0).max(0.02);
     // A log axis: headless frames with nothing to step run at 10^4-10^5 fps, the stepping

@@ -26,6 +26,14 @@ fn settings(budget: StepBudget, pool: usize) -> ManagerSettings {
     }
 }
 
+/// A pool of one on the rolling terrain, its patch at `CENTRE` settled (fading in).
+fn settled_one(budget: StepBudget) -> (Run<CpuBackend>, PatchId) {
+    let mut run = Run::new(settings(budget, 1), vec![CpuBackend::new()], rolling());
+    let id = run.m.request_patch(CENTRE, 0.0).unwrap();
+    run.until(id, PatchState::FadingIn, 2000);
+    (run, id)
+}
+
 /// Particles and substeps per frame of the patch in a pool of one.
 fn load(run: &Run<CpuBackend>) -> (u64, u64) {
     let s = run.m.pool()[0].stats();
@@ -44,13 +52,7 @@ fn first_drawn(run: &Run<CpuBackend>) -> usize {
 #[test]
 fn a_patch_stepped_within_a_budget_keeps_to_it_and_matches_the_whole_patch_frame_for_frame() {
     // The patch stepped whole: its positions after each of its first drawn frames.
-    let mut whole = Run::new(
-        settings(StepBudget::unlimited(), 1),
-        vec![CpuBackend::new()],
-        rolling(),
-    );
-    let id = whole.m.request_patch(CENTRE, 0.0).unwrap();
-    whole.until(id, PatchState::FadingIn, 2000);
+    let (mut whole, id) = settled_one(StepBudget::unlimited());
     let (particles, substeps) = load(&whole);
     assert!(
         particles > 1000 && substeps > 3,
@@ -72,20 +74,11 @@ fn a_patch_stepped_within_a_budget_keeps_to_it_and_matches_the_whole_patch_frame
         .find(|k| substeps % k == 0)
         .unwrap();
     let budget = particles * per_update;
-    let mut sliced = Run::new(
-        settings(
-            StepBudget {
-                particle_substeps: Some(budget),
-                max_lag_frames: 2,
-                ..StepBudget::unlimited()
-            },
-            1,
-        ),
-        vec![CpuBackend::new()],
-        rolling(),
-    );
-    let id = sliced.m.request_patch(CENTRE, 0.0).unwrap();
-    sliced.until(id, PatchState::FadingIn, 2000);
+    let (mut sliced, id) = settled_one(StepBudget {
+        particle_substeps: Some(budget),
+        max_lag_frames: 2,
+        ..StepBudget::unlimited()
+    });
     let start = first_drawn(&sliced);
     let mut done = 0usize;
     let mut compared = 0;
@@ -136,19 +129,10 @@ fn a_patch_stepped_within_a_budget_keeps_to_it_and_matches_the_whole_patch_frame
 
 #[test]
 fn a_budget_below_one_substep_still_steps_one() {
-    let mut run = Run::new(
-        settings(
-            StepBudget {
-                particle_substeps: Some(1),
-                ..StepBudget::unlimited()
-            },
-            1,
-        ),
-        vec![CpuBackend::new()],
-        rolling(),
-    );
-    let id = run.m.request_patch(CENTRE, 0.0).unwrap();
-    run.until(id, PatchState::FadingIn, 2000);
+    let (mut run, _) = settled_one(StepBudget {
+        particle_substeps: Some(1),
+        ..StepBudget::unlimited()
+    });
     let (particles, substeps) = load(&run);
     for _ in 0..(2 * substeps) {
         let r = run.frame();
@@ -177,13 +161,7 @@ fn two_patches_share_the_budget_and_neither_starves() {
         }
     }
     let hf = Heightfield::from_vec(48, 24, 0.5, d).unwrap();
-    let mut probe = Run::new(
-        settings(StepBudget::unlimited(), 1),
-        vec![CpuBackend::new()],
-        rolling(),
-    );
-    let id = probe.m.request_patch(CENTRE, 0.0).unwrap();
-    probe.until(id, PatchState::FadingIn, 2000);
+    let (probe, _) = settled_one(StepBudget::unlimited());
     let (particles, substeps) = load(&probe);
     // Half a frame of one patch per update, for the two together.
     let budget = particles * substeps / 2;
