@@ -585,4 +585,29 @@ fn paper_scenes_have_the_papers_counts() {
         );
         assert!((55_000..=75_000).contains(&g), "paper-3: {g} granules");
     }
+
+    // Its variant for the target on a real GPU: the same ten patches, the objects a second
+    // apart, so that all ten sims are active at once.
+    let s3b = load("paper-3-ten-at-once.toml");
+    let mut at_once = s3b.object_spawns();
+    at_once.sort_by(|a, b| a.time_s.total_cmp(&b.time_s));
+    assert_eq!(at_once.len(), 10);
+    assert!(
+        at_once
+            .windows(2)
+            .all(|w| (w[1].time_s - w[0].time_s - 1.0).abs() < 1e-3),
+        "{:?}",
+        at_once.iter().map(|s| s.time_s).collect::<Vec<_>>()
+    );
+    let places = |mut v: Vec<[f32; 3]>| {
+        v.sort_by(|a, b| a.partial_cmp(b).unwrap());
+        v
+    };
+    assert_eq!(
+        places(spawns.iter().map(|s| s.position).collect()),
+        places(at_once.iter().map(|s| s.position).collect())
+    );
+    assert_eq!(s3b.manager.particle_scale_m, s3.manager.particle_scale_m);
+    assert_eq!(s3b.manager.patch_size_m, s3.manager.patch_size_m);
+    assert_eq!(s3b.manager.pool_size, 10);
 }
