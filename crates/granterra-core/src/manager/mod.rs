@@ -1152,12 +1152,9 @@ impl<B: GranularBackend> TerrainManager<B> {
                         && p.owed_frames > 0
                         && !(exhausted && p.served_update == update)
                 })
-                .max_by(|(_, a), (_, b)| {
-                    behind(a)
-                        .total_cmp(&behind(b))
-                        .then(b.served_slice.cmp(&a.served_slice))
-                })
-                .map(|(i, _)| i);
+                .map(|(i, p)| (i, behind(p), p.served_slice))
+                .max_by(|a, b| a.1.total_cmp(&b.1).then(b.2.cmp(&a.2)))
+                .map(|(i, ..)| i);
             let Some(i) = pick else { break };
             let slot = self.patches[i].slot;
             let particles = self.pool[slot].stats().particles.max(1);
