@@ -363,8 +363,6 @@ struct Patch {
     owed_frames: u32,
     /// Substeps of its current frame taken under a step budget (0 between frames).
     taken_in_frame: u32,
-    /// The update that last gave this patch substeps under a step budget.
-    served_update: u64,
     /// The slice that last gave this patch substeps (the tie-break: the one served longest
     /// ago first).
     served_slice: u64,
@@ -400,8 +398,8 @@ pub struct TerrainManager<B: GranularBackend> {
     last_ready_s: Option<f64>,
     /// The heightfield's cell size, metres, from the last update (the leases' reach).
     cell_m: Option<f32>,
-    /// Updates run, and slices of a step budget given: the step budget's clocks.
-    updates: u64,
+    /// Slices of a step budget given (the step budget's clock: a patch whose last slice
+    /// came after an update's first was served in that update).
     slices: u64,
 }
 
@@ -431,7 +429,6 @@ impl<B: GranularBackend> TerrainManager<B> {
             body_scratch: Vec::new(),
             last_ready_s: None,
             cell_m: None,
-            updates: 0,
             slices: 0,
             settings,
         })
@@ -712,7 +709,6 @@ impl<B: GranularBackend> TerrainManager<B> {
             revert_thread: None,
             owed_frames: 0,
             taken_in_frame: 0,
-            served_update: 0,
             served_slice: 0,
             ms_per_substep: None,
         });
@@ -905,7 +901,6 @@ impl<B: GranularBackend> TerrainManager<B> {
         frame_start: Instant,
     ) -> FrameReport {
         let mut report = FrameReport::default();
-        self.updates += 1;
         self.cell_m = Some(hf.cell_size());
         // Frames due.
         if dt.is_finite() && dt > 0.0 {
@@ -969,20 +964,21 @@ impl<B: GranularBackend> TerrainManager<B> {
                 i += 1;
                 continue;
             }
-            if report.frames == 0 && !(budgeted && state != PatchState::Settling) {
-                i += 1;
-                continue;
-            }
-            let r = if state == PatchState::Settling {
-                let t_settle = Instant::now();
-                let r = self.settle(i, now, report.frames, &mut slice, &mut report);
-                report.settle_ms += t_settle.elapsed().as_secs_f64() * 1e3;
-                r
-            } else if budgeted {
-                self.owe(i, report.frames, &mut report);
-                Ok(())
-            } else {
-                self.step(i, now, report.frames, &mut report)
+            let r = match state {
+                PatchState::Settling if report.frames > 0 => {
+                    let t_settle = Instant::now();
+                    let r = self.settle(i, now, report.frames, &mut slice, &mut report);
+                    report.settle_ms += t_settle.elapsed().as_secs_f64() * 1e3;
+                    r
+                }
+                PatchState::Settling => Ok(()),
+                // Under a step budget the frames are owed, stepped below.
+                _ if budgeted => {
+                    self.owe(i, report.frames, &mut report);
+                    Ok(())
+                }
+                _ if report.frames > 0 => self.step(i, now, report.frames, &mut report),
+                _ => Ok(()),
             };
             match r {
                 Ok(()) => i += 1,
@@ -1130,7 +1126,8 @@ impl<B: GranularBackend> TerrainManager<B> {
     ) {
         let budget = self.settings.step_budget;
         let mut ps_left = budget.particle_substeps;
-        let update = self.updates;
+        // Slices after this one are this update's.
+        let first_slice = self.slices;
         let elapsed_ms = || frame_start.elapsed().as_secs_f64() * 1e3;
         let mut exhausted = false;
         let mut stepped: Vec<PatchId> = Vec::new();
@@ -1150,7 +1147,7 @@ impl<B: GranularBackend> TerrainManager<B> {
                 .filter(|(_, p)| {
                     matches!(p.state, PatchState::FadingIn | PatchState::Active)
                         && p.owed_frames > 0
-                        && !(exhausted && p.served_update == update)
+                        && !(exhausted && p.served_slice > first_slice)
                 })
                 .map(|(i, p)| (i, behind(p), p.served_slice))
                 .max_by(|a, b| a.1.total_cmp(&b.1).then(b.2.cmp(&a.2)))
@@ -1175,7 +1172,7 @@ impl<B: GranularBackend> TerrainManager<B> {
                 }
             }
             if exhausted || n == 0 {
-                if self.patches[i].served_update == update {
+                if self.patches[i].served_slice > first_slice {
                     // Too little left for another substep of this one: the budget is spent.
                     exhausted = true;
                     continue;
@@ -1187,7 +1184,6 @@ impl<B: GranularBackend> TerrainManager<B> {
             let ms = t.elapsed().as_secs_f64() * 1e3;
             self.slices += 1;
             let p = &mut self.patches[i];
-            p.served_update = update;
             p.served_slice = self.slices;
             let s = match r {
                 Ok(s) => s,

@@ -212,30 +212,35 @@ impl StepBudget {
     /// Refuses a non-positive or non-finite time, zero particle-substeps and a lag under one
     /// frame, naming the field.
     pub fn validate(&self) -> Result<(), ManagerError> {
-        if let Some(ms) = self.ms {
-            if !(ms.is_finite() && ms > 0.0) {
-                return Err(ManagerError::InvalidSetting {
-                    field: "manager.step_budget_ms",
-                    value: ms,
-                    reason: "must be positive and finite",
-                });
-            }
-        }
+        positive_ms("manager.step_budget_ms", self.ms)?;
         if self.particle_substeps == Some(0) {
-            return Err(ManagerError::InvalidSetting {
-                field: "manager.step_budget_particle_substeps",
-                value: 0.0,
-                reason: "must be at least 1",
-            });
+            return Err(at_least_one("manager.step_budget_particle_substeps"));
         }
         if self.max_lag_frames == 0 {
-            return Err(ManagerError::InvalidSetting {
-                field: "manager.step_max_lag_frames",
-                value: 0.0,
-                reason: "must be at least 1",
-            });
+            return Err(at_least_one("manager.step_max_lag_frames"));
         }
         Ok(())
+    }
+}
+
+/// A wall-time budget, where set, must be positive and finite.
+fn positive_ms(field: &'static str, ms: Option<f64>) -> Result<(), ManagerError> {
+    match ms {
+        Some(v) if !(v.is_finite() && v > 0.0) => Err(ManagerError::InvalidSetting {
+            field,
+            value: v,
+            reason: "must be positive and finite",
+        }),
+        _ => Ok(()),
+    }
+}
+
+/// A count of zero where at least one is needed.
+fn at_least_one(field: &'static str) -> ManagerError {
+    ManagerError::InvalidSetting {
+        field,
+        value: 0.0,
+        reason: "must be at least 1",
     }
 }
 
@@ -257,21 +262,9 @@ impl ConversionBudget {
     /// Refuses a non-positive or non-finite time, zero particle-substeps and fewer rows than
     /// one band, naming the field.
     pub fn validate(&self) -> Result<(), ManagerError> {
-        if let Some(ms) = self.ms {
-            if !(ms.is_finite() && ms > 0.0) {
-                return Err(ManagerError::InvalidSetting {
-                    field: "manager.conversion_budget_ms",
-                    value: ms,
-                    reason: "must be positive and finite",
-                });
-            }
-        }
+        positive_ms("manager.conversion_budget_ms", self.ms)?;
         if self.settle_particle_substeps == Some(0) {
-            return Err(ManagerError::InvalidSetting {
-                field: "manager.settle_budget_particle_substeps",
-                value: 0.0,
-                reason: "must be at least 1",
-            });
+            return Err(at_least_one("manager.settle_budget_particle_substeps"));
         }
         if let Some(r) = self.revert_rows {
             if (r as usize) < super::DEPTH_BAND_ROWS {
