@@ -17,6 +17,7 @@ fn dem_bench_report() {
         granules: env("GRANTERRA_BENCH_GRANULES", 5832),
         steps: env("GRANTERRA_BENCH_STEPS", 2000),
         threads: env("GRANTERRA_BENCH_THREADS", 2),
+        ..DemBenchOptions::default()
     };
     let r = dem_bench(&opts).unwrap();
     println!("{}", serde_json::to_string_pretty(&r).unwrap());
@@ -30,6 +31,7 @@ fn dem_bench_small_bed_reports() {
         granules: 200,
         steps: 20,
         threads: 1,
+        ..DemBenchOptions::default()
     })
     .unwrap();
     assert!(r.granules >= 150 && r.granules <= 300, "{}", r.granules);

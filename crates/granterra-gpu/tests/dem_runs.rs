@@ -458,6 +458,7 @@ fn the_gpu_bench_reports_the_cpu_bench_fields_and_the_adapter() {
         granules: 40,
         steps: 30,
         threads: 0,
+        ..Default::default()
     };
     let r = granterra_gpu::dem::bench::run(&ctx, &opts).unwrap();
     assert_eq!(r.adapter, ctx.adapter_name());

@@ -4,6 +4,7 @@
 
 use anyhow::{Result, bail};
 use granterra_core::convert::bench::{ConvertBenchReport, Timing};
+use granterra_core::granular::GranularModel;
 use granterra_core::granular::bench::{DemBenchOptions, DemBenchReport, dem_bench};
 use granterra_core::mesh::TriMesh;
 use granterra_gpu::clipmap::bench::{ClipmapBenchOptions, ClipmapBenchReport, ShadowSetting};
@@ -105,9 +106,24 @@ pub struct DemArgs {
     /// Worker threads (default: one per core).
     #[arg(long, value_name = "T")]
     pub threads: Option<usize>,
+    /// The model that steps the bed: `dem`, `pbd` (position-based), or `both` one after the
+    /// other in the same run (CPU only; JSON: an array of the two reports).
+    #[arg(long, value_enum, default_value_t = ModelChoice::Dem)]
+    pub model: ModelChoice,
     /// Print the report as JSON.
     #[arg(long)]
     pub json: bool,
+}
+
+/// The models `bench dem` can time.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum ModelChoice {
+    /// The discrete element method.
+    Dem,
+    /// The position-based model.
+    Pbd,
+    /// Both, the DEM first.
+    Both,
 }
 
 /// Entry point of `granterra bench`.
@@ -240,8 +256,17 @@ fn dem(a: DemArgs) -> Result<()> {
         granules: a.granules,
         steps: a.steps,
         threads: a.threads.unwrap_or(0),
+        model: GranularModel::Dem,
+    };
+    let models: &[GranularModel] = match a.model {
+        ModelChoice::Dem => &[GranularModel::Dem],
+        ModelChoice::Pbd => &[GranularModel::Pbd],
+        ModelChoice::Both => &[GranularModel::Dem, GranularModel::Pbd],
     };
     if a.backend == Backend::Gpu {
+        if a.model != ModelChoice::Dem {
+            bail!("--model: the GPU backend steps the DEM only");
+        }
         let ctx = GpuContext::new(&ContextOptions::default())?;
         let report = granterra_gpu::dem::bench::run(&ctx, &opts)?;
         if a.json {
@@ -255,11 +280,24 @@ fn dem(a: DemArgs) -> Result<()> {
         }
         return Ok(());
     }
-    let report = dem_bench(&opts)?;
+    let mut reports = Vec::new();
+    for &model in models {
+        let report = dem_bench(&DemBenchOptions { model, ..opts })?;
+        if !a.json {
+            if !reports.is_empty() {
+                println!();
+            }
+            print!("{}", dem_table(&report, "cpu"));
+        }
+        reports.push(report);
+    }
     if a.json {
-        println!("{}", serde_json::to_string_pretty(&report)?);
-    } else {
-        print!("{}", dem_table(&report, "cpu"));
+        let text = if reports.len() == 1 {
+            serde_json::to_string_pretty(&reports[0])?
+        } else {
+            serde_json::to_string_pretty(&reports)?
+        };
+        println!("{text}");
     }
     Ok(())
 }
@@ -268,6 +306,14 @@ fn dem(a: DemArgs) -> Result<()> {
 pub fn dem_table(r: &DemBenchReport, backend: &str) -> String {
     let mut rows: Vec<(&str, String)> = vec![
         ("backend", backend.to_owned()),
+        (
+            "model",
+            match r.model {
+                GranularModel::Dem => "dem",
+                GranularModel::Pbd => "pbd (position-based)",
+            }
+            .to_owned(),
+        ),
         ("granules", r.granules.to_string()),
         ("particles", r.particles.to_string()),
         ("threads", r.threads.to_string()),
@@ -279,6 +325,7 @@ pub fn dem_table(r: &DemBenchReport, backend: &str) -> String {
             format!("{:.3e}", r.particle_steps_per_s),
         ),
         ("substeps per 20 ms frame", r.substeps_per_frame.to_string()),
+        ("contact passes per frame", r.passes_per_frame.to_string()),
         ("real-time factor", format!("{:.3}", r.real_time_factor)),
         ("contacts (last substep)", r.contacts.to_string()),
         (

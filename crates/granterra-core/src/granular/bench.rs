@@ -5,7 +5,7 @@ use std::time::Instant;
 use serde::Serialize;
 
 use super::lab::{BlockSpec, Ground, LabSim};
-use super::material::MaterialSpec;
+use super::material::{GranularModel, MaterialSpec};
 use super::{FRAME_DT, GranularError};
 
 /// Options of [`dem_bench`].
@@ -17,6 +17,8 @@ pub struct DemBenchOptions {
     pub steps: usize,
     /// Rayon threads (0: rayon's default).
     pub threads: usize,
+    /// The model that steps the bed.
+    pub model: GranularModel,
 }
 
 impl DemBenchOptions {
@@ -44,6 +46,7 @@ impl Default for DemBenchOptions {
             granules: 5_832,
             steps: 2_000,
             threads: 0,
+            model: GranularModel::Dem,
         }
     }
 }
@@ -51,6 +54,8 @@ impl Default for DemBenchOptions {
 /// What [`dem_bench`] measured.
 #[derive(Debug, Clone, Serialize)]
 pub struct DemBenchReport {
+    /// The model that stepped the bed.
+    pub model: GranularModel,
     /// Granules in the bed.
     pub granules: usize,
     /// Particles in the bed.
@@ -67,6 +72,8 @@ pub struct DemBenchReport {
     pub particle_steps_per_s: f64,
     /// Substeps per 20 ms frame.
     pub substeps_per_frame: u32,
+    /// Contact passes per 20 ms frame (substeps times the passes of one).
+    pub passes_per_frame: u32,
     /// Simulated seconds per wall second with 20 ms frames.
     pub real_time_factor: f64,
     /// Bytes of all simulation buffers.
@@ -104,7 +111,8 @@ pub fn peak_rss_bytes() -> Option<u64> {
 }
 
 /// Builds a bed of about `granules` sand granules in a walled square box (particle scale
-/// 5 cm), settles it for 1.5 simulated seconds (not timed), then times `steps` substeps.
+/// 5 cm) stepped by `model`, settles it for 1.5 simulated seconds (not timed), then times
+/// `steps` substeps (at the substep of the last settling frame).
 pub fn dem_bench(opts: &DemBenchOptions) -> Result<DemBenchReport, GranularError> {
     opts.validate()?;
     let pool = rayon::ThreadPoolBuilder::new()
@@ -121,6 +129,11 @@ pub fn dem_bench(opts: &DemBenchOptions) -> Result<DemBenchReport, GranularError
 /// scale 5 cm, about 3/2 as wide as the loose lattice is high, as a laboratory sim (not yet
 /// stepped). The GPU benchmark uploads the same bed.
 pub fn bench_bed(granules: usize) -> Result<LabSim, GranularError> {
+    bench_bed_of(granules, GranularModel::Dem)
+}
+
+/// [`bench_bed`] stepped by `model`.
+pub fn bench_bed_of(granules: usize, model: GranularModel) -> Result<LabSim, GranularError> {
     let s = 0.05f32;
     // Side n cells of 2 diameters.
     let side = ((granules as f32).powf(1.0 / 3.0) * 1.15).ceil().max(2.0);
@@ -134,11 +147,15 @@ pub fn bench_bed(granules: usize) -> Result<LabSim, GranularError> {
         base_y_m: None,
     };
     let ground = Ground::flat(0.0, [0.0, 0.0], [w, w]).with_walls(true);
-    LabSim::new(&[block], &MaterialSpec::default(), ground, 1)
+    let material = MaterialSpec {
+        model: Some(model),
+        ..MaterialSpec::default()
+    };
+    LabSim::new(&[block], &material, ground, 1)
 }
 
 fn run(opts: &DemBenchOptions, threads: usize) -> Result<DemBenchReport, GranularError> {
-    let mut lab = bench_bed(opts.granules)?;
+    let mut lab = bench_bed_of(opts.granules, opts.model)?;
     let settle_frames = 75;
     for _ in 0..settle_frames {
         lab.step_frame()?;
@@ -160,6 +177,7 @@ fn run(opts: &DemBenchOptions, threads: usize) -> Result<DemBenchReport, Granula
     let sim_s = opts.steps as f64 * (FRAME_DT as f64 / sub as f64);
     let bytes = sim.bytes();
     Ok(DemBenchReport {
+        model: opts.model,
         granules,
         particles,
         threads,
@@ -168,6 +186,7 @@ fn run(opts: &DemBenchOptions, threads: usize) -> Result<DemBenchReport, Granula
         wall_s,
         particle_steps_per_s: particles as f64 * opts.steps as f64 / wall_s,
         substeps_per_frame: sub,
+        passes_per_frame: sub * sim.passes_per_substep(),
         real_time_factor: sim_s / wall_s,
         buffer_bytes: bytes,
         bytes_per_particle: bytes as f64 / particles as f64,

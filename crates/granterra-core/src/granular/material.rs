@@ -27,6 +27,20 @@ pub enum ShearModel {
     Spring,
 }
 
+/// Which granular model steps a patch.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum GranularModel {
+    /// The discrete element method (Bell et al. 2005 contacts, explicit substeps at the
+    /// contact time): the reference model.
+    #[default]
+    Dem,
+    /// Position-based dynamics (Macklin et al. 2014): contacts and friction as position
+    /// constraints solved in a few Jacobi iterations of a few substeps a frame
+    /// ([`crate::granular::pbd`]).
+    Pbd,
+}
+
 /// Named material presets.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, serde::Serialize)]
 #[serde(rename_all = "lowercase")]
@@ -107,6 +121,29 @@ pub struct MaterialSpec {
     /// How long, in seconds, every body of a patch must rest for the patch to be at rest
     /// (default 0.5 s).
     pub rest_time_s: Option<f32>,
+    /// Which model steps the patch: `"dem"` (default) or `"pbd"`.
+    pub model: Option<GranularModel>,
+    /// Position-based model only: the restitution of a contact's normal velocity, applied in
+    /// its velocity pass (sand 0.45, gravel 0.40, rubble 0.35: the DEM presets' restitution
+    /// at `sqrt(g d)`). The DEM gets its restitution from `damping`.
+    pub restitution: Option<f32>,
+    /// Position-based model only: contact iterations per substep (default 3).
+    pub iterations: Option<u32>,
+    /// Position-based model only: fewest substeps per 20 ms frame (default 2); a frame whose
+    /// fastest body would travel more than `max_travel` in a substep takes more.
+    pub min_substeps: Option<u32>,
+    /// Position-based model only: most substeps per frame (default 64).
+    pub max_substeps: Option<u32>,
+    /// Position-based model only: largest travel of a body in one substep, diameters
+    /// (default 0.4).
+    pub max_travel: Option<f32>,
+    /// Position-based model only: the over-relaxation of the averaged Jacobi corrections
+    /// (Macklin et al. 2014, default 1.5; 1 to 2).
+    pub relaxation: Option<f32>,
+    /// Position-based model only: mass scaling of granule-granule contacts, per diameter of
+    /// height (the upper granule of a pair is `exp(k dh)` lighter in the position solve, so a
+    /// deep bed stands in a few iterations; 0 turns it off; default 2).
+    pub mass_scaling: Option<f32>,
 }
 
 fn default_preset() -> Preset {
@@ -139,6 +176,14 @@ impl MaterialSpec {
             reference_overlap: None,
             rest_speed: None,
             rest_time_s: None,
+            model: None,
+            restitution: None,
+            iterations: None,
+            min_substeps: None,
+            max_substeps: None,
+            max_travel: None,
+            relaxation: None,
+            mass_scaling: None,
         }
     }
 
@@ -163,6 +208,15 @@ impl MaterialSpec {
         m.reference_overlap = o(self.reference_overlap, m.reference_overlap);
         m.rest_speed = o(self.rest_speed, m.rest_speed);
         m.rest_time_s = o(self.rest_time_s, m.rest_time_s);
+        m.model = self.model.unwrap_or(m.model);
+        let p = &mut m.pbd;
+        p.restitution = o(self.restitution, p.restitution);
+        p.iterations = self.iterations.unwrap_or(p.iterations);
+        p.min_substeps = self.min_substeps.unwrap_or(p.min_substeps);
+        p.max_substeps = self.max_substeps.unwrap_or(p.max_substeps);
+        p.max_travel = o(self.max_travel, p.max_travel);
+        p.relaxation = o(self.relaxation, p.relaxation);
+        p.mass_scaling = o(self.mass_scaling, p.mass_scaling);
         m.validate()?;
         Ok(m)
     }
@@ -204,6 +258,37 @@ pub struct Material {
     /// Viscous damping of the granules while a freshly placed bed packs (off in every preset;
     /// the heightfield -> granules conversion sets it, see [`SettlingDrag`]).
     pub settling: SettlingDrag,
+    /// See [`MaterialSpec::model`].
+    pub model: GranularModel,
+    /// The position-based model's parameters (used when `model` is [`GranularModel::Pbd`]).
+    pub pbd: PbdMaterial,
+}
+
+/// The position-based model's parameters of a material (see the `MaterialSpec` fields of the
+/// same names); the friction coefficients are the material's own.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct PbdMaterial {
+    /// Restitution of the normal velocity.
+    pub restitution: f32,
+    /// Contact iterations per substep.
+    pub iterations: u32,
+    /// Fewest substeps per frame.
+    pub min_substeps: u32,
+    /// Most substeps per frame.
+    pub max_substeps: u32,
+    /// Largest travel of a body per substep, diameters.
+    pub max_travel: f32,
+    /// Over-relaxation of the averaged corrections.
+    pub relaxation: f32,
+    /// Mass scaling per diameter of height.
+    pub mass_scaling: f32,
+}
+
+impl PbdMaterial {
+    /// Contact passes of a substep: its iterations and the velocity pass.
+    pub fn passes_per_substep(&self) -> u32 {
+        self.iterations + 1
+    }
 }
 
 /// Global viscous damping of granule velocities and spins while a freshly placed bed packs:
@@ -333,6 +418,16 @@ impl Material {
             rest_speed: 0.02,
             rest_time_s: 0.5,
             settling: SettlingDrag::OFF,
+            model: GranularModel::Dem,
+            pbd: PbdMaterial {
+                restitution: 0.45,
+                iterations: 3,
+                min_substeps: 2,
+                max_substeps: 64,
+                max_travel: 0.4,
+                relaxation: 1.5,
+                mass_scaling: 2.0,
+            },
         };
         let with = |friction: f32, damping: f32| Self {
             stiffness: 2.0e4,
@@ -343,10 +438,17 @@ impl Material {
             shear_stiffness: 8.0e3,
             ..sand
         };
+        let restitution = |m: Self, restitution: f32| Self {
+            pbd: PbdMaterial {
+                restitution,
+                ..m.pbd
+            },
+            ..m
+        };
         match preset {
             Preset::Sand => sand,
-            Preset::Gravel => with(0.6, 370.0),
-            Preset::Rubble => with(0.7, 440.0),
+            Preset::Gravel => restitution(with(0.6, 370.0), 0.40),
+            Preset::Rubble => restitution(with(0.7, 440.0), 0.35),
         }
     }
 
@@ -388,12 +490,50 @@ impl Material {
             }
         }
         self.settling.validate()?;
+        self.validate_pbd()?;
         if self.reference_overlap >= 0.5 {
             return Err(GranularError::InvalidParameter {
                 field: "material.reference_overlap".into(),
                 value: self.reference_overlap,
                 reason: "must be below half a diameter",
             });
+        }
+        Ok(())
+    }
+
+    fn validate_pbd(&self) -> Result<(), GranularError> {
+        let p = &self.pbd;
+        let bad = |field: &str, value: f32, reason: &'static str| {
+            Err(GranularError::InvalidParameter {
+                field: format!("material.{field}"),
+                value,
+                reason,
+            })
+        };
+        if !(p.restitution.is_finite() && (0.0..=1.0).contains(&p.restitution)) {
+            return bad("restitution", p.restitution, "must be between 0 and 1");
+        }
+        if !(1..=64).contains(&p.iterations) {
+            return bad("iterations", p.iterations as f32, "must be 1 to 64");
+        }
+        if !(1..=1024).contains(&p.min_substeps) {
+            return bad("min_substeps", p.min_substeps as f32, "must be 1 to 1024");
+        }
+        if !(p.min_substeps..=1024).contains(&p.max_substeps) {
+            return bad(
+                "max_substeps",
+                p.max_substeps as f32,
+                "must be at least min_substeps and at most 1024",
+            );
+        }
+        if !(p.max_travel.is_finite() && p.max_travel > 0.0 && p.max_travel <= 1.0) {
+            return bad("max_travel", p.max_travel, "must be above 0 and at most 1 diameter");
+        }
+        if !(p.relaxation.is_finite() && p.relaxation > 0.0 && p.relaxation < 2.0) {
+            return bad("relaxation", p.relaxation, "must be above 0 and below 2");
+        }
+        if !(p.mass_scaling.is_finite() && (0.0..=10.0).contains(&p.mass_scaling)) {
+            return bad("mass_scaling", p.mass_scaling, "must be between 0 and 10");
         }
         Ok(())
     }

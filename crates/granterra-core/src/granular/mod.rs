@@ -28,13 +28,14 @@ pub mod kernels;
 pub mod lab;
 pub mod material;
 pub mod neighbors;
+pub mod pbd;
 pub mod sim;
 pub mod state;
 
 pub use backend::{BackendStats, BodyInit, BodyState, CpuBackend, GranularBackend, UploadChunk};
 pub use boundary::{Bedrock, Container, ContainerShape, Walls};
 pub use lab::{BlockSpec, Ground, GroundSurface, LabEvent, LabSim};
-pub use material::{Material, MaterialSpec, Preset, ShearModel};
+pub use material::{GranularModel, Material, MaterialSpec, PbdMaterial, Preset, ShearModel};
 pub use sim::{Energy, FrameStats, GranularSim, SimConfig, SubstepSlice};
 pub use state::{BodyKind, State};
 

@@ -6,8 +6,9 @@ use serde::Serialize;
 use super::boundary::{Bedrock, Container, Walls};
 use super::grid::GridParams;
 use super::kernels::{self, ContactCounts, LawInputs};
-use super::material::{ContactParams, Material};
+use super::material::{ContactParams, GranularModel, Material};
 use super::neighbors::{self, NeighbourList};
+use super::pbd::{self, PbdBoundaries, PbdParams, PbdScratch};
 use super::state::{Bodies, BodyKind, Particles, State};
 use super::{FRAME_DT, GranularError};
 
@@ -49,8 +50,11 @@ pub struct FrameStats {
     pub sim_time_s: f64,
     /// Substeps taken this frame (0 while at rest).
     pub substeps: u32,
-    /// Substeps per frame the material needs.
+    /// Substeps per frame the material needs (the position-based model: this frame's).
     pub substeps_per_frame: u32,
+    /// Contact passes this frame: one per substep for the DEM, iterations plus the velocity
+    /// pass per substep for the position-based model (0 while at rest).
+    pub passes: u32,
     /// Particles in the sim.
     pub particles: usize,
     /// Bodies in the sim.
@@ -119,6 +123,8 @@ pub struct GranularSim {
     neighbours: NeighbourList,
     // A laboratory container (cylinder or gate), if any.
     container: Option<Container>,
+    // The position-based stepper's scratch (empty for the DEM).
+    pbd: PbdScratch,
 }
 
 impl SimConfig {
@@ -176,8 +182,13 @@ impl GranularSim {
         let mut params = config.material.contact_params(s);
         // Lightest contact: two particles of mass 1 (objects may have lighter particles; see
         // `add_object`, which lowers the step when needed).
-        let dt = config.material.stable_dt(s, 0.5);
-        let substeps = (FRAME_DT / dt).ceil().max(1.0) as u32;
+        let substeps = match config.material.model {
+            GranularModel::Dem => {
+                let dt = config.material.stable_dt(s, 0.5);
+                (FRAME_DT / dt).ceil().max(1.0) as u32
+            }
+            GranularModel::Pbd => config.material.pbd.min_substeps,
+        };
         params.dt = FRAME_DT / substeps as f32;
         let state = State::with_capacity(config.body_capacity, config.particle_capacity)?;
         Ok(Self {
@@ -202,6 +213,7 @@ impl GranularSim {
             state,
             config,
             container: None,
+            pbd: PbdScratch::default(),
         })
     }
 
@@ -281,7 +293,7 @@ impl GranularSim {
             false,
         )?;
         let m_p = mass / offsets.len() as f32;
-        if m_p < 1.0 {
+        if m_p < 1.0 && self.config.material.model == GranularModel::Dem {
             let s = self.config.particle_scale_m;
             let dt = self.config.material.stable_dt(s, 0.5 * m_p);
             let sub = (FRAME_DT / dt).ceil().max(1.0) as u32;
@@ -416,9 +428,21 @@ impl GranularSim {
     pub fn gravity(&self) -> Vec3 {
         self.gravity
     }
-    /// Substeps per 20 ms frame.
+    /// Substeps per 20 ms frame (the position-based model: of the current or last frame).
     pub fn substeps_per_frame(&self) -> u32 {
         self.substeps
+    }
+    /// Which model steps this simulation.
+    pub fn model(&self) -> GranularModel {
+        self.config.material.model
+    }
+    /// Contact passes of one substep: 1 for the DEM, the iterations and the velocity pass for
+    /// the position-based model.
+    pub fn passes_per_substep(&self) -> u32 {
+        match self.config.material.model {
+            GranularModel::Dem => 1,
+            GranularModel::Pbd => self.config.material.pbd.passes_per_substep(),
+        }
     }
     /// Substep, seconds.
     pub fn dt(&self) -> f32 {
@@ -453,6 +477,7 @@ impl GranularSim {
         ) + 4 * kernels::SORTED_PAD * 4
             + (self.neighbours.grid().cell_count() * 3 + 1) * 4
             + self.neighbours.list_bytes()
+            + self.pbd.bytes()
     }
 
     /// The contact candidates: Verlet neighbour lists (see [`super::neighbors`]).
@@ -480,13 +505,117 @@ impl GranularSim {
         Ok(())
     }
 
-    /// One substep: neighbour lists (rebuilt only when some particle moved more than half the
-    /// skin since the last build), contact forces, body reduce, integrate, particle update. A
+    /// One substep of the sim's model: [`Self::dem_substep`] or [`Self::pbd_substep`]. A
     /// non-finite body state stops the sim with a fault.
     pub fn substep(&mut self) -> Result<ContactCounts, GranularError> {
         if let Some(f) = &self.fault {
             return Err(GranularError::Faulted(Box::new(f.clone())));
         }
+        let r = match self.config.material.model {
+            GranularModel::Dem => self.dem_substep(),
+            GranularModel::Pbd => self.pbd_substep(),
+        };
+        if let Err(e @ GranularError::NonFinite { .. }) = &r {
+            self.fault = Some(e.clone());
+        }
+        r
+    }
+
+    /// One position-based substep of `dt` (see [`super::pbd`]): predict, the neighbour lists,
+    /// `iterations` contact iterations, velocities from the displacement, the velocity pass.
+    fn pbd_substep(&mut self) -> Result<ContactCounts, GranularError> {
+        let m = self.config.material;
+        let dt = self.params.dt;
+        let factor = m
+            .settling
+            .factor(self.settling_frame, dt, self.config.particle_scale_m);
+        let g = self.gravity;
+        let params = PbdParams {
+            dt,
+            mu: m.friction,
+            mu_bed: m.bedrock_friction,
+            mu_wall: m.wall_friction,
+            restitution: m.pbd.restitution,
+            restitution_threshold: 2.0 * g.length() * dt,
+            relaxation: m.pbd.relaxation,
+            mass_scaling: m.pbd.mass_scaling,
+            up: if g == Vec3::ZERO { Vec3::Y } else { -g.normalize() },
+        };
+        let bounds = PbdBoundaries {
+            bedrock: &self.config.bedrock,
+            walls: self.config.walls.as_ref(),
+            container: self.container.as_ref(),
+        };
+        let st = &mut self.state;
+        let sc = &mut self.pbd;
+        pbd::pbd_predict(dt, g, factor, st, sc);
+        pbd::pbd_particles(st);
+        self.neighbours.update(&st.particles.position);
+        let n = st.particles.len();
+        sc.load(&self.neighbours, &mut st.particles.history, n);
+        let fault = |body| GranularError::NonFinite {
+            frame: self.frame,
+            body,
+        };
+        let mut contacts = 0;
+        for _ in 0..m.pbd.iterations {
+            let p = &st.particles;
+            pbd::pbd_contacts(
+                &params,
+                bounds,
+                &self.neighbours,
+                &p.position,
+                &sc.start,
+                &sc.body_granule,
+                &mut sc.pair_lambda,
+                &mut sc.boundary_lambda,
+                &sc.pair_shear,
+                &sc.boundary_shear,
+                &mut sc.correction,
+            );
+            contacts = sc.correction.iter().map(|c| c.w as u64).sum();
+            if let Some(b) = pbd::pbd_apply(params.relaxation, st, sc) {
+                return Err(fault(b));
+            }
+            pbd::pbd_particles(st);
+        }
+        let overflow = pbd::pbd_history_store(
+            &params,
+            bounds,
+            &self.neighbours,
+            &st.particles.position,
+            sc,
+            &mut st.particles.history,
+        );
+        pbd::pbd_velocities(dt, st, sc);
+        pbd::pbd_particles(st);
+        pbd::pbd_pre_velocities(st, sc);
+        let p = &st.particles;
+        pbd::pbd_restitution(
+            &params,
+            bounds,
+            &self.neighbours,
+            &p.position,
+            &p.velocity,
+            &sc.pre_velocity,
+            &sc.start,
+            &mut sc.correction,
+        );
+        if let Some(b) = pbd::pbd_apply_velocity(st, sc) {
+            return Err(fault(b));
+        }
+        pbd::pbd_particles(st);
+        self.time += dt as f64;
+        Ok(ContactCounts {
+            contacts,
+            history_overflow: overflow,
+            ..ContactCounts::default()
+        })
+    }
+
+    /// One DEM substep: neighbour lists (rebuilt only when some particle moved more than half
+    /// the skin since the last build), contact forces, body reduce, integrate, particle update.
+    fn dem_substep(&mut self) -> Result<ContactCounts, GranularError> {
         let st = &mut self.state;
         let p = &mut st.particles;
         let b = &mut st.bodies;
@@ -540,12 +669,10 @@ impl GranularSim {
             &mut b.omega,
         );
         if let Some(body) = bad {
-            let e = GranularError::NonFinite {
+            return Err(GranularError::NonFinite {
                 frame: self.frame,
                 body,
-            };
-            self.fault = Some(e.clone());
-            return Err(e);
+            });
         }
         // Particle update fused with the next substep's displacement and cell pass.
         self.neighbours.particle_update(
@@ -587,6 +714,13 @@ impl GranularSim {
         if self.frame_progress == 0 {
             self.frame += 1;
             self.settling_frame += 1;
+            if self.config.material.model == GranularModel::Pbd && !self.at_rest {
+                let pm = &self.config.material.pbd;
+                let v = pbd::max_particle_speed(&self.state.particles.velocity)
+                    + self.gravity.length() * FRAME_DT;
+                self.substeps = pbd::substeps_for(pm, v);
+                self.params.dt = FRAME_DT / self.substeps as f32;
+            }
         }
         let mut taken = 0;
         if !self.at_rest {
@@ -613,6 +747,7 @@ impl GranularSim {
             particles: self.state.particles.len(),
             bodies: self.state.bodies.len(),
             substeps: self.frame_progress,
+            passes: self.frame_progress * self.passes_per_substep(),
             history_overflow: self.frame_overflow,
             ..Default::default()
         };

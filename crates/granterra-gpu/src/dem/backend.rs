@@ -45,6 +45,11 @@ impl GpuBackend {
 impl GranularBackend for GpuBackend {
     fn allocate(&mut self, config: SimConfig) -> Result<(), GranularError> {
         self.sim = None;
+        if config.material.model != granterra_core::granular::GranularModel::Dem {
+            return Err(GranularError::Unsupported(
+                "the position-based model on the GPU backend (it steps the DEM)",
+            ));
+        }
         self.sim = Some(
             GpuDemSim::with_pipelines(&self.ctx, self.pipes.clone(), &config)
                 .map_err(DemError::into_granular)?,

@@ -81,6 +81,7 @@ pub fn run(ctx: &GpuContext, opts: &DemBenchOptions) -> Result<GpuDemBenchReport
         adapter: ctx.adapter_name().to_string(),
         settle_s,
         report: DemBenchReport {
+            model: granterra_core::granular::GranularModel::Dem,
             granules: sim.bodies(),
             particles,
             threads: 0,
@@ -89,6 +90,7 @@ pub fn run(ctx: &GpuContext, opts: &DemBenchOptions) -> Result<GpuDemBenchReport
             wall_s,
             particle_steps_per_s: particles as f64 * opts.steps as f64 / wall_s,
             substeps_per_frame: sub,
+            passes_per_frame: sub,
             real_time_factor: sim_s / wall_s,
             buffer_bytes: bytes,
             bytes_per_particle: bytes as f64 / particles as f64,

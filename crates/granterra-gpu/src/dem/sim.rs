@@ -1473,6 +1473,7 @@ impl GpuDemSim {
             sim_time_s: self.time,
             substeps: if stepped { self.substeps } else { 0 },
             substeps_per_frame: self.substeps,
+            passes: if stepped { self.substeps } else { 0 },
             particles: self.params.n_particles as usize,
             bodies: self.params.n_bodies as usize,
             kinetic_energy: s.kinetic_energy as f64,

@@ -1,0 +1,805 @@
+//! The position-based granular model: the same rigid tetrahedral granules and objects as the
+//! DEM, stepped in a few substeps of a few contact iterations per 20 ms frame.
+//!
+//! After Macklin, Mueller, Chentanez & Kim 2014 ("Unified particle physics for real-time
+//! applications"): every contact between particles of different bodies is a position
+//! constraint `|x_i - x_j| >= d` with static and kinetic friction on the relative tangential
+//! displacement over the substep, solved by Jacobi iterations whose corrections each particle
+//! averages over its contacts and over-relaxes; mass scaling (the upper granule of a pair
+//! lighter by `exp(k dh)` in the solve) lets a deep bed stand in a few iterations. The
+//! particles of a body follow it rigidly: the averaged particle corrections act on the body as
+//! impulses (its translation their mass-weighted mean, its rotation their moment through the
+//! body's inertia), which is shape matching linearised for small corrections. After the
+//! iterations the velocities are the displacement over the substep; one velocity pass then
+//! gives each approaching contact its restitution and removes the separating velocity that
+//! resolving an overlap leaves (Mueller et al. 2020, "Detailed rigid body simulation with
+//! extended position based dynamics", with their threshold of `2 |g| dt` under which a contact
+//! takes no restitution).
+//!
+//! A substep is these stages, each a plain-slice function over bodies or particles, chunked
+//! for rayon and gather-style (every particle sums its own contacts in its neighbour list's
+//! order), so a run is bit-identical across runs and thread counts:
+//! [`pbd_predict`], [`pbd_particles`] (then the neighbour lists' update), `iterations` times
+//! [`pbd_contacts`] + [`pbd_apply`] + [`pbd_particles`], [`pbd_velocities`], then
+//! [`pbd_pre_velocities`], [`pbd_restitution`] and [`pbd_apply_velocity`]. A frame takes
+//! [`substeps_for`] substeps: [`PbdMaterial::min_substeps`] unless its fastest particle would
+//! travel more than [`PbdMaterial::max_travel`] in one.
+
+use glam::{Mat3, Quat, Vec3, Vec4};
+use rayon::prelude::*;
+
+use super::boundary::{Bedrock, Container, Walls};
+use super::kernels::PARTICLE_CHUNK;
+use super::material::PbdMaterial;
+use super::neighbors::NeighbourList;
+use super::state::{
+    BodyKind, ContactHistory, HISTORY_SLOTS, NO_PARTNER, PARTNER_BEDROCK, PARTNER_CONTAINER,
+    PARTNER_WALL0, State,
+};
+use super::{FRAME_DT, PARTICLE_RADIUS};
+
+/// Bodies per parallel work item of the body stages.
+const BODY_CHUNK: usize = 1024;
+
+/// The friction and restitution of one substep in sim units.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PbdParams {
+    /// Substep, seconds.
+    pub dt: f32,
+    /// Friction of granule contacts (static and kinetic alike).
+    pub mu: f32,
+    /// Friction of bedrock contacts.
+    pub mu_bed: f32,
+    /// Friction of wall contacts.
+    pub mu_wall: f32,
+    /// Restitution.
+    pub restitution: f32,
+    /// Normal speed under which a contact takes no restitution (`2 |g| dt`), sim units per
+    /// second.
+    pub restitution_threshold: f32,
+    /// Over-relaxation of the averaged corrections.
+    pub relaxation: f32,
+    /// Mass scaling of granule pairs per diameter of height.
+    pub mass_scaling: f32,
+    /// Unit vector against gravity (the height of mass scaling).
+    pub up: Vec3,
+}
+
+/// What a substep's boundaries are.
+#[derive(Debug, Clone, Copy)]
+pub struct PbdBoundaries<'a> {
+    /// The bedrock.
+    pub bedrock: &'a Bedrock,
+    /// The walls, if any.
+    pub walls: Option<&'a Walls>,
+    /// A laboratory container, if any.
+    pub container: Option<&'a Container>,
+}
+
+/// Per-substep scratch of the position-based stepper (no allocation after the first substep
+/// at a size).
+#[derive(Debug, Clone, Default)]
+pub struct PbdScratch {
+    /// Particle positions at the start of the substep; `w` is the particle's inverse mass
+    /// (`particle_count / mass` of its body, 0 when frozen).
+    pub start: Vec<Vec4>,
+    /// Particle velocities before the position solve (for the restitution).
+    pub pre_velocity: Vec<Vec4>,
+    /// Per particle: the averaged correction (`xyz`) and the contact count (`w`).
+    pub correction: Vec<Vec4>,
+    /// Body positions at the start of the substep.
+    pub body_start: Vec<Vec3>,
+    /// Body velocities after gravity, before the position solve.
+    pub body_pre_velocity: Vec<Vec3>,
+    /// Body angular velocities before the position solve.
+    pub body_pre_omega: Vec<Vec3>,
+    /// Rotation vector of each body over the substep so far.
+    pub body_rotation: Vec<Vec3>,
+    /// World-frame inverse inertia of each body for the substep.
+    pub body_inv_inertia: Vec<Mat3>,
+    /// Whether each body is a granule (mass scaling applies between granules).
+    pub body_granule: Vec<bool>,
+    /// Per chunk of particles, beside its neighbour list entries: each pair's overlap summed
+    /// over the substep's iterations (the normal correction that bounds its friction).
+    pub pair_lambda: Vec<Vec<f32>>,
+    /// The same per particle for its boundaries: bedrock, the four walls, the container.
+    pub boundary_lambda: Vec<[f32; BOUNDARY_SLOTS]>,
+    /// Per chunk, beside the neighbour list entries: each touching pair's tangential
+    /// displacement carried from earlier substeps (its contact history), zero for a new pair.
+    pub pair_shear: Vec<Vec<Vec3>>,
+    /// The same per particle for its boundaries.
+    pub boundary_shear: Vec<[Vec3; BOUNDARY_SLOTS]>,
+}
+
+/// History partner ids of the boundary slots (bedrock, walls 0-3, container).
+const BOUNDARY_PARTNERS: [u32; BOUNDARY_SLOTS] = [
+    PARTNER_BEDROCK,
+    PARTNER_WALL0,
+    PARTNER_WALL0 - 1,
+    PARTNER_WALL0 - 2,
+    PARTNER_WALL0 - 3,
+    PARTNER_CONTAINER,
+];
+
+/// Boundary contacts a particle can have: the bedrock, four walls and a container.
+pub const BOUNDARY_SLOTS: usize = 6;
+
+impl PbdScratch {
+    /// Bytes per particle of the scratch.
+    pub const BYTES_PER_PARTICLE: usize = 16 * 3 + 16 * BOUNDARY_SLOTS;
+    /// Bytes per body of the scratch.
+    pub const BYTES_PER_BODY: usize = 12 * 4 + 36 + 1;
+
+    /// Bytes allocated now.
+    pub fn bytes(&self) -> usize {
+        16 * (self.start.capacity() + self.pre_velocity.capacity() + self.correction.capacity())
+            + 12 * (self.body_start.capacity()
+                + self.body_pre_velocity.capacity()
+                + self.body_pre_omega.capacity()
+                + self.body_rotation.capacity())
+            + 36 * self.body_inv_inertia.capacity()
+            + self.body_granule.capacity()
+            + 4 * self.pair_lambda.iter().map(Vec::capacity).sum::<usize>()
+            + 4 * BOUNDARY_SLOTS * self.boundary_lambda.capacity()
+            + 12 * self.pair_shear.iter().map(Vec::capacity).sum::<usize>()
+            + 12 * BOUNDARY_SLOTS * self.boundary_shear.capacity()
+    }
+
+    /// Clears the summed overlaps for the substep's neighbour lists.
+    pub fn clear_lambda(&mut self, lists: &NeighbourList, particles: usize) {
+        let chunks = particles.div_ceil(lists.chunk());
+        self.pair_lambda.resize_with(chunks, Vec::new);
+        for (c, l) in self.pair_lambda.iter_mut().enumerate() {
+            l.clear();
+            l.resize(lists.chunk_len(c), 0.0);
+        }
+        self.boundary_lambda.clear();
+        self.boundary_lambda.resize(particles, [0.0; BOUNDARY_SLOTS]);
+    }
+
+    /// Clears the summed overlaps and loads each pair's carried tangential displacement from
+    /// the contact history (by partner id) for the substep's neighbour lists.
+    pub fn load(&mut self, lists: &NeighbourList, history: &mut ContactHistory, particles: usize) {
+        self.clear_lambda(lists, particles);
+        let chunks = particles.div_ceil(lists.chunk());
+        self.pair_shear.resize_with(chunks, Vec::new);
+        self.boundary_shear.resize(particles, [Vec3::ZERO; BOUNDARY_SLOTS]);
+        let chunk = lists.chunk();
+        self.pair_shear
+            .par_iter_mut()
+            .zip(self.boundary_shear.par_chunks_mut(chunk))
+            .zip(history.par_chunks_mut(chunk))
+            .enumerate()
+            .for_each(|(c, ((ps, bs), mut h))| {
+                ps.clear();
+                ps.resize(lists.chunk_len(c), Vec3::ZERO);
+                let base = c * chunk;
+                for k in 0..bs.len() {
+                    let slots = h.particle(k);
+                    let find = |q: u32| {
+                        slots
+                            .partner
+                            .iter()
+                            .take_while(|&&p| p != NO_PARTNER)
+                            .position(|&p| p == q)
+                            .map_or(Vec3::ZERO, |s| slots.shear[s])
+                    };
+                    let (list, at) = lists.neighbours_at(base + k);
+                    for (e, &j) in list.iter().enumerate() {
+                        ps[at + e] = find(j);
+                    }
+                    for (b, &q) in BOUNDARY_PARTNERS.iter().enumerate() {
+                        bs[k][b] = find(q);
+                    }
+                }
+            });
+    }
+
+    fn resize(&mut self, bodies: usize, particles: usize) {
+        self.start.resize(particles, Vec4::ZERO);
+        self.pre_velocity.resize(particles, Vec4::ZERO);
+        self.correction.resize(particles, Vec4::ZERO);
+        self.body_start.resize(bodies, Vec3::ZERO);
+        self.body_pre_velocity.resize(bodies, Vec3::ZERO);
+        self.body_pre_omega.resize(bodies, Vec3::ZERO);
+        self.body_rotation.resize(bodies, Vec3::ZERO);
+        self.body_inv_inertia.resize(bodies, Mat3::ZERO);
+        self.body_granule.resize(bodies, false);
+    }
+}
+
+/// Substeps a frame takes: `min_substeps`, or as many as keep the fastest particle's travel
+/// (its speed plus a frame of gravity, `speed_max`, sim units per second) under `max_travel`
+/// per substep, at most `max_substeps`.
+pub fn substeps_for(m: &PbdMaterial, speed_max: f32) -> u32 {
+    let travel = speed_max * FRAME_DT / m.max_travel;
+    let need = if travel.is_finite() {
+        travel.ceil().clamp(1.0, m.max_substeps as f32) as u32
+    } else {
+        m.max_substeps
+    };
+    need.clamp(m.min_substeps, m.max_substeps)
+}
+
+/// Largest particle speed (sim units per second), `+inf` for a non-finite one: an
+/// order-independent maximum.
+pub fn max_particle_speed(velocities: &[Vec4]) -> f32 {
+    velocities
+        .par_chunks(4096)
+        .map(|vs| {
+            vs.iter().fold(0.0f32, |m, v| {
+                let s = v.truncate().length_squared();
+                if s.is_nan() { f32::INFINITY } else { m.max(s) }
+            })
+        })
+        .reduce(|| 0.0, f32::max)
+        .sqrt()
+}
+
+/// Predict: every free body keeps its start pose, takes gravity and the settling drag
+/// (`drag` on the granules' velocities, 1 for none), and moves by its velocity over `dt`;
+/// the scratch takes the pre-solve velocities, the start positions, the world inverse
+/// inertia and a zero rotation. Frozen bodies keep their pose.
+pub fn pbd_predict(
+    dt: f32,
+    gravity: Vec3,
+    drag: f32,
+    state: &mut State,
+    scratch: &mut PbdScratch,
+) {
+    let b = &mut state.bodies;
+    scratch.resize(b.len(), state.particles.len());
+    b.position
+        .par_chunks_mut(BODY_CHUNK)
+        .zip(b.orientation.par_chunks_mut(BODY_CHUNK))
+        .zip(b.velocity.par_chunks_mut(BODY_CHUNK))
+        .zip(b.omega.par_chunks_mut(BODY_CHUNK))
+        .zip(scratch.body_start.par_chunks_mut(BODY_CHUNK))
+        .zip(scratch.body_pre_velocity.par_chunks_mut(BODY_CHUNK))
+        .zip(scratch.body_pre_omega.par_chunks_mut(BODY_CHUNK))
+        .zip(scratch.body_rotation.par_chunks_mut(BODY_CHUNK))
+        .zip(scratch.body_inv_inertia.par_chunks_mut(BODY_CHUNK))
+        .zip(scratch.body_granule.par_chunks_mut(BODY_CHUNK))
+        .enumerate()
+        .for_each(|(c, (((((((((x, q), v), w), x0), v0), w0), rot), ii), gran))| {
+            let base = c * BODY_CHUNK;
+            for k in 0..x.len() {
+                let i = base + k;
+                x0[k] = x[k];
+                rot[k] = Vec3::ZERO;
+                gran[k] = b.kind[i] == BodyKind::Granule;
+                if b.inv_mass[i] == 0.0 {
+                    ii[k] = Mat3::ZERO;
+                    v0[k] = Vec3::ZERO;
+                    w0[k] = Vec3::ZERO;
+                    continue;
+                }
+                let r = Mat3::from_quat(q[k]);
+                ii[k] = r * b.inv_inertia[i] * r.transpose();
+                let mut vel = v[k] + gravity * dt;
+                let mut om = w[k];
+                if drag != 1.0 && gran[k] {
+                    vel *= drag;
+                    om *= drag;
+                }
+                v[k] = vel;
+                w[k] = om;
+                v0[k] = vel;
+                w0[k] = om;
+                x[k] += vel * dt;
+                q[k] = rotate(q[k], om * dt);
+                rot[k] = om * dt;
+            }
+        });
+    // Particle start positions with their inverse masses.
+    let p = &state.particles;
+    scratch
+        .start
+        .par_chunks_mut(PARTICLE_CHUNK)
+        .zip(p.position.par_chunks(PARTICLE_CHUNK))
+        .zip(p.body.par_chunks(PARTICLE_CHUNK))
+        .for_each(|((s, x), body)| {
+            for k in 0..s.len() {
+                let bi = body[k] as usize;
+                let w = b.inv_mass[bi] * b.particle_count[bi] as f32;
+                s[k] = x[k].truncate().extend(w);
+            }
+        });
+}
+
+/// A quaternion turned by the small rotation vector `theta` (first order, normalised).
+#[inline]
+fn rotate(q: Quat, theta: Vec3) -> Quat {
+    let dq = Quat::from_xyzw(theta.x, theta.y, theta.z, 0.0) * q;
+    Quat::from_xyzw(
+        q.x + 0.5 * dq.x,
+        q.y + 0.5 * dq.y,
+        q.z + 0.5 * dq.z,
+        q.w + 0.5 * dq.w,
+    )
+    .normalize()
+}
+
+/// Particle positions and velocities from their bodies (`x = X + R o`, `v = V + w x R o`;
+/// `w` of the position is the body id), as [`super::kernels::particle_update`].
+pub fn pbd_particles(state: &mut State) {
+    let b = &state.bodies;
+    let p = &mut state.particles;
+    super::kernels::particle_update(
+        &p.body,
+        &p.offset,
+        &b.position,
+        &b.orientation,
+        &b.velocity,
+        &b.omega,
+        &mut p.position,
+        &mut p.velocity,
+    );
+}
+
+/// The friction correction of a contact: the tangential part of the relative displacement
+/// `dp` over the substep (normal `n`) removed whole while under `mu lambda` (static),
+/// otherwise shortened by `mu lambda` (kinetic). `lambda` is the contact's normal correction
+/// over the substep: its overlaps summed over the iterations so far, this one included (what a
+/// Gauss-Seidel solve would have applied), so friction holds as the iterations close the
+/// overlap.
+#[inline(always)]
+fn friction(dp: Vec3, n: Vec3, lambda: f32, mu: f32) -> Vec3 {
+    let dt = dp - dp.dot(n) * n;
+    let l2 = dt.length_squared();
+    let cap = mu * lambda;
+    if l2 <= cap * cap {
+        -dt
+    } else {
+        -dt * (cap / l2.sqrt())
+    }
+}
+
+/// One contact iteration: every particle of a free body sums its contacts' position
+/// corrections (normal overlap and friction, split by the pair's inverse masses, granule pairs
+/// mass-scaled by height) in its list's order, then the bedrock, walls and container; writes
+/// the sum (`xyz`) and the contact count (`w`). Frozen particles write zero.
+pub fn pbd_contacts(
+    params: &PbdParams,
+    bounds: PbdBoundaries<'_>,
+    lists: &NeighbourList,
+    positions: &[Vec4],
+    start: &[Vec4],
+    body_granule: &[bool],
+    pair_lambda: &mut [Vec<f32>],
+    boundary_lambda: &mut [[f32; BOUNDARY_SLOTS]],
+    pair_shear: &[Vec<Vec3>],
+    boundary_shear: &[[Vec3; BOUNDARY_SLOTS]],
+    correction: &mut [Vec4],
+) {
+    let chunk = lists.chunk();
+    let r = PARTICLE_RADIUS;
+    correction
+        .par_chunks_mut(chunk)
+        .zip(pair_lambda.par_iter_mut())
+        .zip(boundary_lambda.par_chunks_mut(chunk))
+        .zip(pair_shear.par_iter())
+        .zip(boundary_shear.par_chunks(chunk))
+        .enumerate()
+        .for_each(|(c, ((((out, lam), blam), ush), bsh))| {
+            let base = c * chunk;
+            for k in 0..out.len() {
+                let i = base + k;
+                let s = start[i];
+                let wi = s.w;
+                if wi == 0.0 {
+                    out[k] = Vec4::ZERO;
+                    continue;
+                }
+                let pi = positions[i];
+                let xi = pi.truncate();
+                let di = xi - s.truncate();
+                let gi = body_granule[pi.w as usize];
+                let mut acc = Vec3::ZERO;
+                let mut count = 0u32;
+                let (list, at) = lists.neighbours_at(i);
+                for (e, &j) in list.iter().enumerate() {
+                    let pj = positions[j as usize];
+                    let d = xi - pj.truncate();
+                    let d2 = d.length_squared();
+                    if !(d2 < 1.0 && d2 > 0.0) {
+                        continue;
+                    }
+                    let dist = d2.sqrt();
+                    let n = d / dist;
+                    let pen = 1.0 - dist;
+                    let sj = start[j as usize];
+                    let (mut wa, mut wb) = (wi, sj.w);
+                    if params.mass_scaling != 0.0 && gi && body_granule[pj.w as usize] {
+                        let e = (0.5 * params.mass_scaling * params.up.dot(d)).exp();
+                        wa *= e;
+                        wb /= e;
+                    }
+                    let dp = di - (pj.truncate() - sj.truncate()) + ush[at + e];
+                    let lambda = &mut lam[at + e];
+                    *lambda += pen;
+                    let corr = n * pen + friction(dp, n, *lambda, params.mu);
+                    acc += corr * (wa / (wa + wb));
+                    count += 1;
+                }
+                // Static boundaries take no correction: the particle takes it whole.
+                let bl = &mut blam[k];
+                let bu = &bsh[k];
+                let mut boundary = |slot: usize, n: Vec3, pen: f32, dp: Vec3, mu: f32| {
+                    bl[slot] += pen;
+                    acc += n * pen + friction(dp + bu[slot], n, bl[slot], mu);
+                    count += 1;
+                };
+                if let Some((h, hx, hz)) = bounds.bedrock.sample(xi.x, xi.z) {
+                    let up = Vec3::new(-hx, 1.0, -hz).normalize();
+                    let pen = r - (xi.y - h) * up.y;
+                    if pen > 0.0 {
+                        boundary(0, up, pen, di, params.mu_bed);
+                    }
+                }
+                if let Some(w) = bounds.walls {
+                    for (slot, (dist, n)) in [
+                        (xi.x - w.min[0], Vec3::X),
+                        (w.max[0] - xi.x, Vec3::NEG_X),
+                        (xi.z - w.min[1], Vec3::Z),
+                        (w.max[1] - xi.z, Vec3::NEG_Z),
+                    ]
+                    .into_iter()
+                    .enumerate()
+                    {
+                        let pen = r - dist;
+                        if pen > 0.0 {
+                            boundary(1 + slot, n, pen, di, params.mu_wall);
+                        }
+                    }
+                }
+                if let Some(cn) = bounds.container
+                    && let Some((pen, n)) = cn.contact(xi, r)
+                {
+                    // The wall moves up at its lift speed; its normal points to the wall.
+                    let wall = Vec3::new(0.0, cn.lift_speed * params.dt, 0.0);
+                    boundary(5, -n, pen, di - wall, cn.friction);
+                }
+                out[k] = acc.extend(count as f32);
+            }
+        });
+}
+
+/// The tangential displacement a touching contact carries to the next substep: its carried
+/// displacement plus this substep's, in the tangent plane, at most `mu lambda` long (a
+/// slipping contact keeps only what friction holds).
+#[inline(always)]
+fn carried(dp: Vec3, n: Vec3, lambda: f32, mu: f32) -> Vec3 {
+    let t = dp - dp.dot(n) * n;
+    let cap = mu * lambda;
+    let l2 = t.length_squared();
+    if l2 <= cap * cap { t } else { t * (cap / l2.sqrt()) }
+}
+
+/// Writes the contact history after the iterations: every particle of a free body keeps, for
+/// each contact still touching, its partner and [`carried`] displacement, in its list's order
+/// then the boundaries'; contacts beyond [`HISTORY_SLOTS`] are dropped and counted (returned).
+pub fn pbd_history_store(
+    params: &PbdParams,
+    bounds: PbdBoundaries<'_>,
+    lists: &NeighbourList,
+    positions: &[Vec4],
+    scratch: &PbdScratch,
+    history: &mut ContactHistory,
+) -> u64 {
+    let chunk = lists.chunk();
+    let r = PARTICLE_RADIUS;
+    let start = &scratch.start;
+    history
+        .par_chunks_mut(chunk)
+        .zip(scratch.pair_lambda.par_iter())
+        .zip(scratch.pair_shear.par_iter())
+        .zip(scratch.boundary_lambda.par_chunks(chunk))
+        .zip(scratch.boundary_shear.par_chunks(chunk))
+        .enumerate()
+        .map(|(c, ((((mut h, lam), ush), blam), bsh))| {
+            let base = c * chunk;
+            let mut overflow = 0u64;
+            for k in 0..blam.len() {
+                let i = base + k;
+                let slots = h.particle(k);
+                let mut used = 0usize;
+                let mut push = |q: u32, u: Vec3| {
+                    if used < HISTORY_SLOTS {
+                        slots.partner[used] = q;
+                        slots.shear[used] = u;
+                        slots.roll[used] = Vec3::ZERO;
+                        used += 1;
+                    } else {
+                        overflow += 1;
+                    }
+                };
+                let s = start[i];
+                if s.w != 0.0 {
+                    let xi = positions[i].truncate();
+                    let di = xi - s.truncate();
+                    let (list, at) = lists.neighbours_at(i);
+                    for (e, &j) in list.iter().enumerate() {
+                        let pj = positions[j as usize];
+                        let d = xi - pj.truncate();
+                        let d2 = d.length_squared();
+                        if !(d2 < 1.0 && d2 > 0.0) || lam[at + e] == 0.0 {
+                            continue;
+                        }
+                        let n = d / d2.sqrt();
+                        let dp = di - (pj.truncate() - start[j as usize].truncate()) + ush[at + e];
+                        push(j, carried(dp, n, lam[at + e], params.mu));
+                    }
+                    let mut boundary = |slot: usize, n: Vec3, dp: Vec3, mu: f32| {
+                        if blam[k][slot] > 0.0 {
+                            let u = carried(dp + bsh[k][slot], n, blam[k][slot], mu);
+                            push(BOUNDARY_PARTNERS[slot], u);
+                        }
+                    };
+                    if let Some((h, hx, hz)) = bounds.bedrock.sample(xi.x, xi.z) {
+                        let up = Vec3::new(-hx, 1.0, -hz).normalize();
+                        if r - (xi.y - h) * up.y > 0.0 {
+                            boundary(0, up, di, params.mu_bed);
+                        }
+                    }
+                    if let Some(w) = bounds.walls {
+                        for (slot, (dist, n)) in [
+                            (xi.x - w.min[0], Vec3::X),
+                            (w.max[0] - xi.x, Vec3::NEG_X),
+                            (xi.z - w.min[1], Vec3::Z),
+                            (w.max[1] - xi.z, Vec3::NEG_Z),
+                        ]
+                        .into_iter()
+                        .enumerate()
+                        {
+                            if r - dist > 0.0 {
+                                boundary(1 + slot, n, di, params.mu_wall);
+                            }
+                        }
+                    }
+                    if let Some(cn) = bounds.container
+                        && let Some((_, n)) = cn.contact(xi, r)
+                    {
+                        let wall = Vec3::new(0.0, cn.lift_speed * params.dt, 0.0);
+                        boundary(5, -n, di - wall, cn.friction);
+                    }
+                }
+                for s in used..HISTORY_SLOTS {
+                    if slots.partner[s] == NO_PARTNER {
+                        break;
+                    }
+                    slots.partner[s] = NO_PARTNER;
+                    slots.shear[s] = Vec3::ZERO;
+                    slots.roll[s] = Vec3::ZERO;
+                }
+            }
+            overflow
+        })
+        .sum()
+}
+
+/// Applies one iteration's corrections: each free body takes its particles' averaged and
+/// over-relaxed corrections as impulses (translation by their mass-weighted mean, rotation by
+/// their moment about the centre of mass through the world inverse inertia) and accumulates
+/// the rotation of the substep. Returns the first body whose pose is not finite.
+pub fn pbd_apply(relaxation: f32, state: &mut State, scratch: &mut PbdScratch) -> Option<u32> {
+    let b = &mut state.bodies;
+    let p = &state.particles;
+    let corr = &scratch.correction;
+    let ii = &scratch.body_inv_inertia;
+    b.position
+        .par_chunks_mut(BODY_CHUNK)
+        .zip(b.orientation.par_chunks_mut(BODY_CHUNK))
+        .zip(scratch.body_rotation.par_chunks_mut(BODY_CHUNK))
+        .enumerate()
+        .map(|(c, ((x, q), rot))| {
+            let base = c * BODY_CHUNK;
+            let mut bad = None;
+            for k in 0..x.len() {
+                let i = base + k;
+                if b.inv_mass[i] == 0.0 {
+                    continue;
+                }
+                let first = b.first_particle[i] as usize;
+                let n = b.particle_count[i] as usize;
+                let (dx, dl) = body_impulse(x[k], &p.position[first..first + n], &corr[first..first + n]);
+                if dx == Vec3::ZERO && dl == Vec3::ZERO {
+                    continue;
+                }
+                // Particle mass M / n: translation sum / n, rotation I^-1 (M / n) sum r x d.
+                let scale = relaxation / n as f32;
+                let theta = ii[i] * (dl * (b.mass[i] * scale));
+                x[k] += dx * scale;
+                q[k] = rotate(q[k], theta);
+                rot[k] += theta;
+                if bad.is_none() && !(x[k].is_finite() && q[k].is_finite()) {
+                    bad = Some(i as u32);
+                }
+            }
+            bad
+        })
+        .reduce(|| None, |a, b| a.or(b))
+}
+
+/// The sum over a body's particles of their averaged corrections `d` and of `r x d` (`r`
+/// the particle's offset from the body's centre `x`), in particle order.
+#[inline]
+fn body_impulse(x: Vec3, positions: &[Vec4], corrections: &[Vec4]) -> (Vec3, Vec3) {
+    let mut dx = Vec3::ZERO;
+    let mut dl = Vec3::ZERO;
+    for (p, c) in positions.iter().zip(corrections) {
+        if c.w > 0.0 {
+            let d = c.truncate() / c.w;
+            dx += d;
+            dl += (p.truncate() - x).cross(d);
+        }
+    }
+    (dx, dl)
+}
+
+/// Velocities from the substep's displacement: `v = (X - X0) / dt`, `w = rotation / dt`;
+/// momenta follow (`m v`, world inertia times `w`).
+pub fn pbd_velocities(dt: f32, state: &mut State, scratch: &PbdScratch) {
+    let b = &mut state.bodies;
+    let inv_dt = 1.0 / dt;
+    for i in 0..b.len() {
+        if b.inv_mass[i] == 0.0 {
+            continue;
+        }
+        let v = (b.position[i] - scratch.body_start[i]) * inv_dt;
+        let w = scratch.body_rotation[i] * inv_dt;
+        set_velocity(b, i, v, w);
+    }
+}
+
+fn set_velocity(b: &mut super::state::Bodies, i: usize, v: Vec3, w: Vec3) {
+    b.velocity[i] = v;
+    b.omega[i] = w;
+    b.momentum[i] = v * b.mass[i];
+    let r = Mat3::from_quat(b.orientation[i]);
+    b.angular_momentum[i] = r * (b.inertia[i] * (r.transpose() * w));
+}
+
+/// The particles' pre-solve velocities at their current offsets, from their bodies'
+/// pre-solve velocities (frozen particles: zero).
+pub fn pbd_pre_velocities(state: &State, scratch: &mut PbdScratch) {
+    let b = &state.bodies;
+    let p = &state.particles;
+    let (v0, w0) = (&scratch.body_pre_velocity, &scratch.body_pre_omega);
+    scratch
+        .pre_velocity
+        .par_chunks_mut(PARTICLE_CHUNK)
+        .enumerate()
+        .for_each(|(c, out)| {
+            let base = c * PARTICLE_CHUNK;
+            for k in 0..out.len() {
+                let i = base + k;
+                let bi = p.body[i] as usize;
+                let r = p.position[i].truncate() - b.position[bi];
+                out[k] = (v0[bi] + w0[bi].cross(r)).extend(0.0);
+            }
+        });
+}
+
+/// The velocity pass: every contact whose particles approached before the solve takes the
+/// normal velocity `-e v_n` (`e` the restitution; 0 under the threshold), split by the pair's
+/// inverse masses; each particle writes its sum (`xyz`) and count (`w`) as in
+/// [`pbd_contacts`].
+pub fn pbd_restitution(
+    params: &PbdParams,
+    bounds: PbdBoundaries<'_>,
+    lists: &NeighbourList,
+    positions: &[Vec4],
+    velocities: &[Vec4],
+    pre: &[Vec4],
+    start: &[Vec4],
+    correction: &mut [Vec4],
+) {
+    let chunk = lists.chunk();
+    let r = PARTICLE_RADIUS;
+    let target = |vn_pre: f32| {
+        if vn_pre < -params.restitution_threshold {
+            -params.restitution * vn_pre
+        } else {
+            0.0
+        }
+    };
+    correction
+        .par_chunks_mut(chunk)
+        .enumerate()
+        .for_each(|(c, out)| {
+            let base = c * chunk;
+            for k in 0..out.len() {
+                let i = base + k;
+                let wi = start[i].w;
+                if wi == 0.0 {
+                    out[k] = Vec4::ZERO;
+                    continue;
+                }
+                let xi = positions[i].truncate();
+                let vi = velocities[i].truncate();
+                let ui = pre[i].truncate();
+                let mut acc = Vec3::ZERO;
+                let mut count = 0u32;
+                for &j in lists.neighbours(i) {
+                    let j = j as usize;
+                    let d = xi - positions[j].truncate();
+                    let d2 = d.length_squared();
+                    if !(d2 < 1.0 && d2 > 0.0) {
+                        continue;
+                    }
+                    let n = d / d2.sqrt();
+                    let vn_pre = (ui - pre[j].truncate()).dot(n);
+                    if vn_pre >= 0.0 {
+                        continue;
+                    }
+                    let vn = (vi - velocities[j].truncate()).dot(n);
+                    let wj = start[j].w;
+                    acc += n * ((target(vn_pre) - vn) * wi / (wi + wj));
+                    count += 1;
+                }
+                let mut boundary = |n: Vec3, vn_pre: f32, vn: f32| {
+                    if vn_pre < 0.0 {
+                        acc += n * (target(vn_pre) - vn);
+                        count += 1;
+                    }
+                };
+                if let Some((h, hx, hz)) = bounds.bedrock.sample(xi.x, xi.z) {
+                    let up = Vec3::new(-hx, 1.0, -hz).normalize();
+                    if r - (xi.y - h) * up.y > 0.0 {
+                        boundary(up, ui.dot(up), vi.dot(up));
+                    }
+                }
+                if let Some(w) = bounds.walls {
+                    for (dist, n) in [
+                        (xi.x - w.min[0], Vec3::X),
+                        (w.max[0] - xi.x, Vec3::NEG_X),
+                        (xi.z - w.min[1], Vec3::Z),
+                        (w.max[1] - xi.z, Vec3::NEG_Z),
+                    ] {
+                        if r - dist > 0.0 {
+                            boundary(n, ui.dot(n), vi.dot(n));
+                        }
+                    }
+                }
+                if let Some(cn) = bounds.container
+                    && let Some((_, n)) = cn.contact(xi, r)
+                {
+                    let wall = Vec3::new(0.0, cn.lift_speed, 0.0);
+                    boundary(-n, (ui - wall).dot(-n), (vi - wall).dot(-n));
+                }
+                out[k] = acc.extend(count as f32);
+            }
+        });
+}
+
+/// Applies the velocity pass: each free body takes its particles' averaged velocity
+/// corrections as impulses (as [`pbd_apply`], without over-relaxation). Returns the first body
+/// whose velocity is not finite.
+pub fn pbd_apply_velocity(state: &mut State, scratch: &PbdScratch) -> Option<u32> {
+    let b = &mut state.bodies;
+    let p = &state.particles;
+    let mut bad = None;
+    for i in 0..b.len() {
+        if b.inv_mass[i] == 0.0 {
+            continue;
+        }
+        let first = b.first_particle[i] as usize;
+        let n = b.particle_count[i] as usize;
+        let (dv, dl) = body_impulse(
+            b.position[i],
+            &p.position[first..first + n],
+            &scratch.correction[first..first + n],
+        );
+        if dv == Vec3::ZERO && dl == Vec3::ZERO {
+            continue;
+        }
+        let v = b.velocity[i] + dv / n as f32;
+        let w = b.omega[i] + scratch.body_inv_inertia[i] * (dl * (b.mass[i] / n as f32));
+        set_velocity(b, i, v, w);
+        if bad.is_none() && !(v.is_finite() && w.is_finite()) {
+            bad = Some(i as u32);
+        }
+    }
+    bad
+}
