@@ -4,7 +4,7 @@
 //!
 //! `GRANTERRA_EXPERIMENT_RUNS="kind=pour,granules=2000,seed=1;kind=cylinder,column=10,fill=10;..."`
 //! runs the `calibrate` test over set-ups and prints one line each (JSON with
-//! `GRANTERRA_EXPERIMENT_JSON=dir`).
+//! `GRANTERRA_EXPERIMENT_JSON=dir`); `model=pbd` runs the position-based model.
 
 use granterra_core::granular::MaterialSpec;
 use granterra_core::granular::experiment::{
@@ -143,6 +143,16 @@ fn calibrate() {
                 "friction" => m.friction = Some(v.parse().unwrap()),
                 "rolling" => m.rolling_friction = Some(v.parse().unwrap()),
                 "damping" => m.damping = Some(v.parse().unwrap()),
+                "model" => {
+                    m.model = toml::from_str::<MaterialSpec>(&format!("model = \"{v}\""))
+                        .expect("a model name")
+                        .model
+                }
+                "iterations" => m.iterations = Some(v.parse().unwrap()),
+                "substeps" => m.min_substeps = Some(v.parse().unwrap()),
+                "relaxation" => m.relaxation = Some(v.parse().unwrap()),
+                "mass_scaling" => m.mass_scaling = Some(v.parse().unwrap()),
+                "restitution" => m.restitution = Some(v.parse().unwrap()),
                 _ => panic!("unknown key {k}"),
             }
         }

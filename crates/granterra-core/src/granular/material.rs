@@ -138,7 +138,7 @@ pub struct MaterialSpec {
     /// (default 0.4).
     pub max_travel: Option<f32>,
     /// Position-based model only: the over-relaxation of the averaged Jacobi corrections
-    /// (Macklin et al. 2014, default 1.5; 1 to 2).
+    /// (Macklin et al. 2014; default 1, no over-relaxation: more leaves a bed at rest jittering).
     pub relaxation: Option<f32>,
     /// Position-based model only: mass scaling of granule-granule contacts, per diameter of
     /// height (the upper granule of a pair is `exp(k dh)` lighter in the position solve, so a
@@ -425,7 +425,7 @@ impl Material {
                 min_substeps: 2,
                 max_substeps: 64,
                 max_travel: 0.4,
-                relaxation: 1.5,
+                relaxation: 1.0,
                 mass_scaling: 2.0,
             },
         };

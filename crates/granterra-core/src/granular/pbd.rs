@@ -85,10 +85,16 @@ pub struct PbdScratch {
     pub start: Vec<Vec4>,
     /// Particle velocities before the position solve (for the restitution).
     pub pre_velocity: Vec<Vec4>,
-    /// Per particle: the averaged correction (`xyz`) and the contact count (`w`).
+    /// Per particle: the summed positional (or velocity) impulse of its contacts on its body
+    /// (`xyz`) and the sum of their magnitudes (`w`).
     pub correction: Vec<Vec4>,
+    /// Per particle: the summed moment of those impulses about its body's centre (`xyz`) and
+    /// the largest magnitude (`w`).
+    pub angular: Vec<Vec4>,
     /// Body positions at the start of the substep.
     pub body_start: Vec<Vec3>,
+    /// Body orientations at the start of the substep.
+    pub body_start_orientation: Vec<Quat>,
     /// Body velocities after gravity, before the position solve.
     pub body_pre_velocity: Vec<Vec3>,
     /// Body angular velocities before the position solve.
@@ -126,17 +132,21 @@ pub const BOUNDARY_SLOTS: usize = 6;
 
 impl PbdScratch {
     /// Bytes per particle of the scratch.
-    pub const BYTES_PER_PARTICLE: usize = 16 * 3 + 16 * BOUNDARY_SLOTS;
+    pub const BYTES_PER_PARTICLE: usize = 16 * 4 + 16 * BOUNDARY_SLOTS;
     /// Bytes per body of the scratch.
-    pub const BYTES_PER_BODY: usize = 12 * 4 + 36 + 1;
+    pub const BYTES_PER_BODY: usize = 12 * 4 + 16 + 36 + 1;
 
     /// Bytes allocated now.
     pub fn bytes(&self) -> usize {
-        16 * (self.start.capacity() + self.pre_velocity.capacity() + self.correction.capacity())
+        16 * (self.start.capacity()
+            + self.pre_velocity.capacity()
+            + self.correction.capacity()
+            + self.angular.capacity())
             + 12 * (self.body_start.capacity()
                 + self.body_pre_velocity.capacity()
                 + self.body_pre_omega.capacity()
                 + self.body_rotation.capacity())
+            + 16 * self.body_start_orientation.capacity()
             + 36 * self.body_inv_inertia.capacity()
             + self.body_granule.capacity()
             + 4 * self.pair_lambda.iter().map(Vec::capacity).sum::<usize>()
@@ -199,7 +209,9 @@ impl PbdScratch {
         self.start.resize(particles, Vec4::ZERO);
         self.pre_velocity.resize(particles, Vec4::ZERO);
         self.correction.resize(particles, Vec4::ZERO);
+        self.angular.resize(particles, Vec4::ZERO);
         self.body_start.resize(bodies, Vec3::ZERO);
+        self.body_start_orientation.resize(bodies, Quat::IDENTITY);
         self.body_pre_velocity.resize(bodies, Vec3::ZERO);
         self.body_pre_omega.resize(bodies, Vec3::ZERO);
         self.body_rotation.resize(bodies, Vec3::ZERO);
@@ -255,17 +267,19 @@ pub fn pbd_predict(
         .zip(b.velocity.par_chunks_mut(BODY_CHUNK))
         .zip(b.omega.par_chunks_mut(BODY_CHUNK))
         .zip(scratch.body_start.par_chunks_mut(BODY_CHUNK))
+        .zip(scratch.body_start_orientation.par_chunks_mut(BODY_CHUNK))
         .zip(scratch.body_pre_velocity.par_chunks_mut(BODY_CHUNK))
         .zip(scratch.body_pre_omega.par_chunks_mut(BODY_CHUNK))
         .zip(scratch.body_rotation.par_chunks_mut(BODY_CHUNK))
         .zip(scratch.body_inv_inertia.par_chunks_mut(BODY_CHUNK))
         .zip(scratch.body_granule.par_chunks_mut(BODY_CHUNK))
         .enumerate()
-        .for_each(|(c, (((((((((x, q), v), w), x0), v0), w0), rot), ii), gran))| {
+        .for_each(|(c, ((((((((((x, q), v), w), x0), q0), v0), w0), rot), ii), gran))| {
             let base = c * BODY_CHUNK;
             for k in 0..x.len() {
                 let i = base + k;
                 x0[k] = x[k];
+                q0[k] = q[k];
                 rot[k] = Vec3::ZERO;
                 gran[k] = b.kind[i] == BodyKind::Granule;
                 if b.inv_mass[i] == 0.0 {
@@ -337,6 +351,65 @@ pub fn pbd_particles(state: &mut State) {
     );
 }
 
+/// What the contact stages read of the bodies: centre, inverse mass and world inverse inertia.
+#[derive(Debug, Clone, Copy)]
+pub struct BodyView<'a> {
+    /// Centres of mass.
+    pub position: &'a [Vec3],
+    /// Inverse masses (0 frozen).
+    pub inv_mass: &'a [f32],
+    /// World-frame inverse inertia of the substep (0 frozen).
+    pub inv_inertia: &'a [Mat3],
+    /// Whether each body is a granule.
+    pub granule: &'a [bool],
+}
+
+impl BodyView<'_> {
+    /// The inverse mass of body `b` along the unit direction `u` at `arm` from its centre,
+    /// `1/m + (arm x u) . I^-1 (arm x u)`, with the moment arm's cross product.
+    #[inline(always)]
+    fn along(&self, b: usize, arm: Vec3, u: Vec3) -> (f32, Vec3) {
+        let a = arm.cross(u);
+        (self.inv_mass[b] + a.dot(self.inv_inertia[b] * a), a)
+    }
+}
+
+/// Accumulates one contact's correction `corr` of body `bi` at contact point `pc` against a
+/// partner whose inverse mass along it is `w_other` (`scale` the mass scaling of `bi`'s side):
+/// the impulse `|corr| / (w_i scale + w_other / scale)` along `corr`, applied to `bi`.
+#[inline(always)]
+fn impulse(
+    bodies: &BodyView<'_>,
+    bi: usize,
+    pc: Vec3,
+    corr: Vec3,
+    other: Option<(usize, f32)>,
+    acc: &mut Vec3,
+    ang: &mut Vec3,
+) -> f32 {
+    let l = corr.length();
+    if !(l > 0.0) {
+        return 0.0;
+    }
+    let u = corr / l;
+    let arm = pc - bodies.position[bi];
+    let (wi, a) = bodies.along(bi, arm, u);
+    let (scale, w_other) = match other {
+        Some((bj, scale)) => (scale, bodies.along(bj, pc - bodies.position[bj], u).0),
+        None => (1.0, 0.0),
+    };
+    let w = wi * scale + w_other / scale;
+    if w > 0.0 {
+        // The impulse on `bi` is `u l / w`, its effect scaled by `scale` in the solve.
+        let p = l * scale / w;
+        *acc += u * p;
+        *ang += a * p;
+        p
+    } else {
+        0.0
+    }
+}
+
 /// The friction correction of a contact: the tangential part of the relative displacement
 /// `dp` over the substep (normal `n`) removed whole while under `mu lambda` (static),
 /// otherwise shortened by `mu lambda` (kinetic). `lambda` is the contact's normal correction
@@ -356,47 +429,56 @@ fn friction(dp: Vec3, n: Vec3, lambda: f32, mu: f32) -> Vec3 {
 }
 
 /// One contact iteration: every particle of a free body sums its contacts' position
-/// corrections (normal overlap and friction, split by the pair's inverse masses, granule pairs
-/// mass-scaled by height) in its list's order, then the bedrock, walls and container; writes
-/// the sum (`xyz`) and the contact count (`w`). Frozen particles write zero.
+/// corrections (normal overlap and friction) as impulses on its body, each split by the two
+/// bodies' inverse masses along the correction at the contact point (granule pairs
+/// mass-scaled by height), in its list's order, then the bedrock, walls and container; writes
+/// the impulse and the magnitudes' sum to `correction`, the moment and the largest magnitude
+/// to `angular`. Frozen particles write zero.
 pub fn pbd_contacts(
     params: &PbdParams,
     bounds: PbdBoundaries<'_>,
     lists: &NeighbourList,
     positions: &[Vec4],
     start: &[Vec4],
-    body_granule: &[bool],
+    bodies: BodyView<'_>,
+    body_rotation: &[Vec3],
     pair_lambda: &mut [Vec<f32>],
     boundary_lambda: &mut [[f32; BOUNDARY_SLOTS]],
     pair_shear: &[Vec<Vec3>],
     boundary_shear: &[[Vec3; BOUNDARY_SLOTS]],
     correction: &mut [Vec4],
+    angular: &mut [Vec4],
 ) {
     let chunk = lists.chunk();
     let r = PARTICLE_RADIUS;
     correction
         .par_chunks_mut(chunk)
+        .zip(angular.par_chunks_mut(chunk))
         .zip(pair_lambda.par_iter_mut())
         .zip(boundary_lambda.par_chunks_mut(chunk))
         .zip(pair_shear.par_iter())
         .zip(boundary_shear.par_chunks(chunk))
         .enumerate()
-        .for_each(|(c, ((((out, lam), blam), ush), bsh))| {
+        .for_each(|(c, (((((out, out_ang), lam), blam), ush), bsh))| {
             let base = c * chunk;
             for k in 0..out.len() {
                 let i = base + k;
                 let s = start[i];
-                let wi = s.w;
-                if wi == 0.0 {
+                if s.w == 0.0 {
                     out[k] = Vec4::ZERO;
+                    out_ang[k] = Vec4::ZERO;
                     continue;
                 }
                 let pi = positions[i];
                 let xi = pi.truncate();
+                let bi = pi.w as usize;
                 let di = xi - s.truncate();
-                let gi = body_granule[pi.w as usize];
+                let gi = bodies.granule[bi];
+                let rot_i = body_rotation[bi];
                 let mut acc = Vec3::ZERO;
-                let mut count = 0u32;
+                let mut ang = Vec3::ZERO;
+                let mut count = 0.0f32;
+                let mut peak = 0.0f32;
                 let (list, at) = lists.neighbours_at(i);
                 for (e, &j) in list.iter().enumerate() {
                     let pj = positions[j as usize];
@@ -408,27 +490,36 @@ pub fn pbd_contacts(
                     let dist = d2.sqrt();
                     let n = d / dist;
                     let pen = 1.0 - dist;
+                    let bj = pj.w as usize;
                     let sj = start[j as usize];
-                    let (mut wa, mut wb) = (wi, sj.w);
-                    if params.mass_scaling != 0.0 && gi && body_granule[pj.w as usize] {
-                        let e = (0.5 * params.mass_scaling * params.up.dot(d)).exp();
-                        wa *= e;
-                        wb /= e;
-                    }
-                    let dp = di - (pj.truncate() - sj.truncate()) + ush[at + e];
+                    let scale = if params.mass_scaling != 0.0 && gi && bodies.granule[bj] {
+                        (0.5 * params.mass_scaling * params.up.dot(d)).exp()
+                    } else {
+                        1.0
+                    };
+                    // Contact points half a diameter from each centre: their displacement over
+                    // the substep includes each body's rotation (rolling does not slip).
+                    let ri = rot_i.cross(-0.5 * n);
+                    let rj = body_rotation[bj].cross(0.5 * n);
+                    let dp = di + ri - (pj.truncate() - sj.truncate() + rj) + ush[at + e];
                     let lambda = &mut lam[at + e];
                     *lambda += pen;
                     let corr = n * pen + friction(dp, n, *lambda, params.mu);
-                    acc += corr * (wa / (wa + wb));
-                    count += 1;
+                    let pc = 0.5 * (xi + pj.truncate());
+                    let m = impulse(&bodies, bi, pc, corr, Some((bj, scale)), &mut acc, &mut ang);
+                    count += m;
+                    peak = peak.max(m);
                 }
-                // Static boundaries take no correction: the particle takes it whole.
+                // Static boundaries take no correction: the particle's body takes it whole.
                 let bl = &mut blam[k];
                 let bu = &bsh[k];
                 let mut boundary = |slot: usize, n: Vec3, pen: f32, dp: Vec3, mu: f32| {
                     bl[slot] += pen;
-                    acc += n * pen + friction(dp + bu[slot], n, bl[slot], mu);
-                    count += 1;
+                    let dp = dp + rot_i.cross(-r * n) + bu[slot];
+                    let corr = n * pen + friction(dp, n, bl[slot], mu);
+                    let m = impulse(&bodies, bi, xi - r * n, corr, None, &mut acc, &mut ang);
+                    count += m;
+                    peak = peak.max(m);
                 };
                 if let Some((h, hx, hz)) = bounds.bedrock.sample(xi.x, xi.z) {
                     let up = Vec3::new(-hx, 1.0, -hz).normalize();
@@ -460,7 +551,8 @@ pub fn pbd_contacts(
                     let wall = Vec3::new(0.0, cn.lift_speed * params.dt, 0.0);
                     boundary(5, -n, pen, di - wall, cn.friction);
                 }
-                out[k] = acc.extend(count as f32);
+                out[k] = acc.extend(count);
+                out_ang[k] = ang.extend(peak);
             }
         });
 }
@@ -478,7 +570,8 @@ fn carried(dp: Vec3, n: Vec3, lambda: f32, mu: f32) -> Vec3 {
 
 /// Writes the contact history after the iterations: every particle of a free body keeps, for
 /// each contact still touching, its partner and [`carried`] displacement, in its list's order
-/// then the boundaries'; contacts beyond [`HISTORY_SLOTS`] are dropped and counted (returned).
+/// then the boundaries'; contacts beyond [`HISTORY_SLOTS`] are dropped and counted. Returns
+/// the contacts kept and dropped (pairs counted from both sides).
 pub fn pbd_history_store(
     params: &PbdParams,
     bounds: PbdBoundaries<'_>,
@@ -486,10 +579,11 @@ pub fn pbd_history_store(
     positions: &[Vec4],
     scratch: &PbdScratch,
     history: &mut ContactHistory,
-) -> u64 {
+) -> (u64, u64) {
     let chunk = lists.chunk();
     let r = PARTICLE_RADIUS;
     let start = &scratch.start;
+    let rot = &scratch.body_rotation;
     history
         .par_chunks_mut(chunk)
         .zip(scratch.pair_lambda.par_iter())
@@ -500,6 +594,7 @@ pub fn pbd_history_store(
         .map(|(c, ((((mut h, lam), ush), blam), bsh))| {
             let base = c * chunk;
             let mut overflow = 0u64;
+            let mut kept = 0u64;
             for k in 0..blam.len() {
                 let i = base + k;
                 let slots = h.particle(k);
@@ -518,52 +613,45 @@ pub fn pbd_history_store(
                 if s.w != 0.0 {
                     let xi = positions[i].truncate();
                     let di = xi - s.truncate();
+                    let rot_i = rot[positions[i].w as usize];
                     let (list, at) = lists.neighbours_at(i);
                     for (e, &j) in list.iter().enumerate() {
                         let pj = positions[j as usize];
                         let d = xi - pj.truncate();
                         let d2 = d.length_squared();
-                        if !(d2 < 1.0 && d2 > 0.0) || lam[at + e] == 0.0 {
+                        if !(lam[at + e] > 0.0 && d2 > 0.0) {
                             continue;
                         }
                         let n = d / d2.sqrt();
-                        let dp = di - (pj.truncate() - start[j as usize].truncate()) + ush[at + e];
+                        let ri = rot_i.cross(-0.5 * n);
+                        let rj = rot[pj.w as usize].cross(0.5 * n);
+                        let dj = pj.truncate() - start[j as usize].truncate() + rj;
+                        let dp = di + ri - dj + ush[at + e];
                         push(j, carried(dp, n, lam[at + e], params.mu));
                     }
                     let mut boundary = |slot: usize, n: Vec3, dp: Vec3, mu: f32| {
                         if blam[k][slot] > 0.0 {
-                            let u = carried(dp + bsh[k][slot], n, blam[k][slot], mu);
+                            let dp = dp + rot_i.cross(-r * n) + bsh[k][slot];
+                            let u = carried(dp, n, blam[k][slot], mu);
                             push(BOUNDARY_PARTNERS[slot], u);
                         }
                     };
-                    if let Some((h, hx, hz)) = bounds.bedrock.sample(xi.x, xi.z) {
+                    if let Some((_, hx, hz)) = bounds.bedrock.sample(xi.x, xi.z) {
                         let up = Vec3::new(-hx, 1.0, -hz).normalize();
-                        if r - (xi.y - h) * up.y > 0.0 {
-                            boundary(0, up, di, params.mu_bed);
-                        }
+                        boundary(0, up, di, params.mu_bed);
                     }
                     if let Some(w) = bounds.walls {
-                        for (slot, (dist, n)) in [
-                            (xi.x - w.min[0], Vec3::X),
-                            (w.max[0] - xi.x, Vec3::NEG_X),
-                            (xi.z - w.min[1], Vec3::Z),
-                            (w.max[1] - xi.z, Vec3::NEG_Z),
-                        ]
-                        .into_iter()
-                        .enumerate()
-                        {
-                            if r - dist > 0.0 {
-                                boundary(1 + slot, n, di, params.mu_wall);
-                            }
+                        for (slot, n) in [Vec3::X, Vec3::NEG_X, Vec3::Z, Vec3::NEG_Z].into_iter().enumerate() {                                                        boundary(1 + slot, n, di, params.mu_wall);
                         }
                     }
                     if let Some(cn) = bounds.container
-                        && let Some((_, n)) = cn.contact(xi, r)
+                        && let Some((_, n)) = cn.contact(xi, r + 0.5)
                     {
                         let wall = Vec3::new(0.0, cn.lift_speed * params.dt, 0.0);
                         boundary(5, -n, di - wall, cn.friction);
                     }
                 }
+                kept += used as u64;
                 for s in used..HISTORY_SLOTS {
                     if slots.partner[s] == NO_PARTNER {
                         break;
@@ -573,19 +661,18 @@ pub fn pbd_history_store(
                     slots.roll[s] = Vec3::ZERO;
                 }
             }
-            overflow
+            (kept, overflow)
         })
-        .sum()
+        .reduce(|| (0, 0), |a, b| (a.0 + b.0, a.1 + b.1))
 }
 
-/// Applies one iteration's corrections: each free body takes its particles' averaged and
-/// over-relaxed corrections as impulses (translation by their mass-weighted mean, rotation by
-/// their moment about the centre of mass through the world inverse inertia) and accumulates
+/// Applies one iteration's corrections: each free body takes the impulses of all its
+/// particles' contacts averaged ([`body_sum`]) and over-relaxed (translation by the impulse
+/// over its mass, rotation by the moment through its world inverse inertia) and accumulates
 /// the rotation of the substep. Returns the first body whose pose is not finite.
 pub fn pbd_apply(relaxation: f32, state: &mut State, scratch: &mut PbdScratch) -> Option<u32> {
     let b = &mut state.bodies;
-    let p = &state.particles;
-    let corr = &scratch.correction;
+    let (corr, ang) = (&scratch.correction, &scratch.angular);
     let ii = &scratch.body_inv_inertia;
     b.position
         .par_chunks_mut(BODY_CHUNK)
@@ -602,14 +689,11 @@ pub fn pbd_apply(relaxation: f32, state: &mut State, scratch: &mut PbdScratch) -
                 }
                 let first = b.first_particle[i] as usize;
                 let n = b.particle_count[i] as usize;
-                let (dx, dl) = body_impulse(x[k], &p.position[first..first + n], &corr[first..first + n]);
-                if dx == Vec3::ZERO && dl == Vec3::ZERO {
+                let Some((p, l)) = body_sum(&corr[first..first + n], &ang[first..first + n]) else {
                     continue;
-                }
-                // Particle mass M / n: translation sum / n, rotation I^-1 (M / n) sum r x d.
-                let scale = relaxation / n as f32;
-                let theta = ii[i] * (dl * (b.mass[i] * scale));
-                x[k] += dx * scale;
+                };
+                let theta = ii[i] * l * relaxation;
+                x[k] += p * (b.inv_mass[i] * relaxation);
                 q[k] = rotate(q[k], theta);
                 rot[k] += theta;
                 if bad.is_none() && !(x[k].is_finite() && q[k].is_finite()) {
@@ -621,20 +705,29 @@ pub fn pbd_apply(relaxation: f32, state: &mut State, scratch: &mut PbdScratch) -
         .reduce(|| None, |a, b| a.or(b))
 }
 
-/// The sum over a body's particles of their averaged corrections `d` and of `r x d` (`r`
-/// the particle's offset from the body's centre `x`), in particle order.
+/// A body's impulse and moment summed over its particles in order, averaged over its
+/// effective contact count: the magnitudes' sum over the largest magnitude (Jacobi averaging
+/// in which a contact counts by its share of the largest correction, so weak contacts beside a
+/// strong one do not dilute it and opposed ones still balance); `None` without contacts.
 #[inline]
-fn body_impulse(x: Vec3, positions: &[Vec4], corrections: &[Vec4]) -> (Vec3, Vec3) {
-    let mut dx = Vec3::ZERO;
-    let mut dl = Vec3::ZERO;
-    for (p, c) in positions.iter().zip(corrections) {
+fn body_sum(impulses: &[Vec4], moments: &[Vec4]) -> Option<(Vec3, Vec3)> {
+    let mut p = Vec3::ZERO;
+    let mut l = Vec3::ZERO;
+    let mut total = 0.0f32;
+    let mut peak = 0.0f32;
+    for (c, a) in impulses.iter().zip(moments) {
         if c.w > 0.0 {
-            let d = c.truncate() / c.w;
-            dx += d;
-            dl += (p.truncate() - x).cross(d);
+            p += c.truncate();
+            l += a.truncate();
+            total += c.w;
+            peak = peak.max(a.w);
         }
     }
-    (dx, dl)
+    // The effective count: the impulses' magnitudes summed over the largest.
+    (total > 0.0).then(|| {
+        let s = peak / total;
+        (p * s, l * s)
+    })
 }
 
 /// Velocities from the substep's displacement: `v = (X - X0) / dt`, `w = rotation / dt`;
@@ -681,10 +774,12 @@ pub fn pbd_pre_velocities(state: &State, scratch: &mut PbdScratch) {
         });
 }
 
-/// The velocity pass: every contact whose particles approached before the solve takes the
-/// normal velocity `-e v_n` (`e` the restitution; 0 under the threshold), split by the pair's
-/// inverse masses; each particle writes its sum (`xyz`) and count (`w`) as in
-/// [`pbd_contacts`].
+/// The velocity pass: every touching contact whose particles approached faster than the
+/// threshold before the solve leaves at `-e` times that speed (`e` the restitution); a slower
+/// one keeps no more separating speed than it had before the solve; the contact points'
+/// tangential relative velocity loses up to `mu lambda / dt` (dynamic friction). Each change is
+/// an impulse split by the two bodies' inverse masses along it at the contact point, written
+/// as in [`pbd_contacts`].
 pub fn pbd_restitution(
     params: &PbdParams,
     bounds: PbdBoundaries<'_>,
@@ -693,92 +788,119 @@ pub fn pbd_restitution(
     velocities: &[Vec4],
     pre: &[Vec4],
     start: &[Vec4],
+    bodies: BodyView<'_>,
+    omega: &[Vec3],
+    pair_lambda: &[Vec<f32>],
+    boundary_lambda: &[[f32; BOUNDARY_SLOTS]],
     correction: &mut [Vec4],
+    angular: &mut [Vec4],
 ) {
     let chunk = lists.chunk();
     let r = PARTICLE_RADIUS;
-    let target = |vn_pre: f32| {
-        if vn_pre < -params.restitution_threshold {
-            -params.restitution * vn_pre
+    let dt = params.dt;
+    // Dynamic friction (Mueller et al. 2020): the contact points' tangential relative velocity
+    // `vt` loses up to `mu lambda / dt` (the normal correction's impulse per unit mass).
+    let slide = |vt: Vec3, lambda: f32, mu: f32| {
+        let l = vt.length();
+        if lambda > 0.0 && l > 0.0 {
+            -vt * (mu * lambda / (dt * l)).min(1.0)
         } else {
-            0.0
+            Vec3::ZERO
+        }
+    };
+    // The change of a touching contact's normal velocity `vn` (before the solve `vn_pre`): an
+    // approach faster than the threshold leaves at `-e vn_pre`; a slower contact keeps no more
+    // separation than it had before the solve (the overlap's correction adds none).
+    let change = |vn_pre: f32, vn: f32| {
+        if vn_pre < -params.restitution_threshold {
+            -params.restitution * vn_pre - vn
+        } else {
+            (vn_pre.max(0.0) - vn).min(0.0)
         }
     };
     correction
         .par_chunks_mut(chunk)
+        .zip(angular.par_chunks_mut(chunk))
+        .zip(pair_lambda.par_iter())
+        .zip(boundary_lambda.par_chunks(chunk))
         .enumerate()
-        .for_each(|(c, out)| {
+        .for_each(|(c, (((out, out_ang), lam), blam))| {
             let base = c * chunk;
             for k in 0..out.len() {
                 let i = base + k;
-                let wi = start[i].w;
-                if wi == 0.0 {
+                if start[i].w == 0.0 {
                     out[k] = Vec4::ZERO;
+                    out_ang[k] = Vec4::ZERO;
                     continue;
                 }
-                let xi = positions[i].truncate();
+                let pi = positions[i];
+                let bi = pi.w as usize;
+                let xi = pi.truncate();
                 let vi = velocities[i].truncate();
+                let wi_rot = omega[pi.w as usize];
                 let ui = pre[i].truncate();
                 let mut acc = Vec3::ZERO;
-                let mut count = 0u32;
-                for &j in lists.neighbours(i) {
+                let mut ang = Vec3::ZERO;
+                let mut count = 0.0f32;
+                let mut peak = 0.0f32;
+                let (list, at) = lists.neighbours_at(i);
+                for (e, &j) in list.iter().enumerate() {
+                    let pj = positions[j as usize];
                     let j = j as usize;
-                    let d = xi - positions[j].truncate();
+                    let d = xi - pj.truncate();
                     let d2 = d.length_squared();
-                    if !(d2 < 1.0 && d2 > 0.0) {
+                    if !(lam[at + e] > 0.0 && d2 > 0.0) {
                         continue;
                     }
                     let n = d / d2.sqrt();
                     let vn_pre = (ui - pre[j].truncate()).dot(n);
-                    if vn_pre >= 0.0 {
-                        continue;
-                    }
-                    let vn = (vi - velocities[j].truncate()).dot(n);
-                    let wj = start[j].w;
-                    acc += n * ((target(vn_pre) - vn) * wi / (wi + wj));
-                    count += 1;
+                    // Contact points half a diameter from each centre.
+                    let v = vi + wi_rot.cross(-0.5 * n)
+                        - (velocities[j].truncate() + omega[pj.w as usize].cross(0.5 * n));
+                    let vn = v.dot(n);
+                    let dv = n * change(vn_pre, vn) + slide(v - vn * n, lam[at + e], params.mu);
+                    let pc = 0.5 * (xi + pj.truncate());
+                    let m = impulse(&bodies, bi, pc, dv, Some((pj.w as usize, 1.0)), &mut acc, &mut ang);
+                    count += m;
+                    peak = peak.max(m);
                 }
-                let mut boundary = |n: Vec3, vn_pre: f32, vn: f32| {
-                    if vn_pre < 0.0 {
-                        acc += n * (target(vn_pre) - vn);
-                        count += 1;
+                let mut boundary = |slot: usize, n: Vec3, wall: Vec3, mu: f32| {
+                    if !(blam[k][slot] > 0.0) {
+                        return;
                     }
+                    let v = vi + wi_rot.cross(-r * n) - wall;
+                    let vn = v.dot(n);
+                    let vn_pre = (ui - wall).dot(n);
+                    let dv = n * change(vn_pre, vn) + slide(v - vn * n, blam[k][slot], mu);
+                    let m = impulse(&bodies, bi, xi - r * n, dv, None, &mut acc, &mut ang);
+                    count += m;
+                    peak = peak.max(m);
                 };
                 if let Some((h, hx, hz)) = bounds.bedrock.sample(xi.x, xi.z) {
                     let up = Vec3::new(-hx, 1.0, -hz).normalize();
-                    if r - (xi.y - h) * up.y > 0.0 {
-                        boundary(up, ui.dot(up), vi.dot(up));
-                    }
+                    boundary(0, up, Vec3::ZERO, params.mu_bed);
                 }
                 if let Some(w) = bounds.walls {
-                    for (dist, n) in [
-                        (xi.x - w.min[0], Vec3::X),
-                        (w.max[0] - xi.x, Vec3::NEG_X),
-                        (xi.z - w.min[1], Vec3::Z),
-                        (w.max[1] - xi.z, Vec3::NEG_Z),
-                    ] {
-                        if r - dist > 0.0 {
-                            boundary(n, ui.dot(n), vi.dot(n));
-                        }
+                    for (slot, n) in [Vec3::X, Vec3::NEG_X, Vec3::Z, Vec3::NEG_Z].into_iter().enumerate() {                                                boundary(1 + slot, n, Vec3::ZERO, params.mu_wall);
                     }
                 }
                 if let Some(cn) = bounds.container
-                    && let Some((_, n)) = cn.contact(xi, r)
+                    && let Some((_, n)) = cn.contact(xi, r + 0.5)
                 {
                     let wall = Vec3::new(0.0, cn.lift_speed, 0.0);
-                    boundary(-n, (ui - wall).dot(-n), (vi - wall).dot(-n));
+                    boundary(5, -n, wall, cn.friction);
                 }
-                out[k] = acc.extend(count as f32);
+                out[k] = acc.extend(count);
+                out_ang[k] = ang.extend(peak);
             }
         });
 }
 
-/// Applies the velocity pass: each free body takes its particles' averaged velocity
-/// corrections as impulses (as [`pbd_apply`], without over-relaxation). Returns the first body
-/// whose velocity is not finite.
+/// Applies the velocity pass: each free body takes its contacts' velocity impulses averaged
+/// over their count (as [`pbd_apply`], without over-relaxation). Returns the first body whose
+/// velocity is not finite.
 pub fn pbd_apply_velocity(state: &mut State, scratch: &PbdScratch) -> Option<u32> {
     let b = &mut state.bodies;
-    let p = &state.particles;
     let mut bad = None;
     for i in 0..b.len() {
         if b.inv_mass[i] == 0.0 {
@@ -786,16 +908,14 @@ pub fn pbd_apply_velocity(state: &mut State, scratch: &PbdScratch) -> Option<u32
         }
         let first = b.first_particle[i] as usize;
         let n = b.particle_count[i] as usize;
-        let (dv, dl) = body_impulse(
-            b.position[i],
-            &p.position[first..first + n],
+        let Some((p, l)) = body_sum(
             &scratch.correction[first..first + n],
-        );
-        if dv == Vec3::ZERO && dl == Vec3::ZERO {
+            &scratch.angular[first..first + n],
+        ) else {
             continue;
-        }
-        let v = b.velocity[i] + dv / n as f32;
-        let w = b.omega[i] + scratch.body_inv_inertia[i] * (dl * (b.mass[i] / n as f32));
+        };
+        let v = b.velocity[i] + p * b.inv_mass[i];
+        let w = b.omega[i] + scratch.body_inv_inertia[i] * l;
         set_velocity(b, i, v, w);
         if bad.is_none() && !(v.is_finite() && w.is_finite()) {
             bad = Some(i as u32);
@@ -803,3 +923,4 @@ pub fn pbd_apply_velocity(state: &mut State, scratch: &PbdScratch) -> Option<u32
     }
     bad
 }
+

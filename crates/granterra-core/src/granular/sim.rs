@@ -8,7 +8,7 @@ use super::grid::GridParams;
 use super::kernels::{self, ContactCounts, LawInputs};
 use super::material::{ContactParams, GranularModel, Material};
 use super::neighbors::{self, NeighbourList};
-use super::pbd::{self, PbdBoundaries, PbdParams, PbdScratch};
+use super::pbd::{self, BodyView, PbdBoundaries, PbdParams, PbdScratch};
 use super::state::{Bodies, BodyKind, Particles, State};
 use super::{FRAME_DT, GranularError};
 
@@ -557,29 +557,35 @@ impl GranularSim {
             frame: self.frame,
             body,
         };
-        let mut contacts = 0;
         for _ in 0..m.pbd.iterations {
             let p = &st.particles;
+            let bodies = BodyView {
+                position: &st.bodies.position,
+                inv_mass: &st.bodies.inv_mass,
+                inv_inertia: &sc.body_inv_inertia,
+                granule: &sc.body_granule,
+            };
             pbd::pbd_contacts(
                 &params,
                 bounds,
                 &self.neighbours,
                 &p.position,
                 &sc.start,
-                &sc.body_granule,
+                bodies,
+                &sc.body_rotation,
                 &mut sc.pair_lambda,
                 &mut sc.boundary_lambda,
                 &sc.pair_shear,
                 &sc.boundary_shear,
                 &mut sc.correction,
+                &mut sc.angular,
             );
-            contacts = sc.correction.iter().map(|c| c.w as u64).sum();
             if let Some(b) = pbd::pbd_apply(params.relaxation, st, sc) {
                 return Err(fault(b));
             }
             pbd::pbd_particles(st);
         }
-        let overflow = pbd::pbd_history_store(
+        let (contacts, overflow) = pbd::pbd_history_store(
             &params,
             bounds,
             &self.neighbours,
@@ -591,6 +597,12 @@ impl GranularSim {
         pbd::pbd_particles(st);
         pbd::pbd_pre_velocities(st, sc);
         let p = &st.particles;
+        let bodies = BodyView {
+            position: &st.bodies.position,
+            inv_mass: &st.bodies.inv_mass,
+            inv_inertia: &sc.body_inv_inertia,
+            granule: &sc.body_granule,
+        };
         pbd::pbd_restitution(
             &params,
             bounds,
@@ -599,7 +611,12 @@ impl GranularSim {
             &p.velocity,
             &sc.pre_velocity,
             &sc.start,
+            bodies,
+            &st.bodies.omega,
+            &sc.pair_lambda,
+            &sc.boundary_lambda,
             &mut sc.correction,
+            &mut sc.angular,
         );
         if let Some(b) = pbd::pbd_apply_velocity(st, sc) {
             return Err(fault(b));
