@@ -136,7 +136,10 @@ fn an_object_hitting_the_sand_at_twenty_metres_a_second_stays_finite() {
     let v = b.velocity[ball].length() * 0.05;
     println!("impact: most passes in a frame {most}, ball speed after 3 s {v:.3} m/s");
     assert!(v < 0.5, "the ball still moves at {v} m/s");
-    assert!(most > 8, "a 20 m/s impact takes more substeps ({most} passes)");
+    assert!(
+        most > 8,
+        "a 20 m/s impact takes more substeps ({most} passes)"
+    );
 }
 
 /// The sand preset's restitution (0.45) for a granule landing on a vertex on the bedrock at
@@ -196,7 +199,10 @@ fn bad_position_based_settings_are_refused_by_name() {
     for (text, field) in [
         ("iterations = 0", "material.iterations"),
         ("min_substeps = 0", "material.min_substeps"),
-        ("min_substeps = 8\nmax_substeps = 4", "material.max_substeps"),
+        (
+            "min_substeps = 8\nmax_substeps = 4",
+            "material.max_substeps",
+        ),
         ("relaxation = 2.5", "material.relaxation"),
         ("restitution = 1.5", "material.restitution"),
         ("max_travel = nan", "material.max_travel"),

@@ -527,7 +527,11 @@ impl Material {
             );
         }
         if !(p.max_travel.is_finite() && p.max_travel > 0.0 && p.max_travel <= 1.0) {
-            return bad("max_travel", p.max_travel, "must be above 0 and at most 1 diameter");
+            return bad(
+                "max_travel",
+                p.max_travel,
+                "must be above 0 and at most 1 diameter",
+            );
         }
         if !(p.relaxation.is_finite() && p.relaxation > 0.0 && p.relaxation < 2.0) {
             return bad("relaxation", p.relaxation, "must be above 0 and below 2");

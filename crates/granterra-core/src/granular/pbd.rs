@@ -164,7 +164,8 @@ impl PbdScratch {
             l.resize(lists.chunk_len(c), 0.0);
         }
         self.boundary_lambda.clear();
-        self.boundary_lambda.resize(particles, [0.0; BOUNDARY_SLOTS]);
+        self.boundary_lambda
+            .resize(particles, [0.0; BOUNDARY_SLOTS]);
     }
 
     /// Clears the summed overlaps and loads each pair's carried tangential displacement from
@@ -173,7 +174,8 @@ impl PbdScratch {
         self.clear_lambda(lists, particles);
         let chunks = particles.div_ceil(lists.chunk());
         self.pair_shear.resize_with(chunks, Vec::new);
-        self.boundary_shear.resize(particles, [Vec3::ZERO; BOUNDARY_SLOTS]);
+        self.boundary_shear
+            .resize(particles, [Vec3::ZERO; BOUNDARY_SLOTS]);
         let chunk = lists.chunk();
         self.pair_shear
             .par_iter_mut()
@@ -252,13 +254,7 @@ pub fn max_particle_speed(velocities: &[Vec4]) -> f32 {
 /// (`drag` on the granules' velocities, 1 for none), and moves by its velocity over `dt`;
 /// the scratch takes the pre-solve velocities, the start positions, the world inverse
 /// inertia and a zero rotation. Frozen bodies keep their pose.
-pub fn pbd_predict(
-    dt: f32,
-    gravity: Vec3,
-    drag: f32,
-    state: &mut State,
-    scratch: &mut PbdScratch,
-) {
+pub fn pbd_predict(dt: f32, gravity: Vec3, drag: f32, state: &mut State, scratch: &mut PbdScratch) {
     let b = &mut state.bodies;
     scratch.resize(b.len(), state.particles.len());
     b.position
@@ -274,37 +270,39 @@ pub fn pbd_predict(
         .zip(scratch.body_inv_inertia.par_chunks_mut(BODY_CHUNK))
         .zip(scratch.body_granule.par_chunks_mut(BODY_CHUNK))
         .enumerate()
-        .for_each(|(c, ((((((((((x, q), v), w), x0), q0), v0), w0), rot), ii), gran))| {
-            let base = c * BODY_CHUNK;
-            for k in 0..x.len() {
-                let i = base + k;
-                x0[k] = x[k];
-                q0[k] = q[k];
-                rot[k] = Vec3::ZERO;
-                gran[k] = b.kind[i] == BodyKind::Granule;
-                if b.inv_mass[i] == 0.0 {
-                    ii[k] = Mat3::ZERO;
-                    v0[k] = Vec3::ZERO;
-                    w0[k] = Vec3::ZERO;
-                    continue;
+        .for_each(
+            |(c, ((((((((((x, q), v), w), x0), q0), v0), w0), rot), ii), gran))| {
+                let base = c * BODY_CHUNK;
+                for k in 0..x.len() {
+                    let i = base + k;
+                    x0[k] = x[k];
+                    q0[k] = q[k];
+                    rot[k] = Vec3::ZERO;
+                    gran[k] = b.kind[i] == BodyKind::Granule;
+                    if b.inv_mass[i] == 0.0 {
+                        ii[k] = Mat3::ZERO;
+                        v0[k] = Vec3::ZERO;
+                        w0[k] = Vec3::ZERO;
+                        continue;
+                    }
+                    let r = Mat3::from_quat(q[k]);
+                    ii[k] = r * b.inv_inertia[i] * r.transpose();
+                    let mut vel = v[k] + gravity * dt;
+                    let mut om = w[k];
+                    if drag != 1.0 && gran[k] {
+                        vel *= drag;
+                        om *= drag;
+                    }
+                    v[k] = vel;
+                    w[k] = om;
+                    v0[k] = vel;
+                    w0[k] = om;
+                    x[k] += vel * dt;
+                    q[k] = rotate(q[k], om * dt);
+                    rot[k] = om * dt;
                 }
-                let r = Mat3::from_quat(q[k]);
-                ii[k] = r * b.inv_inertia[i] * r.transpose();
-                let mut vel = v[k] + gravity * dt;
-                let mut om = w[k];
-                if drag != 1.0 && gran[k] {
-                    vel *= drag;
-                    om *= drag;
-                }
-                v[k] = vel;
-                w[k] = om;
-                v0[k] = vel;
-                w0[k] = om;
-                x[k] += vel * dt;
-                q[k] = rotate(q[k], om * dt);
-                rot[k] = om * dt;
-            }
-        });
+            },
+        );
     // Particle start positions with their inverse masses.
     let p = &state.particles;
     scratch
@@ -565,7 +563,11 @@ fn carried(dp: Vec3, n: Vec3, lambda: f32, mu: f32) -> Vec3 {
     let t = dp - dp.dot(n) * n;
     let cap = mu * lambda;
     let l2 = t.length_squared();
-    if l2 <= cap * cap { t } else { t * (cap / l2.sqrt()) }
+    if l2 <= cap * cap {
+        t
+    } else {
+        t * (cap / l2.sqrt())
+    }
 }
 
 /// Writes the contact history after the iterations: every particle of a free body keeps, for
@@ -640,8 +642,12 @@ pub fn pbd_history_store(
                         let up = Vec3::new(-hx, 1.0, -hz).normalize();
                         boundary(0, up, di, params.mu_bed);
                     }
-                    if let Some(w) = bounds.walls {
-                        for (slot, n) in [Vec3::X, Vec3::NEG_X, Vec3::Z, Vec3::NEG_Z].into_iter().enumerate() {                                                        boundary(1 + slot, n, di, params.mu_wall);
+                    if bounds.walls.is_some() {
+                        for (slot, n) in [Vec3::X, Vec3::NEG_X, Vec3::Z, Vec3::NEG_Z]
+                            .into_iter()
+                            .enumerate()
+                        {
+                            boundary(1 + slot, n, di, params.mu_wall);
                         }
                     }
                     if let Some(cn) = bounds.container
@@ -860,7 +866,15 @@ pub fn pbd_restitution(
                     let vn = v.dot(n);
                     let dv = n * change(vn_pre, vn) + slide(v - vn * n, lam[at + e], params.mu);
                     let pc = 0.5 * (xi + pj.truncate());
-                    let m = impulse(&bodies, bi, pc, dv, Some((pj.w as usize, 1.0)), &mut acc, &mut ang);
+                    let m = impulse(
+                        &bodies,
+                        bi,
+                        pc,
+                        dv,
+                        Some((pj.w as usize, 1.0)),
+                        &mut acc,
+                        &mut ang,
+                    );
                     count += m;
                     peak = peak.max(m);
                 }
@@ -876,12 +890,16 @@ pub fn pbd_restitution(
                     count += m;
                     peak = peak.max(m);
                 };
-                if let Some((h, hx, hz)) = bounds.bedrock.sample(xi.x, xi.z) {
+                if let Some((_, hx, hz)) = bounds.bedrock.sample(xi.x, xi.z) {
                     let up = Vec3::new(-hx, 1.0, -hz).normalize();
                     boundary(0, up, Vec3::ZERO, params.mu_bed);
                 }
-                if let Some(w) = bounds.walls {
-                    for (slot, n) in [Vec3::X, Vec3::NEG_X, Vec3::Z, Vec3::NEG_Z].into_iter().enumerate() {                                                boundary(1 + slot, n, Vec3::ZERO, params.mu_wall);
+                if bounds.walls.is_some() {
+                    for (slot, n) in [Vec3::X, Vec3::NEG_X, Vec3::Z, Vec3::NEG_Z]
+                        .into_iter()
+                        .enumerate()
+                    {
+                        boundary(1 + slot, n, Vec3::ZERO, params.mu_wall);
                     }
                 }
                 if let Some(cn) = bounds.container
@@ -923,4 +941,3 @@ pub fn pbd_apply_velocity(state: &mut State, scratch: &PbdScratch) -> Option<u32
     }
     bad
 }
-

@@ -539,7 +539,11 @@ impl GranularSim {
             restitution_threshold: 2.0 * g.length() * dt,
             relaxation: m.pbd.relaxation,
             mass_scaling: m.pbd.mass_scaling,
-            up: if g == Vec3::ZERO { Vec3::Y } else { -g.normalize() },
+            up: if g == Vec3::ZERO {
+                Vec3::Y
+            } else {
+                -g.normalize()
+            },
         };
         let bounds = PbdBoundaries {
             bedrock: &self.config.bedrock,
