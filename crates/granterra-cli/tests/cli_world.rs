@@ -450,6 +450,27 @@ fn no_adapter(o: &Output, test: &str) -> bool {
     false
 }
 
+/// `granterra run SCENE` on the CPU at a 0.3 shrink for `seconds`, drawn at 96 x 64, with
+/// `extra` arguments.
+fn tiny_rendered_run(scene: &Path, seconds: &str, extra: &[&str], dir: &Path) -> Output {
+    let mut args = vec![
+        "run",
+        scene.to_str().unwrap(),
+        "--backend",
+        "cpu",
+        "--shrink",
+        "0.3",
+        "--seconds",
+        seconds,
+        "--width",
+        "96",
+        "--height",
+        "64",
+    ];
+    args.extend_from_slice(extra);
+    run(&args, dir)
+}
+
 #[test]
 fn a_tiny_headless_world_render_writes_frames_in_both_compositings() {
     let dir = temp_dir("render");
@@ -457,20 +478,10 @@ fn a_tiny_headless_world_render_writes_frames_in_both_compositings() {
     std::fs::write(&scene, small_scene("")).unwrap();
     for mode in ["paper", "masked"] {
         let out = dir.join(mode);
-        let o = run(
+        let o = tiny_rendered_run(
+            &scene,
+            "4",
             &[
-                "run",
-                scene.to_str().unwrap(),
-                "--backend",
-                "cpu",
-                "--shrink",
-                "0.3",
-                "--seconds",
-                "4",
-                "--width",
-                "96",
-                "--height",
-                "64",
                 "--frames-every",
                 "50",
                 "--compositing",
@@ -762,25 +773,7 @@ fn a_world_run_writes_its_animation() {
     )
     .unwrap();
     let out = dir.join("out");
-    let o = run(
-        &[
-            "run",
-            scene.to_str().unwrap(),
-            "--backend",
-            "cpu",
-            "--shrink",
-            "0.3",
-            "--seconds",
-            "3",
-            "--width",
-            "96",
-            "--height",
-            "64",
-            "--out",
-            out.to_str().unwrap(),
-        ],
-        &dir,
-    );
+    let o = tiny_rendered_run(&scene, "3", &["--out", out.to_str().unwrap()], &dir);
     if no_adapter(&o, "a_world_run_writes_its_animation") {
         return;
     }

@@ -105,7 +105,8 @@ fn a_lifted_cylinder_releases_its_column_into_a_deposit() {
 /// Calibration runs: `GRANTERRA_EXPERIMENT_RUNS` (see the module docs; keys `kind` = `pour`,
 /// `cylinder` or `channel`, `seed`, `granules`, `column`, `fill`, `width`, `lift` (m/s),
 /// `wall` (friction), `rough` (0 or 1), `scale` (m), and the material's `preset` (`sand`,
-/// `gravel`, `rubble`), `friction`, `rolling`, `damping`).
+/// `gravel`, `rubble`), `friction`, `rolling`, `damping`, `model` (`dem`, `pbd`),
+/// `iterations`, `substeps` (the fewest a frame), `relaxation`, `mass_scaling`, `restitution`).
 #[test]
 #[ignore = "calibration; run explicitly"]
 fn calibrate() {
@@ -114,7 +115,7 @@ fn calibrate() {
         let (mut kind, mut seed) = ("pour".to_owned(), 1u64);
         let mut pour = PourSpec::default();
         let mut col = CollapseSpec::default();
-        let mut m = MaterialSpec::default();
+        let mut material = String::new();
         for kv in item.split(',') {
             let (k, v) = kv.split_once('=').expect("key=value");
             match k {
@@ -135,27 +136,27 @@ fn calibrate() {
                     pour.particle_scale_m = v.parse().unwrap();
                     col.particle_scale_m = pour.particle_scale_m;
                 }
-                "preset" => {
-                    m.preset = toml::from_str::<MaterialSpec>(&format!("preset = \"{v}\""))
-                        .expect("a preset name")
-                        .preset
+                // Material keys, read as the scene's [material] table reads them.
+                "preset" | "model" => material += &format!("{k} = \"{v}\"\n"),
+                "iterations" | "substeps" => {
+                    let name = if k == "substeps" { "min_substeps" } else { k };
+                    let n: u32 = v.parse().unwrap();
+                    material += &format!("{name} = {n}\n");
                 }
-                "friction" => m.friction = Some(v.parse().unwrap()),
-                "rolling" => m.rolling_friction = Some(v.parse().unwrap()),
-                "damping" => m.damping = Some(v.parse().unwrap()),
-                "model" => {
-                    m.model = toml::from_str::<MaterialSpec>(&format!("model = \"{v}\""))
-                        .expect("a model name")
-                        .model
+                "friction" | "rolling" | "damping" | "relaxation" | "mass_scaling"
+                | "restitution" => {
+                    let name = if k == "rolling" {
+                        "rolling_friction"
+                    } else {
+                        k
+                    };
+                    let x: f32 = v.parse().unwrap();
+                    material += &format!("{name} = {x:?}\n");
                 }
-                "iterations" => m.iterations = Some(v.parse().unwrap()),
-                "substeps" => m.min_substeps = Some(v.parse().unwrap()),
-                "relaxation" => m.relaxation = Some(v.parse().unwrap()),
-                "mass_scaling" => m.mass_scaling = Some(v.parse().unwrap()),
-                "restitution" => m.restitution = Some(v.parse().unwrap()),
                 _ => panic!("unknown key {k}"),
             }
         }
+        let m: MaterialSpec = toml::from_str(&material).expect("material keys");
         let spec = match kind.as_str() {
             "pour" => ExperimentSpec::Pour(pour),
             "cylinder" => ExperimentSpec::CylinderCollapse(col),

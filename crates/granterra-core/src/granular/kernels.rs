@@ -15,7 +15,7 @@ use super::material::ContactParams;
 use super::neighbors::NeighbourList;
 use super::state::{
     ContactHistory, GRANULE_PARTICLES, HISTORY_SLOTS, HistoryMut, NO_PARTNER, PARTNER_BEDROCK,
-    PARTNER_CONTAINER, PARTNER_WALL0,
+    PARTNER_CONTAINER, PARTNER_WALL0, State,
 };
 
 /// Particles per parallel work item.
@@ -1020,6 +1020,22 @@ pub fn particle_update(
                 vs[k] = (velocity[b] + omega[b].cross(r)).extend(0.0);
             }
         });
+}
+
+/// [`particle_update`] of every particle of `state` from its bodies.
+pub fn update_particles(state: &mut State) {
+    let b = &state.bodies;
+    let p = &mut state.particles;
+    particle_update(
+        &p.body,
+        &p.offset,
+        &b.position,
+        &b.orientation,
+        &b.velocity,
+        &b.omega,
+        &mut p.position,
+        &mut p.velocity,
+    );
 }
 
 /// Rest detection (once per frame of `frame_dt` seconds): a body whose kinetic energy per mass

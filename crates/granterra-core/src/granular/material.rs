@@ -429,26 +429,25 @@ impl Material {
                 mass_scaling: 2.0,
             },
         };
-        let with = |friction: f32, damping: f32| Self {
+        // Rock: stiffer, with the friction, the DEM's damping and the position-based model's
+        // restitution of each preset.
+        let rock = |friction: f32, damping: f32, restitution: f32| Self {
             stiffness: 2.0e4,
             damping,
             friction,
             bedrock_friction: friction,
             wall_friction: friction,
             shear_stiffness: 8.0e3,
-            ..sand
-        };
-        let restitution = |m: Self, restitution: f32| Self {
             pbd: PbdMaterial {
                 restitution,
-                ..m.pbd
+                ..sand.pbd
             },
-            ..m
+            ..sand
         };
         match preset {
             Preset::Sand => sand,
-            Preset::Gravel => restitution(with(0.6, 370.0), 0.40),
-            Preset::Rubble => restitution(with(0.7, 440.0), 0.35),
+            Preset::Gravel => rock(0.6, 370.0, 0.40),
+            Preset::Rubble => rock(0.7, 440.0, 0.35),
         }
     }
 

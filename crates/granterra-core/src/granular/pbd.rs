@@ -3,38 +3,39 @@
 //!
 //! After Macklin, Mueller, Chentanez & Kim 2014 ("Unified particle physics for real-time
 //! applications"): every contact between particles of different bodies is a position
-//! constraint `|x_i - x_j| >= d` with static and kinetic friction on the relative tangential
-//! displacement over the substep, solved by Jacobi iterations whose corrections each particle
-//! averages over its contacts and over-relaxes; mass scaling (the upper granule of a pair
-//! lighter by `exp(k dh)` in the solve) lets a deep bed stand in a few iterations. The
-//! particles of a body follow it rigidly: the averaged particle corrections act on the body as
-//! impulses (its translation their mass-weighted mean, its rotation their moment through the
-//! body's inertia), which is shape matching linearised for small corrections. After the
-//! iterations the velocities are the displacement over the substep; one velocity pass then
-//! gives each approaching contact its restitution and removes the separating velocity that
-//! resolving an overlap leaves (Mueller et al. 2020, "Detailed rigid body simulation with
-//! extended position based dynamics", with their threshold of `2 |g| dt` under which a contact
-//! takes no restitution).
+//! constraint `|x_i - x_j| >= d` with static and kinetic friction on the tangential
+//! displacement of its contact points, solved by Jacobi iterations. Each contact's correction
+//! is an impulse split by the two bodies' generalized inverse masses along it at the contact
+//! point; each body takes its contacts' impulses averaged over its effective contact count
+//! ([`body_sum`]); mass scaling (the upper granule of a pair lighter by `exp(k dh)` in the
+//! solve) lets a deep bed stand in a few iterations. Each contact carries its tangential
+//! displacement across substeps in the contact history, so static friction holds a contact
+//! at its anchor. After the iterations the velocities are the displacement over the substep;
+//! one velocity pass then gives each approaching contact its restitution, removes the
+//! separating velocity that resolving an overlap leaves and applies dynamic friction (Mueller
+//! et al. 2020, "Detailed rigid body simulation with extended position based dynamics", with
+//! their threshold of `2 |g| dt` under which a contact takes no restitution).
 //!
 //! A substep is these stages, each a plain-slice function over bodies or particles, chunked
 //! for rayon and gather-style (every particle sums its own contacts in its neighbour list's
 //! order), so a run is bit-identical across runs and thread counts:
-//! [`pbd_predict`], [`pbd_particles`] (then the neighbour lists' update), `iterations` times
-//! [`pbd_contacts`] + [`pbd_apply`] + [`pbd_particles`], [`pbd_velocities`], then
-//! [`pbd_pre_velocities`], [`pbd_restitution`] and [`pbd_apply_velocity`]. A frame takes
-//! [`substeps_for`] substeps: [`PbdMaterial::min_substeps`] unless its fastest particle would
-//! travel more than [`PbdMaterial::max_travel`] in one.
+//! [`pbd_predict`], the particles from their bodies (then the neighbour lists' update and
+//! [`PbdScratch::load`]), `iterations` times [`pbd_contacts`] + [`pbd_apply`] + the particles,
+//! [`pbd_history_store`], [`pbd_velocities`], then [`pbd_pre_velocities`], [`pbd_restitution`]
+//! and [`pbd_apply_velocity`]. A frame takes [`substeps_for`] substeps:
+//! [`PbdMaterial::min_substeps`] unless its fastest particle would travel more than
+//! [`PbdMaterial::max_travel`] in one.
 
 use glam::{Mat3, Quat, Vec3, Vec4};
 use rayon::prelude::*;
 
 use super::boundary::{Bedrock, Container, Walls};
 use super::kernels::PARTICLE_CHUNK;
-use super::material::PbdMaterial;
+use super::material::{Material, PbdMaterial};
 use super::neighbors::NeighbourList;
 use super::state::{
-    BodyKind, ContactHistory, HISTORY_SLOTS, NO_PARTNER, PARTNER_BEDROCK, PARTNER_CONTAINER,
-    PARTNER_WALL0, State,
+    Bodies, BodyKind, ContactHistory, HISTORY_SLOTS, NO_PARTNER, PARTNER_BEDROCK,
+    PARTNER_CONTAINER, PARTNER_WALL0, State,
 };
 use super::{FRAME_DT, PARTICLE_RADIUS};
 
@@ -65,6 +66,27 @@ pub struct PbdParams {
     pub up: Vec3,
 }
 
+impl PbdParams {
+    /// The parameters of a substep of `dt` seconds for `material` under `gravity` (sim units).
+    pub fn new(material: &Material, gravity: Vec3, dt: f32) -> Self {
+        Self {
+            dt,
+            mu: material.friction,
+            mu_bed: material.bedrock_friction,
+            mu_wall: material.wall_friction,
+            restitution: material.pbd.restitution,
+            restitution_threshold: 2.0 * gravity.length() * dt,
+            relaxation: material.pbd.relaxation,
+            mass_scaling: material.pbd.mass_scaling,
+            up: if gravity == Vec3::ZERO {
+                Vec3::Y
+            } else {
+                -gravity.normalize()
+            },
+        }
+    }
+}
+
 /// What a substep's boundaries are.
 #[derive(Debug, Clone, Copy)]
 pub struct PbdBoundaries<'a> {
@@ -80,9 +102,8 @@ pub struct PbdBoundaries<'a> {
 /// at a size).
 #[derive(Debug, Clone, Default)]
 pub struct PbdScratch {
-    /// Particle positions at the start of the substep; `w` is the particle's inverse mass
-    /// (`particle_count / mass` of its body, 0 when frozen).
-    pub start: Vec<Vec4>,
+    /// Particle positions at the start of the substep.
+    pub start: Vec<Vec3>,
     /// Particle velocities before the position solve (for the restitution).
     pub pre_velocity: Vec<Vec4>,
     /// Per particle: the summed positional (or velocity) impulse of its contacts on its body
@@ -131,18 +152,11 @@ const BOUNDARY_PARTNERS: [u32; BOUNDARY_SLOTS] = [
 pub const BOUNDARY_SLOTS: usize = 6;
 
 impl PbdScratch {
-    /// Bytes per particle of the scratch.
-    pub const BYTES_PER_PARTICLE: usize = 16 * 4 + 16 * BOUNDARY_SLOTS;
-    /// Bytes per body of the scratch.
-    pub const BYTES_PER_BODY: usize = 12 * 4 + 16 + 36 + 1;
-
     /// Bytes allocated now.
     pub fn bytes(&self) -> usize {
-        16 * (self.start.capacity()
-            + self.pre_velocity.capacity()
-            + self.correction.capacity()
-            + self.angular.capacity())
-            + 12 * (self.body_start.capacity()
+        16 * (self.pre_velocity.capacity() + self.correction.capacity() + self.angular.capacity())
+            + 12 * (self.start.capacity()
+                + self.body_start.capacity()
                 + self.body_pre_velocity.capacity()
                 + self.body_pre_omega.capacity()
                 + self.body_rotation.capacity())
@@ -155,36 +169,31 @@ impl PbdScratch {
             + 12 * BOUNDARY_SLOTS * self.boundary_shear.capacity()
     }
 
-    /// Clears the summed overlaps for the substep's neighbour lists.
-    pub fn clear_lambda(&mut self, lists: &NeighbourList, particles: usize) {
-        let chunks = particles.div_ceil(lists.chunk());
+    /// Clears the summed overlaps and loads each pair's carried tangential displacement from
+    /// the contact history (by partner id) for the substep's neighbour lists.
+    pub fn load(&mut self, lists: &NeighbourList, history: &mut ContactHistory) {
+        let particles = history.partner.len() / HISTORY_SLOTS;
+        let chunk = lists.chunk();
+        let chunks = particles.div_ceil(chunk);
         self.pair_lambda.resize_with(chunks, Vec::new);
-        for (c, l) in self.pair_lambda.iter_mut().enumerate() {
-            l.clear();
-            l.resize(lists.chunk_len(c), 0.0);
-        }
+        self.pair_shear.resize_with(chunks, Vec::new);
         self.boundary_lambda.clear();
         self.boundary_lambda
             .resize(particles, [0.0; BOUNDARY_SLOTS]);
-    }
-
-    /// Clears the summed overlaps and loads each pair's carried tangential displacement from
-    /// the contact history (by partner id) for the substep's neighbour lists.
-    pub fn load(&mut self, lists: &NeighbourList, history: &mut ContactHistory, particles: usize) {
-        self.clear_lambda(lists, particles);
-        let chunks = particles.div_ceil(lists.chunk());
-        self.pair_shear.resize_with(chunks, Vec::new);
         self.boundary_shear
             .resize(particles, [Vec3::ZERO; BOUNDARY_SLOTS]);
-        let chunk = lists.chunk();
-        self.pair_shear
+        self.pair_lambda
             .par_iter_mut()
+            .zip(self.pair_shear.par_iter_mut())
             .zip(self.boundary_shear.par_chunks_mut(chunk))
             .zip(history.par_chunks_mut(chunk))
             .enumerate()
-            .for_each(|(c, ((ps, bs), mut h))| {
+            .for_each(|(c, (((pl, ps), bs), mut h))| {
+                let len = lists.chunk_len(c);
+                pl.clear();
+                pl.resize(len, 0.0);
                 ps.clear();
-                ps.resize(lists.chunk_len(c), Vec3::ZERO);
+                ps.resize(len, Vec3::ZERO);
                 let base = c * chunk;
                 for k in 0..bs.len() {
                     let slots = h.particle(k);
@@ -208,7 +217,7 @@ impl PbdScratch {
     }
 
     fn resize(&mut self, bodies: usize, particles: usize) {
-        self.start.resize(particles, Vec4::ZERO);
+        self.start.resize(particles, Vec3::ZERO);
         self.pre_velocity.resize(particles, Vec4::ZERO);
         self.correction.resize(particles, Vec4::ZERO);
         self.angular.resize(particles, Vec4::ZERO);
@@ -303,18 +312,14 @@ pub fn pbd_predict(dt: f32, gravity: Vec3, drag: f32, state: &mut State, scratch
                 }
             },
         );
-    // Particle start positions with their inverse masses.
-    let p = &state.particles;
+    // Particle start positions.
     scratch
         .start
         .par_chunks_mut(PARTICLE_CHUNK)
-        .zip(p.position.par_chunks(PARTICLE_CHUNK))
-        .zip(p.body.par_chunks(PARTICLE_CHUNK))
-        .for_each(|((s, x), body)| {
-            for k in 0..s.len() {
-                let bi = body[k] as usize;
-                let w = b.inv_mass[bi] * b.particle_count[bi] as f32;
-                s[k] = x[k].truncate().extend(w);
+        .zip(state.particles.position.par_chunks(PARTICLE_CHUNK))
+        .for_each(|(s, x)| {
+            for (s, x) in s.iter_mut().zip(x) {
+                *s = x.truncate();
             }
         });
 }
@@ -332,23 +337,6 @@ fn rotate(q: Quat, theta: Vec3) -> Quat {
     .normalize()
 }
 
-/// Particle positions and velocities from their bodies (`x = X + R o`, `v = V + w x R o`;
-/// `w` of the position is the body id), as [`super::kernels::particle_update`].
-pub fn pbd_particles(state: &mut State) {
-    let b = &state.bodies;
-    let p = &mut state.particles;
-    super::kernels::particle_update(
-        &p.body,
-        &p.offset,
-        &b.position,
-        &b.orientation,
-        &b.velocity,
-        &b.omega,
-        &mut p.position,
-        &mut p.velocity,
-    );
-}
-
 /// What the contact stages read of the bodies: centre, inverse mass and world inverse inertia.
 #[derive(Debug, Clone, Copy)]
 pub struct BodyView<'a> {
@@ -362,7 +350,23 @@ pub struct BodyView<'a> {
     pub granule: &'a [bool],
 }
 
-impl BodyView<'_> {
+impl<'a> BodyView<'a> {
+    /// The view of `bodies` with the substep's world inverse inertia and granule flags.
+    pub fn new(bodies: &'a Bodies, inv_inertia: &'a [Mat3], granule: &'a [bool]) -> Self {
+        Self {
+            position: &bodies.position,
+            inv_mass: &bodies.inv_mass,
+            inv_inertia,
+            granule,
+        }
+    }
+
+    /// Whether body `b` moves (a frozen body has inverse mass 0).
+    #[inline(always)]
+    fn free(&self, b: usize) -> bool {
+        self.inv_mass[b] != 0.0
+    }
+
     /// The inverse mass of body `b` along the unit direction `u` at `arm` from its centre,
     /// `1/m + (arm x u) . I^-1 (arm x u)`, with the moment arm's cross product.
     #[inline(always)]
@@ -408,21 +412,71 @@ fn impulse(
     }
 }
 
-/// The friction correction of a contact: the tangential part of the relative displacement
-/// `dp` over the substep (normal `n`) removed whole while under `mu lambda` (static),
-/// otherwise shortened by `mu lambda` (kinetic). `lambda` is the contact's normal correction
-/// over the substep: its overlaps summed over the iterations so far, this one included (what a
-/// Gauss-Seidel solve would have applied), so friction holds as the iterations close the
-/// overlap.
+/// The tangential part of a contact's displacement `dp` (normal `n`), at most `mu lambda`
+/// long. `lambda` is the contact's normal correction over the substep: its overlaps summed
+/// over the iterations so far (what a Gauss-Seidel solve would have applied), so friction holds
+/// as the iterations close the overlap. Friction removes it (static while `dp`'s tangential
+/// part is under `mu lambda`, kinetic beyond: shortened by `mu lambda`); the contact carries it
+/// to the next substep (a slipping contact keeps only what friction holds).
 #[inline(always)]
-fn friction(dp: Vec3, n: Vec3, lambda: f32, mu: f32) -> Vec3 {
-    let dt = dp - dp.dot(n) * n;
-    let l2 = dt.length_squared();
+fn capped_tangential(dp: Vec3, n: Vec3, lambda: f32, mu: f32) -> Vec3 {
+    let t = dp - dp.dot(n) * n;
     let cap = mu * lambda;
+    let l2 = t.length_squared();
     if l2 <= cap * cap {
-        -dt
+        t
     } else {
-        -dt * (cap / l2.sqrt())
+        t * (cap / l2.sqrt())
+    }
+}
+
+/// The displacement over the substep of the contact points of particle `i` (centre moved by
+/// `di`, body turned by `rot_i`) and a partner (centre moved by `dj`, body turned by `rot_j`)
+/// half a diameter from each centre along `n` (from the partner to `i`), relative, plus the
+/// displacement the contact carries: rolling does not slip.
+#[inline(always)]
+fn pair_slip(di: Vec3, rot_i: Vec3, dj: Vec3, rot_j: Vec3, n: Vec3, carried: Vec3) -> Vec3 {
+    let ri = rot_i.cross(-0.5 * n);
+    let rj = rot_j.cross(0.5 * n);
+    di + ri - (dj + rj) + carried
+}
+
+/// Calls `f(slot, n, overlap, wall_velocity, mu)` for each boundary of a particle at `xi`:
+/// the bedrock under it (slot 0, normal from the surface's gradient), each wall (slots 1-4) and
+/// a container within `reach` of touching (slot 5, moving up at its lift speed). `n` pushes the
+/// particle off the boundary; the overlap is positive in contact.
+#[inline(always)]
+fn for_each_boundary(
+    params: &PbdParams,
+    bounds: PbdBoundaries<'_>,
+    xi: Vec3,
+    reach: f32,
+    mut f: impl FnMut(usize, Vec3, f32, Vec3, f32),
+) {
+    let r = PARTICLE_RADIUS;
+    if let Some((h, hx, hz)) = bounds.bedrock.sample(xi.x, xi.z) {
+        let up = Vec3::new(-hx, 1.0, -hz).normalize();
+        f(0, up, r - (xi.y - h) * up.y, Vec3::ZERO, params.mu_bed);
+    }
+    if let Some(w) = bounds.walls {
+        for (slot, (dist, n)) in [
+            (xi.x - w.min[0], Vec3::X),
+            (w.max[0] - xi.x, Vec3::NEG_X),
+            (xi.z - w.min[1], Vec3::Z),
+            (w.max[1] - xi.z, Vec3::NEG_Z),
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            f(1 + slot, n, r - dist, Vec3::ZERO, params.mu_wall);
+        }
+    }
+    if let Some(cn) = bounds.container
+        && let Some((pen, n)) = cn.contact(xi, r + reach)
+    {
+        // Its normal points to the wall.
+        let wall = Vec3::new(0.0, cn.lift_speed, 0.0);
+        f(5, -n, pen - reach, wall, cn.friction);
     }
 }
 
@@ -437,7 +491,7 @@ pub fn pbd_contacts(
     bounds: PbdBoundaries<'_>,
     lists: &NeighbourList,
     positions: &[Vec4],
-    start: &[Vec4],
+    start: &[Vec3],
     bodies: BodyView<'_>,
     body_rotation: &[Vec3],
     pair_lambda: &mut [Vec<f32>],
@@ -461,16 +515,15 @@ pub fn pbd_contacts(
             let base = c * chunk;
             for k in 0..out.len() {
                 let i = base + k;
-                let s = start[i];
-                if s.w == 0.0 {
+                let pi = positions[i];
+                let bi = pi.w as usize;
+                if !bodies.free(bi) {
                     out[k] = Vec4::ZERO;
                     out_ang[k] = Vec4::ZERO;
                     continue;
                 }
-                let pi = positions[i];
                 let xi = pi.truncate();
-                let bi = pi.w as usize;
-                let di = xi - s.truncate();
+                let di = xi - start[i];
                 let gi = bodies.granule[bi];
                 let rot_i = body_rotation[bi];
                 let mut acc = Vec3::ZERO;
@@ -489,96 +542,50 @@ pub fn pbd_contacts(
                     let n = d / dist;
                     let pen = 1.0 - dist;
                     let bj = pj.w as usize;
-                    let sj = start[j as usize];
                     let scale = if params.mass_scaling != 0.0 && gi && bodies.granule[bj] {
                         (0.5 * params.mass_scaling * params.up.dot(d)).exp()
                     } else {
                         1.0
                     };
-                    // Contact points half a diameter from each centre: their displacement over
-                    // the substep includes each body's rotation (rolling does not slip).
-                    let ri = rot_i.cross(-0.5 * n);
-                    let rj = body_rotation[bj].cross(0.5 * n);
-                    let dp = di + ri - (pj.truncate() - sj.truncate() + rj) + ush[at + e];
+                    let dj = pj.truncate() - start[j as usize];
+                    let dp = pair_slip(di, rot_i, dj, body_rotation[bj], n, ush[at + e]);
                     let lambda = &mut lam[at + e];
                     *lambda += pen;
-                    let corr = n * pen + friction(dp, n, *lambda, params.mu);
+                    let corr = n * pen - capped_tangential(dp, n, *lambda, params.mu);
                     let pc = 0.5 * (xi + pj.truncate());
                     let m = impulse(&bodies, bi, pc, corr, Some((bj, scale)), &mut acc, &mut ang);
                     count += m;
                     peak = peak.max(m);
                 }
                 // Static boundaries take no correction: the particle's body takes it whole.
-                let bl = &mut blam[k];
-                let bu = &bsh[k];
-                let mut boundary = |slot: usize, n: Vec3, pen: f32, dp: Vec3, mu: f32| {
-                    bl[slot] += pen;
-                    let dp = dp + rot_i.cross(-r * n) + bu[slot];
-                    let corr = n * pen + friction(dp, n, bl[slot], mu);
-                    let m = impulse(&bodies, bi, xi - r * n, corr, None, &mut acc, &mut ang);
-                    count += m;
-                    peak = peak.max(m);
-                };
-                if let Some((h, hx, hz)) = bounds.bedrock.sample(xi.x, xi.z) {
-                    let up = Vec3::new(-hx, 1.0, -hz).normalize();
-                    let pen = r - (xi.y - h) * up.y;
+                let (bl, bu) = (&mut blam[k], &bsh[k]);
+                for_each_boundary(params, bounds, xi, 0.0, |slot, n, pen, wall, mu| {
                     if pen > 0.0 {
-                        boundary(0, up, pen, di, params.mu_bed);
+                        bl[slot] += pen;
+                        let dp = di - wall * params.dt + rot_i.cross(-r * n) + bu[slot];
+                        let corr = n * pen - capped_tangential(dp, n, bl[slot], mu);
+                        let m = impulse(&bodies, bi, xi - r * n, corr, None, &mut acc, &mut ang);
+                        count += m;
+                        peak = peak.max(m);
                     }
-                }
-                if let Some(w) = bounds.walls {
-                    for (slot, (dist, n)) in [
-                        (xi.x - w.min[0], Vec3::X),
-                        (w.max[0] - xi.x, Vec3::NEG_X),
-                        (xi.z - w.min[1], Vec3::Z),
-                        (w.max[1] - xi.z, Vec3::NEG_Z),
-                    ]
-                    .into_iter()
-                    .enumerate()
-                    {
-                        let pen = r - dist;
-                        if pen > 0.0 {
-                            boundary(1 + slot, n, pen, di, params.mu_wall);
-                        }
-                    }
-                }
-                if let Some(cn) = bounds.container
-                    && let Some((pen, n)) = cn.contact(xi, r)
-                {
-                    // The wall moves up at its lift speed; its normal points to the wall.
-                    let wall = Vec3::new(0.0, cn.lift_speed * params.dt, 0.0);
-                    boundary(5, -n, pen, di - wall, cn.friction);
-                }
+                });
                 out[k] = acc.extend(count);
                 out_ang[k] = ang.extend(peak);
             }
         });
 }
 
-/// The tangential displacement a touching contact carries to the next substep: its carried
-/// displacement plus this substep's, in the tangent plane, at most `mu lambda` long (a
-/// slipping contact keeps only what friction holds).
-#[inline(always)]
-fn carried(dp: Vec3, n: Vec3, lambda: f32, mu: f32) -> Vec3 {
-    let t = dp - dp.dot(n) * n;
-    let cap = mu * lambda;
-    let l2 = t.length_squared();
-    if l2 <= cap * cap {
-        t
-    } else {
-        t * (cap / l2.sqrt())
-    }
-}
-
 /// Writes the contact history after the iterations: every particle of a free body keeps, for
-/// each contact still touching, its partner and [`carried`] displacement, in its list's order
-/// then the boundaries'; contacts beyond [`HISTORY_SLOTS`] are dropped and counted. Returns
-/// the contacts kept and dropped (pairs counted from both sides).
+/// each contact touched in the substep, its partner and its carried displacement
+/// ([`capped_tangential`]), in its list's order then the boundaries'; contacts beyond
+/// [`HISTORY_SLOTS`] are dropped and counted. Returns the contacts kept and dropped (pairs
+/// counted from both sides).
 pub fn pbd_history_store(
     params: &PbdParams,
     bounds: PbdBoundaries<'_>,
     lists: &NeighbourList,
     positions: &[Vec4],
+    inv_mass: &[f32],
     scratch: &PbdScratch,
     history: &mut ContactHistory,
 ) -> (u64, u64) {
@@ -611,11 +618,11 @@ pub fn pbd_history_store(
                         overflow += 1;
                     }
                 };
-                let s = start[i];
-                if s.w != 0.0 {
-                    let xi = positions[i].truncate();
-                    let di = xi - s.truncate();
-                    let rot_i = rot[positions[i].w as usize];
+                let pi = positions[i];
+                if inv_mass[pi.w as usize] != 0.0 {
+                    let xi = pi.truncate();
+                    let di = xi - start[i];
+                    let rot_i = rot[pi.w as usize];
                     let (list, at) = lists.neighbours_at(i);
                     for (e, &j) in list.iter().enumerate() {
                         let pj = positions[j as usize];
@@ -625,37 +632,17 @@ pub fn pbd_history_store(
                             continue;
                         }
                         let n = d / d2.sqrt();
-                        let ri = rot_i.cross(-0.5 * n);
-                        let rj = rot[pj.w as usize].cross(0.5 * n);
-                        let dj = pj.truncate() - start[j as usize].truncate() + rj;
-                        let dp = di + ri - dj + ush[at + e];
-                        push(j, carried(dp, n, lam[at + e], params.mu));
+                        let dj = pj.truncate() - start[j as usize];
+                        let dp = pair_slip(di, rot_i, dj, rot[pj.w as usize], n, ush[at + e]);
+                        push(j, capped_tangential(dp, n, lam[at + e], params.mu));
                     }
-                    let mut boundary = |slot: usize, n: Vec3, dp: Vec3, mu: f32| {
+                    for_each_boundary(params, bounds, xi, 0.5, |slot, n, _, wall, mu| {
                         if blam[k][slot] > 0.0 {
-                            let dp = dp + rot_i.cross(-r * n) + bsh[k][slot];
-                            let u = carried(dp, n, blam[k][slot], mu);
+                            let dp = di - wall * params.dt + rot_i.cross(-r * n) + bsh[k][slot];
+                            let u = capped_tangential(dp, n, blam[k][slot], mu);
                             push(BOUNDARY_PARTNERS[slot], u);
                         }
-                    };
-                    if let Some((_, hx, hz)) = bounds.bedrock.sample(xi.x, xi.z) {
-                        let up = Vec3::new(-hx, 1.0, -hz).normalize();
-                        boundary(0, up, di, params.mu_bed);
-                    }
-                    if bounds.walls.is_some() {
-                        for (slot, n) in [Vec3::X, Vec3::NEG_X, Vec3::Z, Vec3::NEG_Z]
-                            .into_iter()
-                            .enumerate()
-                        {
-                            boundary(1 + slot, n, di, params.mu_wall);
-                        }
-                    }
-                    if let Some(cn) = bounds.container
-                        && let Some((_, n)) = cn.contact(xi, r + 0.5)
-                    {
-                        let wall = Vec3::new(0.0, cn.lift_speed * params.dt, 0.0);
-                        boundary(5, -n, di - wall, cn.friction);
-                    }
+                    });
                 }
                 kept += used as u64;
                 for s in used..HISTORY_SLOTS {
@@ -793,7 +780,6 @@ pub fn pbd_restitution(
     positions: &[Vec4],
     velocities: &[Vec4],
     pre: &[Vec4],
-    start: &[Vec4],
     bodies: BodyView<'_>,
     omega: &[Vec3],
     pair_lambda: &[Vec<f32>],
@@ -834,16 +820,16 @@ pub fn pbd_restitution(
             let base = c * chunk;
             for k in 0..out.len() {
                 let i = base + k;
-                if start[i].w == 0.0 {
+                let pi = positions[i];
+                let bi = pi.w as usize;
+                if !bodies.free(bi) {
                     out[k] = Vec4::ZERO;
                     out_ang[k] = Vec4::ZERO;
                     continue;
                 }
-                let pi = positions[i];
-                let bi = pi.w as usize;
                 let xi = pi.truncate();
                 let vi = velocities[i].truncate();
-                let wi_rot = omega[pi.w as usize];
+                let wi_rot = omega[bi];
                 let ui = pre[i].truncate();
                 let mut acc = Vec3::ZERO;
                 let mut ang = Vec3::ZERO;
@@ -878,36 +864,17 @@ pub fn pbd_restitution(
                     count += m;
                     peak = peak.max(m);
                 }
-                let mut boundary = |slot: usize, n: Vec3, wall: Vec3, mu: f32| {
-                    if !(blam[k][slot] > 0.0) {
-                        return;
+                for_each_boundary(params, bounds, xi, 0.5, |slot, n, _, wall, mu| {
+                    if blam[k][slot] > 0.0 {
+                        let v = vi + wi_rot.cross(-r * n) - wall;
+                        let vn = v.dot(n);
+                        let vn_pre = (ui - wall).dot(n);
+                        let dv = n * change(vn_pre, vn) + slide(v - vn * n, blam[k][slot], mu);
+                        let m = impulse(&bodies, bi, xi - r * n, dv, None, &mut acc, &mut ang);
+                        count += m;
+                        peak = peak.max(m);
                     }
-                    let v = vi + wi_rot.cross(-r * n) - wall;
-                    let vn = v.dot(n);
-                    let vn_pre = (ui - wall).dot(n);
-                    let dv = n * change(vn_pre, vn) + slide(v - vn * n, blam[k][slot], mu);
-                    let m = impulse(&bodies, bi, xi - r * n, dv, None, &mut acc, &mut ang);
-                    count += m;
-                    peak = peak.max(m);
-                };
-                if let Some((_, hx, hz)) = bounds.bedrock.sample(xi.x, xi.z) {
-                    let up = Vec3::new(-hx, 1.0, -hz).normalize();
-                    boundary(0, up, Vec3::ZERO, params.mu_bed);
-                }
-                if bounds.walls.is_some() {
-                    for (slot, n) in [Vec3::X, Vec3::NEG_X, Vec3::Z, Vec3::NEG_Z]
-                        .into_iter()
-                        .enumerate()
-                    {
-                        boundary(1 + slot, n, Vec3::ZERO, params.mu_wall);
-                    }
-                }
-                if let Some(cn) = bounds.container
-                    && let Some((_, n)) = cn.contact(xi, r + 0.5)
-                {
-                    let wall = Vec3::new(0.0, cn.lift_speed, 0.0);
-                    boundary(5, -n, wall, cn.friction);
-                }
+                });
                 out[k] = acc.extend(count);
                 out_ang[k] = ang.extend(peak);
             }

@@ -398,18 +398,7 @@ impl GranularSim {
     /// Recomputes particle positions and velocities from the bodies.
     pub fn sync_particles(&mut self) {
         self.neighbours.forget_motion();
-        let b = &self.state.bodies;
-        let p = &mut self.state.particles;
-        kernels::particle_update(
-            &p.body,
-            &p.offset,
-            &b.position,
-            &b.orientation,
-            &b.velocity,
-            &b.omega,
-            &mut p.position,
-            &mut p.velocity,
-        );
+        kernels::update_particles(&mut self.state);
     }
 
     /// The configuration.
@@ -431,10 +420,6 @@ impl GranularSim {
     /// Substeps per 20 ms frame (the position-based model: of the current or last frame).
     pub fn substeps_per_frame(&self) -> u32 {
         self.substeps
-    }
-    /// Which model steps this simulation.
-    pub fn model(&self) -> GranularModel {
-        self.config.material.model
     }
     /// Contact passes of one substep: 1 for the DEM, the iterations and the velocity pass for
     /// the position-based model.
@@ -530,21 +515,7 @@ impl GranularSim {
             .settling
             .factor(self.settling_frame, dt, self.config.particle_scale_m);
         let g = self.gravity;
-        let params = PbdParams {
-            dt,
-            mu: m.friction,
-            mu_bed: m.bedrock_friction,
-            mu_wall: m.wall_friction,
-            restitution: m.pbd.restitution,
-            restitution_threshold: 2.0 * g.length() * dt,
-            relaxation: m.pbd.relaxation,
-            mass_scaling: m.pbd.mass_scaling,
-            up: if g == Vec3::ZERO {
-                Vec3::Y
-            } else {
-                -g.normalize()
-            },
-        };
+        let params = PbdParams::new(&m, g, dt);
         let bounds = PbdBoundaries {
             bedrock: &self.config.bedrock,
             walls: self.config.walls.as_ref(),
@@ -553,29 +524,22 @@ impl GranularSim {
         let st = &mut self.state;
         let sc = &mut self.pbd;
         pbd::pbd_predict(dt, g, factor, st, sc);
-        pbd::pbd_particles(st);
+        kernels::update_particles(st);
         self.neighbours.update(&st.particles.position);
-        let n = st.particles.len();
-        sc.load(&self.neighbours, &mut st.particles.history, n);
+        sc.load(&self.neighbours, &mut st.particles.history);
         let fault = |body| GranularError::NonFinite {
             frame: self.frame,
             body,
         };
         for _ in 0..m.pbd.iterations {
             let p = &st.particles;
-            let bodies = BodyView {
-                position: &st.bodies.position,
-                inv_mass: &st.bodies.inv_mass,
-                inv_inertia: &sc.body_inv_inertia,
-                granule: &sc.body_granule,
-            };
             pbd::pbd_contacts(
                 &params,
                 bounds,
                 &self.neighbours,
                 &p.position,
                 &sc.start,
-                bodies,
+                BodyView::new(&st.bodies, &sc.body_inv_inertia, &sc.body_granule),
                 &sc.body_rotation,
                 &mut sc.pair_lambda,
                 &mut sc.boundary_lambda,
@@ -587,26 +551,21 @@ impl GranularSim {
             if let Some(b) = pbd::pbd_apply(params.relaxation, st, sc) {
                 return Err(fault(b));
             }
-            pbd::pbd_particles(st);
+            kernels::update_particles(st);
         }
         let (contacts, overflow) = pbd::pbd_history_store(
             &params,
             bounds,
             &self.neighbours,
             &st.particles.position,
+            &st.bodies.inv_mass,
             sc,
             &mut st.particles.history,
         );
         pbd::pbd_velocities(dt, st, sc);
-        pbd::pbd_particles(st);
+        kernels::update_particles(st);
         pbd::pbd_pre_velocities(st, sc);
         let p = &st.particles;
-        let bodies = BodyView {
-            position: &st.bodies.position,
-            inv_mass: &st.bodies.inv_mass,
-            inv_inertia: &sc.body_inv_inertia,
-            granule: &sc.body_granule,
-        };
         pbd::pbd_restitution(
             &params,
             bounds,
@@ -614,8 +573,7 @@ impl GranularSim {
             &p.position,
             &p.velocity,
             &sc.pre_velocity,
-            &sc.start,
-            bodies,
+            BodyView::new(&st.bodies, &sc.body_inv_inertia, &sc.body_granule),
             &st.bodies.omega,
             &sc.pair_lambda,
             &sc.boundary_lambda,
@@ -625,7 +583,7 @@ impl GranularSim {
         if let Some(b) = pbd::pbd_apply_velocity(st, sc) {
             return Err(fault(b));
         }
-        pbd::pbd_particles(st);
+        kernels::update_particles(st);
         self.time += dt as f64;
         Ok(ContactCounts {
             contacts,
