@@ -50,9 +50,9 @@ fn sand_at_rest_takes_at_most_eight_contact_passes_a_frame() {
 
 /// Under 1% of a diameter over ten simulated minutes, after 5 s of settling, stepping every
 /// frame (rest detection would stop the patch). Not met: 128 granules, drift over 600 s median
-/// 0.026 d, 99th percentile 2.74, largest 3.51 (granules on the heap's flank roll off).
+/// 0.023 d, 99th percentile 0.71, largest 2.24 (granules on the heap's flank roll off).
 #[test]
-#[ignore = "target not met: largest drift 3.51 d over 600 s (median 0.026; target 0.01)"]
+#[ignore = "target not met: largest drift 2.24 d over 600 s (median 0.023; target 0.01)"]
 fn a_settled_heap_stays_put_for_ten_simulated_minutes() {
     let mut lab = heap(0.4, false, 3);
     run(&mut lab, 250);

@@ -197,20 +197,6 @@ impl NeighbourList {
         &c.index[c.start[k] as usize..c.start[k + 1] as usize]
     }
 
-    /// [`Self::neighbours`] with the offset of particle `i`'s first neighbour in its chunk's
-    /// storage (chunk `i / chunk()`): per-pair data can be kept beside the lists.
-    pub fn neighbours_at(&self, i: usize) -> (&[u32], usize) {
-        let c = &self.chunks[i / LIST_CHUNK];
-        let k = i % LIST_CHUNK;
-        let lo = c.start[k] as usize;
-        (&c.index[lo..c.start[k + 1] as usize], lo)
-    }
-
-    /// Neighbour entries of chunk `c` (of [`Self::chunk`] particles) as last built.
-    pub fn chunk_len(&self, c: usize) -> usize {
-        self.chunks.get(c).map_or(0, |l| l.index.len())
-    }
-
     /// Largest squared displacement of any particle since the last build (`+inf` for a
     /// non-finite position). An order-independent maximum, so deterministic.
     pub fn max_displacement2(&self, positions: &[Vec4]) -> f32 {

@@ -17,14 +17,14 @@
 //! their threshold of `2 |g| dt` under which a contact takes no restitution).
 //!
 //! A substep is these stages, each a plain-slice function over bodies or particles, chunked
-//! for rayon and gather-style (every particle sums its own contacts in its neighbour list's
-//! order), so a run is bit-identical across runs and thread counts:
-//! [`pbd_predict`], the particles from their bodies (then the neighbour lists' update and
-//! [`PbdScratch::load`]), `iterations` times [`pbd_contacts`] + [`pbd_apply`] + the particles,
-//! [`pbd_history_store`], [`pbd_velocities`], then [`pbd_pre_velocities`], [`pbd_restitution`]
-//! and [`pbd_apply_velocity`]. A frame takes [`substeps_for`] substeps:
-//! [`PbdMaterial::min_substeps`] unless its fastest particle would travel more than
-//! [`PbdMaterial::max_travel`] in one.
+//! for rayon and gather-style (every particle sums its own contacts in its pairs' order), so
+//! a run is bit-identical across runs and thread counts: [`pbd_predict`], [`pbd_positions`],
+//! the neighbour lists' update, [`PbdScratch::load`] (the pairs near enough to touch in the
+//! substep), `iterations` times [`pbd_contacts`] + [`pbd_apply`] + [`pbd_positions`], then
+//! [`pbd_velocities`] with the particles' velocities, [`pbd_pre_velocities`],
+//! [`pbd_velocity_pass`] (which also writes the contact history) and [`pbd_apply_velocity`].
+//! A frame takes [`substeps_for`] substeps: [`PbdMaterial::min_substeps`] unless its fastest
+//! particle would travel more than [`PbdMaterial::max_travel`] in one.
 
 use glam::{Mat3, Quat, Vec3, Vec4};
 use rayon::prelude::*;
@@ -124,18 +124,64 @@ pub struct PbdScratch {
     pub body_rotation: Vec<Vec3>,
     /// World-frame inverse inertia of each body for the substep.
     pub body_inv_inertia: Vec<Mat3>,
+    /// Each body's inverse inertia where it is isotropic (a granule: the same in every frame),
+    /// -1 where it is not.
+    pub body_iso_inertia: Vec<f32>,
     /// Whether each body is a granule (mass scaling applies between granules).
     pub body_granule: Vec<bool>,
-    /// Per chunk of particles, beside its neighbour list entries: each pair's overlap summed
-    /// over the substep's iterations (the normal correction that bounds its friction).
-    pub pair_lambda: Vec<Vec<f32>>,
-    /// The same per particle for its boundaries: bedrock, the four walls, the container.
+    /// Per chunk of particles: the substep's near pairs ([`NearPairs`]).
+    pub pairs: Vec<NearPairs>,
+    /// Per particle, for its boundaries (bedrock, the four walls, the container): the overlap
+    /// summed over the substep's iterations, as [`NearPairs::lambda`].
     pub boundary_lambda: Vec<[f32; BOUNDARY_SLOTS]>,
-    /// Per chunk, beside the neighbour list entries: each touching pair's tangential
-    /// displacement carried from earlier substeps (its contact history), zero for a new pair.
-    pub pair_shear: Vec<Vec<Vec3>>,
-    /// The same per particle for its boundaries.
+    /// The same per particle for its boundaries, as [`NearPairs::shear`].
     pub boundary_shear: Vec<[Vec3; BOUNDARY_SLOTS]>,
+}
+
+/// Particles per chunk of the particle stages (and of [`NearPairs`]).
+const CHUNK: usize = PARTICLE_CHUNK;
+
+/// The least margin (diameters) beyond touching within which a pair is a contact candidate of
+/// a substep ([`near_margin`]).
+pub const NEAR_MARGIN: f32 = 0.1;
+
+/// How much farther than touching (diameters) a pair may be after the prediction to be a
+/// contact candidate of a substep in which the fastest particle travels `travel`: the
+/// iterations' corrections move a particle by less than that travel, or by less than
+/// [`NEAR_MARGIN`] in a bed at rest; at most the neighbour lists' skin and half.
+pub fn near_margin(travel: f32, skin: f32) -> f32 {
+    travel.max(NEAR_MARGIN).min(1.5 * skin.max(NEAR_MARGIN))
+}
+
+/// The contact candidates of a chunk of particles for one substep: the entries of their
+/// neighbour lists closer than `1 + margin` ([`near_margin`]) after the prediction, in list
+/// order.
+/// Particle `base + k` has the pairs `start[k]..start[k + 1]`.
+#[derive(Debug, Clone, Default)]
+pub struct NearPairs {
+    /// Where each particle's pairs begin (one more entry than particles).
+    pub start: Vec<u32>,
+    /// The partner particle of each pair.
+    pub partner: Vec<u32>,
+    /// Each pair's overlap summed over the substep's iterations (the normal correction that
+    /// bounds its friction).
+    pub lambda: Vec<f32>,
+    /// Each pair's tangential displacement carried from earlier substeps (its contact
+    /// history), zero for a new pair.
+    pub shear: Vec<Vec3>,
+}
+
+impl NearPairs {
+    /// The pairs of the `k`-th particle of the chunk.
+    #[inline(always)]
+    fn of(&self, k: usize) -> std::ops::Range<usize> {
+        self.start[k] as usize..self.start[k + 1] as usize
+    }
+
+    fn bytes(&self) -> usize {
+        4 * (self.start.capacity() + self.partner.capacity() + self.lambda.capacity())
+            + 12 * self.shear.capacity()
+    }
 }
 
 /// History partner ids of the boundary slots (bedrock, walls 0-3, container).
@@ -162,39 +208,43 @@ impl PbdScratch {
                 + self.body_rotation.capacity())
             + 16 * self.body_start_orientation.capacity()
             + 36 * self.body_inv_inertia.capacity()
+            + 4 * self.body_iso_inertia.capacity()
             + self.body_granule.capacity()
-            + 4 * self.pair_lambda.iter().map(Vec::capacity).sum::<usize>()
+            + self.pairs.iter().map(NearPairs::bytes).sum::<usize>()
             + 4 * BOUNDARY_SLOTS * self.boundary_lambda.capacity()
-            + 12 * self.pair_shear.iter().map(Vec::capacity).sum::<usize>()
             + 12 * BOUNDARY_SLOTS * self.boundary_shear.capacity()
     }
 
-    /// Clears the summed overlaps and loads each pair's carried tangential displacement from
-    /// the contact history (by partner id) for the substep's neighbour lists.
-    pub fn load(&mut self, lists: &NeighbourList, history: &mut ContactHistory) {
-        let particles = history.partner.len() / HISTORY_SLOTS;
-        let chunk = lists.chunk();
-        let chunks = particles.div_ceil(chunk);
-        self.pair_lambda.resize_with(chunks, Vec::new);
-        self.pair_shear.resize_with(chunks, Vec::new);
+    /// Finds the substep's near pairs (closer than `1 + margin`) among the neighbour lists at
+    /// the predicted `positions` and loads each one's carried tangential displacement from the
+    /// contact history (by partner id); clears the summed overlaps.
+    pub fn load(
+        &mut self,
+        lists: &NeighbourList,
+        positions: &[Vec4],
+        margin: f32,
+        history: &mut ContactHistory,
+    ) {
+        let particles = positions.len();
+        let chunks = particles.div_ceil(CHUNK);
+        self.pairs.resize_with(chunks, NearPairs::default);
         self.boundary_lambda.clear();
         self.boundary_lambda
             .resize(particles, [0.0; BOUNDARY_SLOTS]);
         self.boundary_shear
             .resize(particles, [Vec3::ZERO; BOUNDARY_SLOTS]);
-        self.pair_lambda
+        let reach2 = (1.0 + margin) * (1.0 + margin);
+        self.pairs
             .par_iter_mut()
-            .zip(self.pair_shear.par_iter_mut())
-            .zip(self.boundary_shear.par_chunks_mut(chunk))
-            .zip(history.par_chunks_mut(chunk))
+            .zip(self.boundary_shear.par_chunks_mut(CHUNK))
+            .zip(history.par_chunks_mut(CHUNK))
             .enumerate()
-            .for_each(|(c, (((pl, ps), bs), mut h))| {
-                let len = lists.chunk_len(c);
-                pl.clear();
-                pl.resize(len, 0.0);
-                ps.clear();
-                ps.resize(len, Vec3::ZERO);
-                let base = c * chunk;
+            .for_each(|(c, ((pr, bs), mut h))| {
+                pr.start.clear();
+                pr.partner.clear();
+                pr.lambda.clear();
+                pr.shear.clear();
+                let base = c * CHUNK;
                 for k in 0..bs.len() {
                     let slots = h.particle(k);
                     let find = |q: u32| {
@@ -205,14 +255,20 @@ impl PbdScratch {
                             .position(|&p| p == q)
                             .map_or(Vec3::ZERO, |s| slots.shear[s])
                     };
-                    let (list, at) = lists.neighbours_at(base + k);
-                    for (e, &j) in list.iter().enumerate() {
-                        ps[at + e] = find(j);
+                    let xi = positions[base + k].truncate();
+                    pr.start.push(pr.partner.len() as u32);
+                    for &j in lists.neighbours(base + k) {
+                        if (xi - positions[j as usize].truncate()).length_squared() < reach2 {
+                            pr.partner.push(j);
+                            pr.lambda.push(0.0);
+                            pr.shear.push(find(j));
+                        }
                     }
                     for (b, &q) in BOUNDARY_PARTNERS.iter().enumerate() {
                         bs[k][b] = find(q);
                     }
                 }
+                pr.start.push(pr.partner.len() as u32);
             });
     }
 
@@ -227,6 +283,7 @@ impl PbdScratch {
         self.body_pre_omega.resize(bodies, Vec3::ZERO);
         self.body_rotation.resize(bodies, Vec3::ZERO);
         self.body_inv_inertia.resize(bodies, Mat3::ZERO);
+        self.body_iso_inertia.resize(bodies, -1.0);
         self.body_granule.resize(bodies, false);
     }
 }
@@ -277,10 +334,11 @@ pub fn pbd_predict(dt: f32, gravity: Vec3, drag: f32, state: &mut State, scratch
         .zip(scratch.body_pre_omega.par_chunks_mut(BODY_CHUNK))
         .zip(scratch.body_rotation.par_chunks_mut(BODY_CHUNK))
         .zip(scratch.body_inv_inertia.par_chunks_mut(BODY_CHUNK))
+        .zip(scratch.body_iso_inertia.par_chunks_mut(BODY_CHUNK))
         .zip(scratch.body_granule.par_chunks_mut(BODY_CHUNK))
         .enumerate()
         .for_each(
-            |(c, ((((((((((x, q), v), w), x0), q0), v0), w0), rot), ii), gran))| {
+            |(c, (((((((((((x, q), v), w), x0), q0), v0), w0), rot), ii), iso), gran))| {
                 let base = c * BODY_CHUNK;
                 for k in 0..x.len() {
                     let i = base + k;
@@ -290,12 +348,20 @@ pub fn pbd_predict(dt: f32, gravity: Vec3, drag: f32, state: &mut State, scratch
                     gran[k] = b.kind[i] == BodyKind::Granule;
                     if b.inv_mass[i] == 0.0 {
                         ii[k] = Mat3::ZERO;
+                        iso[k] = 0.0;
                         v0[k] = Vec3::ZERO;
                         w0[k] = Vec3::ZERO;
                         continue;
                     }
+                    let body_ii = b.inv_inertia[i];
+                    let d = body_ii.x_axis.x;
+                    iso[k] = if body_ii == Mat3::from_diagonal(Vec3::splat(d)) {
+                        d
+                    } else {
+                        -1.0
+                    };
                     let r = Mat3::from_quat(q[k]);
-                    ii[k] = r * b.inv_inertia[i] * r.transpose();
+                    ii[k] = r * body_ii * r.transpose();
                     let mut vel = v[k] + gravity * dt;
                     let mut om = w[k];
                     if drag != 1.0 && gran[k] {
@@ -337,6 +403,26 @@ fn rotate(q: Quat, theta: Vec3) -> Quat {
     .normalize()
 }
 
+/// Particle positions from their bodies (`x = X + R o`, `w` the body id) as
+/// [`super::kernels::particle_update`] computes them, without the velocities: the contact
+/// iterations read positions only.
+pub fn pbd_positions(state: &mut State) {
+    let b = &state.bodies;
+    let p = &mut state.particles;
+    p.position
+        .par_chunks_mut(PARTICLE_CHUNK)
+        .enumerate()
+        .for_each(|(chunk, xs)| {
+            let base = chunk * PARTICLE_CHUNK;
+            for (k, x) in xs.iter_mut().enumerate() {
+                let i = base + k;
+                let bi = p.body[i] as usize;
+                let r = b.orientation[bi] * p.offset[i];
+                *x = (b.position[bi] + r).extend(bi as f32);
+            }
+        });
+}
+
 /// What the contact stages read of the bodies: centre, inverse mass and world inverse inertia.
 #[derive(Debug, Clone, Copy)]
 pub struct BodyView<'a> {
@@ -346,17 +432,26 @@ pub struct BodyView<'a> {
     pub inv_mass: &'a [f32],
     /// World-frame inverse inertia of the substep (0 frozen).
     pub inv_inertia: &'a [Mat3],
+    /// The inverse inertia where isotropic, -1 where not.
+    pub iso_inertia: &'a [f32],
     /// Whether each body is a granule.
     pub granule: &'a [bool],
 }
 
 impl<'a> BodyView<'a> {
-    /// The view of `bodies` with the substep's world inverse inertia and granule flags.
-    pub fn new(bodies: &'a Bodies, inv_inertia: &'a [Mat3], granule: &'a [bool]) -> Self {
+    /// The view of `bodies` with the substep's inverse inertia (world and isotropic) and
+    /// granule flags.
+    pub fn new(
+        bodies: &'a Bodies,
+        inv_inertia: &'a [Mat3],
+        iso_inertia: &'a [f32],
+        granule: &'a [bool],
+    ) -> Self {
         Self {
             position: &bodies.position,
             inv_mass: &bodies.inv_mass,
             inv_inertia,
+            iso_inertia,
             granule,
         }
     }
@@ -367,18 +462,27 @@ impl<'a> BodyView<'a> {
         self.inv_mass[b] != 0.0
     }
 
-    /// The inverse mass of body `b` along the unit direction `u` at `arm` from its centre,
-    /// `1/m + (arm x u) . I^-1 (arm x u)`, with the moment arm's cross product.
+    /// The inverse mass of body `b` along the direction `u` at `arm` from its centre,
+    /// `1/m + (arm x u) . I^-1 (arm x u)` for a unit `u` (times `u2 = |u|^2` otherwise), with
+    /// the moment arm's cross product.
     #[inline(always)]
-    fn along(&self, b: usize, arm: Vec3, u: Vec3) -> (f32, Vec3) {
+    fn along(&self, b: usize, arm: Vec3, u: Vec3, u2: f32) -> (f32, Vec3) {
         let a = arm.cross(u);
-        (self.inv_mass[b] + a.dot(self.inv_inertia[b] * a), a)
+        let iso = self.iso_inertia[b];
+        let angular = if iso >= 0.0 {
+            iso * a.length_squared()
+        } else {
+            a.dot(self.inv_inertia[b] * a)
+        };
+        (self.inv_mass[b] * u2 + angular, a)
     }
 }
 
-/// Accumulates one contact's correction `corr` of body `bi` at contact point `pc` against a
-/// partner whose inverse mass along it is `w_other` (`scale` the mass scaling of `bi`'s side):
-/// the impulse `|corr| / (w_i scale + w_other / scale)` along `corr`, applied to `bi`.
+/// Accumulates one contact's correction `corr` of body `bi` at contact point `pc`, against a
+/// partner body (with `scale`, the mass scaling of `bi`'s side) or a static boundary: the
+/// impulse `|corr| / w` along `corr` with `w = w_i scale + w_j / scale`, the two bodies'
+/// inverse masses along `corr` at `pc` ([`BodyView::along`]). Adds the impulse and its moment
+/// about `bi`'s centre to `acc` and `ang`; returns its magnitude.
 #[inline(always)]
 fn impulse(
     bodies: &BodyView<'_>,
@@ -389,24 +493,26 @@ fn impulse(
     acc: &mut Vec3,
     ang: &mut Vec3,
 ) -> f32 {
-    let l = corr.length();
-    if !(l > 0.0) {
+    let l2 = corr.length_squared();
+    if !(l2 > 0.0) {
         return 0.0;
     }
-    let u = corr / l;
-    let arm = pc - bodies.position[bi];
-    let (wi, a) = bodies.along(bi, arm, u);
+    // With `corr` unnormalised, each inverse mass comes out times |corr|^2.
+    let (wi, a) = bodies.along(bi, pc - bodies.position[bi], corr, l2);
     let (scale, w_other) = match other {
-        Some((bj, scale)) => (scale, bodies.along(bj, pc - bodies.position[bj], u).0),
+        Some((bj, scale)) => (
+            scale,
+            bodies.along(bj, pc - bodies.position[bj], corr, l2).0,
+        ),
         None => (1.0, 0.0),
     };
     let w = wi * scale + w_other / scale;
     if w > 0.0 {
-        // The impulse on `bi` is `u l / w`, its effect scaled by `scale` in the solve.
-        let p = l * scale / w;
-        *acc += u * p;
-        *ang += a * p;
-        p
+        // The impulse is `corr (scale / w_unit)`, its effect scaled by `scale` in the solve.
+        let f = scale * l2 / w;
+        *acc += corr * f;
+        *ang += a * f;
+        f * l2.sqrt()
     } else {
         0.0
     }
@@ -489,30 +595,26 @@ fn for_each_boundary(
 pub fn pbd_contacts(
     params: &PbdParams,
     bounds: PbdBoundaries<'_>,
-    lists: &NeighbourList,
     positions: &[Vec4],
     start: &[Vec3],
     bodies: BodyView<'_>,
     body_rotation: &[Vec3],
-    pair_lambda: &mut [Vec<f32>],
+    pairs: &mut [NearPairs],
     boundary_lambda: &mut [[f32; BOUNDARY_SLOTS]],
-    pair_shear: &[Vec<Vec3>],
     boundary_shear: &[[Vec3; BOUNDARY_SLOTS]],
     correction: &mut [Vec4],
     angular: &mut [Vec4],
 ) {
-    let chunk = lists.chunk();
     let r = PARTICLE_RADIUS;
     correction
-        .par_chunks_mut(chunk)
-        .zip(angular.par_chunks_mut(chunk))
-        .zip(pair_lambda.par_iter_mut())
-        .zip(boundary_lambda.par_chunks_mut(chunk))
-        .zip(pair_shear.par_iter())
-        .zip(boundary_shear.par_chunks(chunk))
+        .par_chunks_mut(CHUNK)
+        .zip(angular.par_chunks_mut(CHUNK))
+        .zip(pairs.par_iter_mut())
+        .zip(boundary_lambda.par_chunks_mut(CHUNK))
+        .zip(boundary_shear.par_chunks(CHUNK))
         .enumerate()
-        .for_each(|(c, (((((out, out_ang), lam), blam), ush), bsh))| {
-            let base = c * chunk;
+        .for_each(|(c, ((((out, out_ang), pr), blam), bsh))| {
+            let base = c * CHUNK;
             for k in 0..out.len() {
                 let i = base + k;
                 let pi = positions[i];
@@ -530,8 +632,8 @@ pub fn pbd_contacts(
                 let mut ang = Vec3::ZERO;
                 let mut count = 0.0f32;
                 let mut peak = 0.0f32;
-                let (list, at) = lists.neighbours_at(i);
-                for (e, &j) in list.iter().enumerate() {
+                for e in pr.of(k) {
+                    let j = pr.partner[e];
                     let pj = positions[j as usize];
                     let d = xi - pj.truncate();
                     let d2 = d.length_squared();
@@ -548,8 +650,8 @@ pub fn pbd_contacts(
                         1.0
                     };
                     let dj = pj.truncate() - start[j as usize];
-                    let dp = pair_slip(di, rot_i, dj, body_rotation[bj], n, ush[at + e]);
-                    let lambda = &mut lam[at + e];
+                    let dp = pair_slip(di, rot_i, dj, body_rotation[bj], n, pr.shear[e]);
+                    let lambda = &mut pr.lambda[e];
                     *lambda += pen;
                     let corr = n * pen - capped_tangential(dp, n, *lambda, params.mu);
                     let pc = 0.5 * (xi + pj.truncate());
@@ -573,90 +675,6 @@ pub fn pbd_contacts(
                 out_ang[k] = ang.extend(peak);
             }
         });
-}
-
-/// Writes the contact history after the iterations: every particle of a free body keeps, for
-/// each contact touched in the substep, its partner and its carried displacement
-/// ([`capped_tangential`]), in its list's order then the boundaries'; contacts beyond
-/// [`HISTORY_SLOTS`] are dropped and counted. Returns the contacts kept and dropped (pairs
-/// counted from both sides).
-pub fn pbd_history_store(
-    params: &PbdParams,
-    bounds: PbdBoundaries<'_>,
-    lists: &NeighbourList,
-    positions: &[Vec4],
-    inv_mass: &[f32],
-    scratch: &PbdScratch,
-    history: &mut ContactHistory,
-) -> (u64, u64) {
-    let chunk = lists.chunk();
-    let r = PARTICLE_RADIUS;
-    let start = &scratch.start;
-    let rot = &scratch.body_rotation;
-    history
-        .par_chunks_mut(chunk)
-        .zip(scratch.pair_lambda.par_iter())
-        .zip(scratch.pair_shear.par_iter())
-        .zip(scratch.boundary_lambda.par_chunks(chunk))
-        .zip(scratch.boundary_shear.par_chunks(chunk))
-        .enumerate()
-        .map(|(c, ((((mut h, lam), ush), blam), bsh))| {
-            let base = c * chunk;
-            let mut overflow = 0u64;
-            let mut kept = 0u64;
-            for k in 0..blam.len() {
-                let i = base + k;
-                let slots = h.particle(k);
-                let mut used = 0usize;
-                let mut push = |q: u32, u: Vec3| {
-                    if used < HISTORY_SLOTS {
-                        slots.partner[used] = q;
-                        slots.shear[used] = u;
-                        slots.roll[used] = Vec3::ZERO;
-                        used += 1;
-                    } else {
-                        overflow += 1;
-                    }
-                };
-                let pi = positions[i];
-                if inv_mass[pi.w as usize] != 0.0 {
-                    let xi = pi.truncate();
-                    let di = xi - start[i];
-                    let rot_i = rot[pi.w as usize];
-                    let (list, at) = lists.neighbours_at(i);
-                    for (e, &j) in list.iter().enumerate() {
-                        let pj = positions[j as usize];
-                        let d = xi - pj.truncate();
-                        let d2 = d.length_squared();
-                        if !(lam[at + e] > 0.0 && d2 > 0.0) {
-                            continue;
-                        }
-                        let n = d / d2.sqrt();
-                        let dj = pj.truncate() - start[j as usize];
-                        let dp = pair_slip(di, rot_i, dj, rot[pj.w as usize], n, ush[at + e]);
-                        push(j, capped_tangential(dp, n, lam[at + e], params.mu));
-                    }
-                    for_each_boundary(params, bounds, xi, 0.5, |slot, n, _, wall, mu| {
-                        if blam[k][slot] > 0.0 {
-                            let dp = di - wall * params.dt + rot_i.cross(-r * n) + bsh[k][slot];
-                            let u = capped_tangential(dp, n, blam[k][slot], mu);
-                            push(BOUNDARY_PARTNERS[slot], u);
-                        }
-                    });
-                }
-                kept += used as u64;
-                for s in used..HISTORY_SLOTS {
-                    if slots.partner[s] == NO_PARTNER {
-                        break;
-                    }
-                    slots.partner[s] = NO_PARTNER;
-                    slots.shear[s] = Vec3::ZERO;
-                    slots.roll[s] = Vec3::ZERO;
-                }
-            }
-            (kept, overflow)
-        })
-        .reduce(|| (0, 0), |a, b| (a.0 + b.0, a.1 + b.1))
 }
 
 /// Applies one iteration's corrections: each free body takes the impulses of all its
@@ -726,24 +744,84 @@ fn body_sum(impulses: &[Vec4], moments: &[Vec4]) -> Option<(Vec3, Vec3)> {
 /// Velocities from the substep's displacement: `v = (X - X0) / dt`, `w = rotation / dt`;
 /// momenta follow (`m v`, world inertia times `w`).
 pub fn pbd_velocities(dt: f32, state: &mut State, scratch: &PbdScratch) {
-    let b = &mut state.bodies;
     let inv_dt = 1.0 / dt;
-    for i in 0..b.len() {
-        if b.inv_mass[i] == 0.0 {
-            continue;
-        }
-        let v = (b.position[i] - scratch.body_start[i]) * inv_dt;
-        let w = scratch.body_rotation[i] * inv_dt;
-        set_velocity(b, i, v, w);
-    }
+    let (x0, rot) = (&scratch.body_start, &scratch.body_rotation);
+    set_velocities(&mut state.bodies, |i, body, _, _| {
+        Some(((body.position - x0[i]) * inv_dt, rot[i] * inv_dt))
+    });
 }
 
-fn set_velocity(b: &mut super::state::Bodies, i: usize, v: Vec3, w: Vec3) {
-    b.velocity[i] = v;
-    b.omega[i] = w;
-    b.momentum[i] = v * b.mass[i];
-    let r = Mat3::from_quat(b.orientation[i]);
-    b.angular_momentum[i] = r * (b.inertia[i] * (r.transpose() * w));
+/// What [`set_velocities`] shows of a body besides its velocities.
+struct BodyAt {
+    position: Vec3,
+    inv_mass: f32,
+    particles: std::ops::Range<usize>,
+}
+
+/// Sets every free body's velocity and angular velocity to `f(index, body, v, w)` where it
+/// gives one, with the momenta that follow (`m v`, world inertia times `w`), in parallel.
+/// Returns the first body whose new velocity is not finite.
+fn set_velocities(
+    b: &mut Bodies,
+    f: impl Fn(usize, &BodyAt, Vec3, Vec3) -> Option<(Vec3, Vec3)> + Sync,
+) -> Option<u32> {
+    let Bodies {
+        position,
+        orientation,
+        momentum,
+        angular_momentum,
+        velocity,
+        omega,
+        mass,
+        inv_mass,
+        inertia,
+        first_particle,
+        particle_count,
+        ..
+    } = b;
+    let (position, orientation, mass, inv_mass, inertia) = (
+        &position[..],
+        &orientation[..],
+        &mass[..],
+        &inv_mass[..],
+        &inertia[..],
+    );
+    let (first_particle, particle_count) = (&first_particle[..], &particle_count[..]);
+    velocity
+        .par_chunks_mut(BODY_CHUNK)
+        .zip(omega.par_chunks_mut(BODY_CHUNK))
+        .zip(momentum.par_chunks_mut(BODY_CHUNK))
+        .zip(angular_momentum.par_chunks_mut(BODY_CHUNK))
+        .enumerate()
+        .map(|(c, (((v, w), pm), l))| {
+            let base = c * BODY_CHUNK;
+            let mut bad = None;
+            for k in 0..v.len() {
+                let i = base + k;
+                if inv_mass[i] == 0.0 {
+                    continue;
+                }
+                let first = first_particle[i] as usize;
+                let body = BodyAt {
+                    position: position[i],
+                    inv_mass: inv_mass[i],
+                    particles: first..first + particle_count[i] as usize,
+                };
+                let Some((vn, wn)) = f(i, &body, v[k], w[k]) else {
+                    continue;
+                };
+                v[k] = vn;
+                w[k] = wn;
+                pm[k] = vn * mass[i];
+                let r = Mat3::from_quat(orientation[i]);
+                l[k] = r * (inertia[i] * (r.transpose() * wn));
+                if bad.is_none() && !(vn.is_finite() && wn.is_finite()) {
+                    bad = Some(i as u32);
+                }
+            }
+            bad
+        })
+        .reduce(|| None, |a, b| a.or(b))
 }
 
 /// The particles' pre-solve velocities at their current offsets, from their bodies'
@@ -767,27 +845,23 @@ pub fn pbd_pre_velocities(state: &State, scratch: &mut PbdScratch) {
         });
 }
 
-/// The velocity pass: every touching contact whose particles approached faster than the
-/// threshold before the solve leaves at `-e` times that speed (`e` the restitution); a slower
-/// one keeps no more separating speed than it had before the solve; the contact points'
-/// tangential relative velocity loses up to `mu lambda / dt` (dynamic friction). Each change is
-/// an impulse split by the two bodies' inverse masses along it at the contact point, written
-/// as in [`pbd_contacts`].
-pub fn pbd_restitution(
+/// The velocity pass, over every contact touched in the substep's iterations (the positions
+/// are final): a contact whose particles approached faster than the threshold before the
+/// solve leaves at `-e` times that speed (`e` the restitution); a slower one keeps no more
+/// separating speed than it had before the solve; the contact points' tangential relative
+/// velocity loses up to `mu lambda / dt` (dynamic friction). Each change is an impulse split by
+/// the two bodies' inverse masses along it at the contact point, written as in
+/// [`pbd_contacts`]. In the same pass every particle of a free body writes its contact
+/// history: for each of these contacts, its partner and its carried displacement
+/// ([`capped_tangential`]), in its pairs' order then the boundaries'; contacts beyond
+/// [`HISTORY_SLOTS`] are dropped and counted. Returns the contacts kept and dropped (pairs
+/// counted from both sides).
+pub fn pbd_velocity_pass(
     params: &PbdParams,
     bounds: PbdBoundaries<'_>,
-    lists: &NeighbourList,
-    positions: &[Vec4],
-    velocities: &[Vec4],
-    pre: &[Vec4],
-    bodies: BodyView<'_>,
-    omega: &[Vec3],
-    pair_lambda: &[Vec<f32>],
-    boundary_lambda: &[[f32; BOUNDARY_SLOTS]],
-    correction: &mut [Vec4],
-    angular: &mut [Vec4],
-) {
-    let chunk = lists.chunk();
+    state: &mut State,
+    scratch: &mut PbdScratch,
+) -> (u64, u64) {
     let r = PARTICLE_RADIUS;
     let dt = params.dt;
     // Dynamic friction (Mueller et al. 2020): the contact points' tangential relative velocity
@@ -810,101 +884,137 @@ pub fn pbd_restitution(
             (vn_pre.max(0.0) - vn).min(0.0)
         }
     };
+    let PbdScratch {
+        start,
+        pre_velocity: pre,
+        correction,
+        angular,
+        body_rotation: rot,
+        body_inv_inertia,
+        body_iso_inertia,
+        body_granule,
+        pairs,
+        boundary_lambda,
+        boundary_shear,
+        ..
+    } = scratch;
+    let (start, pre, rot) = (&start[..], &pre[..], &rot[..]);
+    let bodies = BodyView::new(
+        &state.bodies,
+        body_inv_inertia,
+        body_iso_inertia,
+        body_granule,
+    );
+    let omega = &state.bodies.omega[..];
+    let p = &mut state.particles;
+    let (positions, velocities) = (&p.position[..], &p.velocity[..]);
     correction
-        .par_chunks_mut(chunk)
-        .zip(angular.par_chunks_mut(chunk))
-        .zip(pair_lambda.par_iter())
-        .zip(boundary_lambda.par_chunks(chunk))
+        .par_chunks_mut(CHUNK)
+        .zip(angular.par_chunks_mut(CHUNK))
+        .zip(pairs.par_iter())
+        .zip(boundary_lambda.par_chunks(CHUNK))
+        .zip(boundary_shear.par_chunks(CHUNK))
+        .zip(p.history.par_chunks_mut(CHUNK))
         .enumerate()
-        .for_each(|(c, (((out, out_ang), lam), blam))| {
-            let base = c * chunk;
+        .map(|(c, (((((out, out_ang), pr), blam), bsh), mut h))| {
+            let base = c * CHUNK;
+            let mut overflow = 0u64;
+            let mut kept = 0u64;
             for k in 0..out.len() {
                 let i = base + k;
+                let slots = h.particle(k);
+                let mut used = 0usize;
+                let mut push = |q: u32, u: Vec3| {
+                    if used < HISTORY_SLOTS {
+                        slots.partner[used] = q;
+                        slots.shear[used] = u;
+                        slots.roll[used] = Vec3::ZERO;
+                        used += 1;
+                    } else {
+                        overflow += 1;
+                    }
+                };
                 let pi = positions[i];
                 let bi = pi.w as usize;
-                if !bodies.free(bi) {
-                    out[k] = Vec4::ZERO;
-                    out_ang[k] = Vec4::ZERO;
-                    continue;
-                }
-                let xi = pi.truncate();
-                let vi = velocities[i].truncate();
-                let wi_rot = omega[bi];
-                let ui = pre[i].truncate();
                 let mut acc = Vec3::ZERO;
                 let mut ang = Vec3::ZERO;
                 let mut count = 0.0f32;
                 let mut peak = 0.0f32;
-                let (list, at) = lists.neighbours_at(i);
-                for (e, &j) in list.iter().enumerate() {
-                    let pj = positions[j as usize];
-                    let j = j as usize;
-                    let d = xi - pj.truncate();
-                    let d2 = d.length_squared();
-                    if !(lam[at + e] > 0.0 && d2 > 0.0) {
-                        continue;
-                    }
-                    let n = d / d2.sqrt();
-                    let vn_pre = (ui - pre[j].truncate()).dot(n);
-                    // Contact points half a diameter from each centre.
-                    let v = vi + wi_rot.cross(-0.5 * n)
-                        - (velocities[j].truncate() + omega[pj.w as usize].cross(0.5 * n));
-                    let vn = v.dot(n);
-                    let dv = n * change(vn_pre, vn) + slide(v - vn * n, lam[at + e], params.mu);
-                    let pc = 0.5 * (xi + pj.truncate());
-                    let m = impulse(
-                        &bodies,
-                        bi,
-                        pc,
-                        dv,
-                        Some((pj.w as usize, 1.0)),
-                        &mut acc,
-                        &mut ang,
-                    );
-                    count += m;
-                    peak = peak.max(m);
-                }
-                for_each_boundary(params, bounds, xi, 0.5, |slot, n, _, wall, mu| {
-                    if blam[k][slot] > 0.0 {
-                        let v = vi + wi_rot.cross(-r * n) - wall;
+                if bodies.free(bi) {
+                    let xi = pi.truncate();
+                    let di = xi - start[i];
+                    let rot_i = rot[bi];
+                    let vi = velocities[i].truncate();
+                    let wi_rot = omega[bi];
+                    let ui = pre[i].truncate();
+                    for e in pr.of(k) {
+                        let j = pr.partner[e] as usize;
+                        let pj = positions[j];
+                        let d = xi - pj.truncate();
+                        let d2 = d.length_squared();
+                        if !(pr.lambda[e] > 0.0 && d2 > 0.0) {
+                            continue;
+                        }
+                        let n = d / d2.sqrt();
+                        let bj = pj.w as usize;
+                        let dj = pj.truncate() - start[j];
+                        let dp = pair_slip(di, rot_i, dj, rot[bj], n, pr.shear[e]);
+                        push(j as u32, capped_tangential(dp, n, pr.lambda[e], params.mu));
+                        let vn_pre = (ui - pre[j].truncate()).dot(n);
+                        // Contact points half a diameter from each centre.
+                        let v = vi + wi_rot.cross(-0.5 * n)
+                            - (velocities[j].truncate() + omega[bj].cross(0.5 * n));
                         let vn = v.dot(n);
-                        let vn_pre = (ui - wall).dot(n);
-                        let dv = n * change(vn_pre, vn) + slide(v - vn * n, blam[k][slot], mu);
-                        let m = impulse(&bodies, bi, xi - r * n, dv, None, &mut acc, &mut ang);
+                        let dv =
+                            n * change(vn_pre, vn) + slide(v - vn * n, pr.lambda[e], params.mu);
+                        let pc = 0.5 * (xi + pj.truncate());
+                        let m = impulse(&bodies, bi, pc, dv, Some((bj, 1.0)), &mut acc, &mut ang);
                         count += m;
                         peak = peak.max(m);
                     }
-                });
+                    for_each_boundary(params, bounds, xi, 0.5, |slot, n, _, wall, mu| {
+                        let lambda = blam[k][slot];
+                        if lambda > 0.0 {
+                            let dp = di - wall * dt + rot_i.cross(-r * n) + bsh[k][slot];
+                            push(
+                                BOUNDARY_PARTNERS[slot],
+                                capped_tangential(dp, n, lambda, mu),
+                            );
+                            let v = vi + wi_rot.cross(-r * n) - wall;
+                            let vn = v.dot(n);
+                            let vn_pre = (ui - wall).dot(n);
+                            let dv = n * change(vn_pre, vn) + slide(v - vn * n, lambda, mu);
+                            let m = impulse(&bodies, bi, xi - r * n, dv, None, &mut acc, &mut ang);
+                            count += m;
+                            peak = peak.max(m);
+                        }
+                    });
+                }
                 out[k] = acc.extend(count);
                 out_ang[k] = ang.extend(peak);
+                kept += used as u64;
+                for s in used..HISTORY_SLOTS {
+                    if slots.partner[s] == NO_PARTNER {
+                        break;
+                    }
+                    slots.partner[s] = NO_PARTNER;
+                    slots.shear[s] = Vec3::ZERO;
+                    slots.roll[s] = Vec3::ZERO;
+                }
             }
-        });
+            (kept, overflow)
+        })
+        .reduce(|| (0, 0), |a, b| (a.0 + b.0, a.1 + b.1))
 }
 
 /// Applies the velocity pass: each free body takes its contacts' velocity impulses averaged
-/// over their count (as [`pbd_apply`], without over-relaxation). Returns the first body whose
+/// ([`body_sum`], as [`pbd_apply`], without over-relaxation). Returns the first body whose
 /// velocity is not finite.
 pub fn pbd_apply_velocity(state: &mut State, scratch: &PbdScratch) -> Option<u32> {
-    let b = &mut state.bodies;
-    let mut bad = None;
-    for i in 0..b.len() {
-        if b.inv_mass[i] == 0.0 {
-            continue;
-        }
-        let first = b.first_particle[i] as usize;
-        let n = b.particle_count[i] as usize;
-        let Some((p, l)) = body_sum(
-            &scratch.correction[first..first + n],
-            &scratch.angular[first..first + n],
-        ) else {
-            continue;
-        };
-        let v = b.velocity[i] + p * b.inv_mass[i];
-        let w = b.omega[i] + scratch.body_inv_inertia[i] * l;
-        set_velocity(b, i, v, w);
-        if bad.is_none() && !(v.is_finite() && w.is_finite()) {
-            bad = Some(i as u32);
-        }
-    }
-    bad
+    let ii = &scratch.body_inv_inertia;
+    set_velocities(&mut state.bodies, |i, body, v, w| {
+        let r = body.particles.clone();
+        let (p, l) = body_sum(&scratch.correction[r.clone()], &scratch.angular[r])?;
+        Some((v + p * body.inv_mass, w + ii[i] * l))
+    })
 }

@@ -125,6 +125,9 @@ pub struct GranularSim {
     container: Option<Container>,
     // The position-based stepper's scratch (empty for the DEM).
     pbd: PbdScratch,
+    // The position-based model: the speed its frame's substeps were chosen for (the fastest
+    // particle's plus a frame of gravity), sim units per second.
+    frame_speed: f32,
 }
 
 impl SimConfig {
@@ -214,6 +217,7 @@ impl GranularSim {
             config,
             container: None,
             pbd: PbdScratch::default(),
+            frame_speed: 0.0,
         })
     }
 
@@ -506,8 +510,9 @@ impl GranularSim {
         r
     }
 
-    /// One position-based substep of `dt` (see [`super::pbd`]): predict, the neighbour lists,
-    /// `iterations` contact iterations, velocities from the displacement, the velocity pass.
+    /// One position-based substep of `dt` (see [`super::pbd`]): predict, the neighbour lists
+    /// and the substep's near pairs, `iterations` contact iterations, velocities from the
+    /// displacement, the velocity pass with the contact history.
     fn pbd_substep(&mut self) -> Result<ContactCounts, GranularError> {
         let m = self.config.material;
         let dt = self.params.dt;
@@ -524,9 +529,15 @@ impl GranularSim {
         let st = &mut self.state;
         let sc = &mut self.pbd;
         pbd::pbd_predict(dt, g, factor, st, sc);
-        kernels::update_particles(st);
+        pbd::pbd_positions(st);
         self.neighbours.update(&st.particles.position);
-        sc.load(&self.neighbours, &mut st.particles.history);
+        let margin = pbd::near_margin(self.frame_speed * dt, self.neighbours.skin());
+        sc.load(
+            &self.neighbours,
+            &st.particles.position,
+            margin,
+            &mut st.particles.history,
+        );
         let fault = |body| GranularError::NonFinite {
             frame: self.frame,
             body,
@@ -536,14 +547,17 @@ impl GranularSim {
             pbd::pbd_contacts(
                 &params,
                 bounds,
-                &self.neighbours,
                 &p.position,
                 &sc.start,
-                BodyView::new(&st.bodies, &sc.body_inv_inertia, &sc.body_granule),
+                BodyView::new(
+                    &st.bodies,
+                    &sc.body_inv_inertia,
+                    &sc.body_iso_inertia,
+                    &sc.body_granule,
+                ),
                 &sc.body_rotation,
-                &mut sc.pair_lambda,
+                &mut sc.pairs,
                 &mut sc.boundary_lambda,
-                &sc.pair_shear,
                 &sc.boundary_shear,
                 &mut sc.correction,
                 &mut sc.angular,
@@ -551,35 +565,12 @@ impl GranularSim {
             if let Some(b) = pbd::pbd_apply(params.relaxation, st, sc) {
                 return Err(fault(b));
             }
-            kernels::update_particles(st);
+            pbd::pbd_positions(st);
         }
-        let (contacts, overflow) = pbd::pbd_history_store(
-            &params,
-            bounds,
-            &self.neighbours,
-            &st.particles.position,
-            &st.bodies.inv_mass,
-            sc,
-            &mut st.particles.history,
-        );
         pbd::pbd_velocities(dt, st, sc);
         kernels::update_particles(st);
         pbd::pbd_pre_velocities(st, sc);
-        let p = &st.particles;
-        pbd::pbd_restitution(
-            &params,
-            bounds,
-            &self.neighbours,
-            &p.position,
-            &p.velocity,
-            &sc.pre_velocity,
-            BodyView::new(&st.bodies, &sc.body_inv_inertia, &sc.body_granule),
-            &st.bodies.omega,
-            &sc.pair_lambda,
-            &sc.boundary_lambda,
-            &mut sc.correction,
-            &mut sc.angular,
-        );
+        let (contacts, overflow) = pbd::pbd_velocity_pass(&params, bounds, st, sc);
         if let Some(b) = pbd::pbd_apply_velocity(st, sc) {
             return Err(fault(b));
         }
@@ -697,6 +688,7 @@ impl GranularSim {
                 let pm = &self.config.material.pbd;
                 let v = pbd::max_particle_speed(&self.state.particles.velocity)
                     + self.gravity.length() * FRAME_DT;
+                self.frame_speed = v;
                 self.substeps = pbd::substeps_for(pm, v);
                 self.params.dt = FRAME_DT / self.substeps as f32;
             }
