@@ -175,6 +175,11 @@ fn a_shrunk_world_goes_through_a_whole_cycle_and_keeps_the_dent() {
     assert!(rows.iter().any(|r| r[col("sim_bytes")] > 0.0));
     // Every contact of the run kept its history (the barrel landing included).
     assert!(rows.iter().all(|r| r[col("history_overflow")] == 0.0));
+    // A frame's contact passes are those of its stepped patch frames: none without one.
+    for r in &rows {
+        let stepped = r[col("patch_frames_stepped")] > 0.0;
+        assert_eq!(r[col("contact_passes")] > 0.0, stepped, "{r:?}");
+    }
 
     // summary.json: the stutter ratio of the conversions, the backend, the shrink.
     let summary = read_json(&out.join("summary.json"));
@@ -182,6 +187,9 @@ fn a_shrunk_world_goes_through_a_whole_cycle_and_keeps_the_dent() {
     assert!(summary["adapter"].is_null());
     assert_eq!(summary["shrink"], 0.5);
     assert_eq!(summary["history_overflow"], 0);
+    let passes = |k: &str| summary[k].as_u64().unwrap();
+    assert!(passes("contact_passes_median") > 0);
+    assert!(passes("contact_passes_max") >= passes("contact_passes_median"));
     let stutter = summary["stutter_ratio"].as_f64().expect("a stutter ratio");
     assert!(
         stutter >= 1.0,

@@ -115,6 +115,10 @@ pub struct FrameRow {
     /// Contacts of this frame's substeps that found no free contact-history slot (they acted
     /// without stored shear and rolling), over all patches stepped in the frame loop.
     pub history_overflow: u64,
+    /// The most contact passes one patch frame took in this frame (the DEM: a pass a substep;
+    /// the position-based model: its iterations and velocity pass a substep), 0 when no patch
+    /// stepped.
+    pub contact_passes: u32,
 }
 
 impl FrameRow {
@@ -129,7 +133,7 @@ impl FrameRow {
 }
 
 /// The columns of `metrics.csv`, in order.
-pub const CSV_COLUMNS: [&str; 25] = [
+pub const CSV_COLUMNS: [&str; 26] = [
     "frame",
     "sim_time_s",
     "frame_ms",
@@ -155,6 +159,7 @@ pub const CSV_COLUMNS: [&str; 25] = [
     "patch_frames_skipped",
     "patch_frames_stepped",
     "history_overflow",
+    "contact_passes",
 ];
 
 /// Writer of `metrics.csv`: a header line, then one line per frame.
@@ -183,7 +188,7 @@ impl MetricsCsv {
         let p = &r.patches;
         writeln!(
             self.out,
-            "{},{:.4},{:.4},{:.4},{:.4},{:.4},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{:.4},{},{},{},{}",
+            "{},{:.4},{:.4},{:.4},{:.4},{:.4},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{:.4},{},{},{},{},{}",
             r.frame,
             r.sim_time_s,
             r.frame_ms,
@@ -208,7 +213,8 @@ impl MetricsCsv {
             r.patch_frames_owed,
             r.patch_frames_skipped,
             r.patch_frames_stepped,
-            r.history_overflow
+            r.history_overflow,
+            r.contact_passes
         )
         .map_err(|source| MetricsError::Io {
             path: self.path.clone(),
@@ -298,6 +304,7 @@ pub fn read_rows(path: &Path) -> Result<Vec<FrameRow>, MetricsError> {
             patch_frames_skipped: u(22),
             patch_frames_stepped: u(23),
             history_overflow: u(24),
+            contact_passes: c(25),
         });
     }
     Ok(rows)
@@ -570,6 +577,11 @@ pub struct RunSummary {
     /// Contacts that found no free history slot over the run (metrics.csv's
     /// `history_overflow` summed).
     pub history_overflow: u64,
+    /// Median of metrics.csv's `contact_passes` over the frames in which a patch stepped
+    /// (0 when none did).
+    pub contact_passes_median: u32,
+    /// The most contact passes a patch frame took in the run.
+    pub contact_passes_max: u32,
     /// Frames in which a conversion ran.
     pub conversion_frames: u64,
     /// The conversion episodes (runs of consecutive conversion frames), each with its local
@@ -663,6 +675,16 @@ impl RunSummary {
             patch_frames_stepped: rows.iter().map(|r| r.patch_frames_stepped).sum(),
             patch_frames_skipped: rows.iter().map(|r| r.patch_frames_skipped).sum(),
             history_overflow: rows.iter().map(|r| r.history_overflow).sum(),
+            contact_passes_median: {
+                let mut p: Vec<u32> = rows
+                    .iter()
+                    .map(|r| r.contact_passes)
+                    .filter(|&p| p > 0)
+                    .collect();
+                p.sort_unstable();
+                p.get(p.len() / 2).copied().unwrap_or(0)
+            },
+            contact_passes_max: rows.iter().map(|r| r.contact_passes).max().unwrap_or(0),
             conversion_frames: converting.len() as u64,
             conversion_episodes: episodes,
             shrink: None,
@@ -934,6 +956,7 @@ mod tests {
                 patch_frames_skipped: 15,
                 patch_frames_stepped: 16,
                 history_overflow: 17 + i,
+                contact_passes: 18,
             })
             .collect();
         for r in &rows {

@@ -48,6 +48,18 @@ fn sand_at_rest_takes_at_most_eight_contact_passes_a_frame() {
     assert_eq!(lab.sim().substeps_per_frame(), 2);
 }
 
+/// A heap left alone comes to rest: its bodies' motion over each frame (what the model's
+/// rest detection sees) falls under the rest speed, although within a frame the solve moves
+/// them back and forth.
+#[test]
+fn a_heap_left_alone_comes_to_rest() {
+    let mut lab = heap(0.4, false, 3);
+    let rested = (0..500).find(|_| lab.step_frame().unwrap().came_to_rest);
+    let frame = rested.expect("the heap never came to rest in 10 s");
+    println!("the heap came to rest in frame {frame}");
+    assert!(lab.sim().at_rest());
+}
+
 /// Under 1% of a diameter over ten simulated minutes, after 5 s of settling, stepping every
 /// frame (rest detection would stop the patch). Not met: 128 granules, drift over 600 s median
 /// 0.023 d, 99th percentile 0.71, largest 2.24 (granules on the heap's flank roll off).

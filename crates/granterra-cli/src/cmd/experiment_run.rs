@@ -86,6 +86,7 @@ pub fn run_experiment(scene: Scene, s: &Settings, inputs: &[PathBuf]) -> Result<
                 },
                 patch_frames_stepped: 1,
                 history_overflow: f.stats.history_overflow,
+                contact_passes: f.stats.passes,
                 rss_bytes: rss_bytes(),
                 ..FrameRow::default()
             };

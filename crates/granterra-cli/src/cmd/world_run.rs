@@ -321,6 +321,7 @@ fn drive(
             patch_frames_skipped: u64::from(wf.report.step_frames_skipped),
             patch_frames_stepped: u64::from(wf.report.patch_frames_stepped),
             history_overflow: wf.report.history_overflow,
+            contact_passes: wf.report.contact_passes,
             ..Default::default()
         };
         // Streamed: each frame's events reach the file at the frame's end, so a run that

@@ -1038,6 +1038,21 @@ pub fn update_particles(state: &mut State) {
     );
 }
 
+/// Kinetic energy of the free bodies (translational and rotational, sim units), summed in
+/// body order as [`rest_detect`] sums it.
+pub fn kinetic_energy(b: &super::state::Bodies) -> f64 {
+    let mut ke = 0.0f64;
+    for i in 0..b.len() {
+        if b.inv_mass[i] == 0.0 {
+            continue;
+        }
+        let e = 0.5 * b.mass[i] * b.velocity[i].length_squared()
+            + 0.5 * b.omega[i].dot(b.angular_momentum[i]);
+        ke += e as f64;
+    }
+    ke
+}
+
 /// Rest detection (once per frame of `frame_dt` seconds): a body whose kinetic energy per mass
 /// is under `0.5 rest_speed^2` accumulates rest time, any other body's timer restarts. Returns
 /// the total kinetic energy and whether every moving body has rested for `rest_time_s`.

@@ -129,6 +129,17 @@ pub struct PbdScratch {
     pub body_iso_inertia: Vec<f32>,
     /// Whether each body is a granule (mass scaling applies between granules).
     pub body_granule: Vec<bool>,
+    /// Body positions at the start of the frame.
+    pub frame_start: Vec<Vec3>,
+    /// Rotation vector of each body over the frame so far.
+    pub frame_rotation: Vec<Vec3>,
+    /// Each body's velocity, angular velocity and angular momentum averaged over the last
+    /// frame ([`PbdScratch::end_frame`]): what rest detection sees.
+    pub frame_velocity: Vec<Vec3>,
+    /// See `frame_velocity`.
+    pub frame_omega: Vec<Vec3>,
+    /// See `frame_velocity`.
+    pub frame_angular_momentum: Vec<Vec3>,
     /// Per chunk of particles: the substep's near pairs ([`NearPairs`]).
     pub pairs: Vec<NearPairs>,
     /// Per particle, for its boundaries (bedrock, the four walls, the container): the overlap
@@ -210,6 +221,11 @@ impl PbdScratch {
             + 36 * self.body_inv_inertia.capacity()
             + 4 * self.body_iso_inertia.capacity()
             + self.body_granule.capacity()
+            + 12 * (self.frame_start.capacity()
+                + self.frame_rotation.capacity()
+                + self.frame_velocity.capacity()
+                + self.frame_omega.capacity()
+                + self.frame_angular_momentum.capacity())
             + self.pairs.iter().map(NearPairs::bytes).sum::<usize>()
             + 4 * BOUNDARY_SLOTS * self.boundary_lambda.capacity()
             + 12 * BOUNDARY_SLOTS * self.boundary_shear.capacity()
@@ -270,6 +286,37 @@ impl PbdScratch {
                 }
                 pr.start.push(pr.partner.len() as u32);
             });
+    }
+
+    /// Starts a frame: the bodies' positions now, no rotation yet.
+    pub fn begin_frame(&mut self, bodies: &Bodies) {
+        self.frame_start.clear();
+        self.frame_start.extend_from_slice(&bodies.position);
+        self.frame_rotation.clear();
+        self.frame_rotation.resize(bodies.len(), Vec3::ZERO);
+    }
+
+    /// Ends a frame of `frame_dt` seconds: each body's velocity and angular velocity averaged
+    /// over it (its displacement and rotation over `frame_dt`) with the angular momentum that
+    /// follows, into `frame_velocity`, `frame_omega` and `frame_angular_momentum`. A bed at
+    /// rest moves by the solve's residual within a frame, back and forth; over the frame it
+    /// stays.
+    pub fn end_frame(&mut self, bodies: &Bodies, frame_dt: f32) {
+        let n = bodies.len();
+        self.frame_start.resize(n, Vec3::ZERO);
+        self.frame_rotation.resize(n, Vec3::ZERO);
+        self.frame_velocity.clear();
+        self.frame_omega.clear();
+        self.frame_angular_momentum.clear();
+        for i in 0..n {
+            let v = (bodies.position[i] - self.frame_start[i]) / frame_dt;
+            let w = self.frame_rotation[i] / frame_dt;
+            let r = Mat3::from_quat(bodies.orientation[i]);
+            self.frame_velocity.push(v);
+            self.frame_omega.push(w);
+            self.frame_angular_momentum
+                .push(r * (bodies.inertia[i] * (r.transpose() * w)));
+        }
     }
 
     fn resize(&mut self, bodies: usize, particles: usize) {
@@ -742,9 +789,19 @@ fn body_sum(impulses: &[Vec4], moments: &[Vec4]) -> Option<(Vec3, Vec3)> {
 }
 
 /// Velocities from the substep's displacement: `v = (X - X0) / dt`, `w = rotation / dt`;
-/// momenta follow (`m v`, world inertia times `w`).
-pub fn pbd_velocities(dt: f32, state: &mut State, scratch: &PbdScratch) {
+/// momenta follow (`m v`, world inertia times `w`). The substep's rotation joins the frame's.
+pub fn pbd_velocities(dt: f32, state: &mut State, scratch: &mut PbdScratch) {
     let inv_dt = 1.0 / dt;
+    scratch
+        .frame_rotation
+        .resize(state.bodies.len(), Vec3::ZERO);
+    for (f, r) in scratch
+        .frame_rotation
+        .iter_mut()
+        .zip(&scratch.body_rotation)
+    {
+        *f += *r;
+    }
     let (x0, rot) = (&scratch.body_start, &scratch.body_rotation);
     set_velocities(&mut state.bodies, |i, body, _, _| {
         Some(((body.position - x0[i]) * inv_dt, rot[i] * inv_dt))

@@ -692,6 +692,9 @@ impl GranularSim {
                 self.substeps = pbd::substeps_for(pm, v);
                 self.params.dt = FRAME_DT / self.substeps as f32;
             }
+            if self.config.material.model == GranularModel::Pbd {
+                self.pbd.begin_frame(&self.state.bodies);
+            }
         }
         let mut taken = 0;
         if !self.at_rest {
@@ -726,17 +729,38 @@ impl GranularSim {
         self.frame_overflow = 0;
         let b = &mut self.state.bodies;
         let m = &self.config.material;
-        let (ke, all) = kernels::rest_detect(
-            FRAME_DT,
-            m.rest_speed_sim(self.config.particle_scale_m),
-            m.rest_time_s,
-            &b.mass,
-            &b.inv_mass,
-            &b.velocity,
-            &b.omega,
-            &b.angular_momentum,
-            &mut b.rest_time,
-        );
+        let rest_speed = m.rest_speed_sim(self.config.particle_scale_m);
+        let (ke, all) = match m.model {
+            GranularModel::Dem => kernels::rest_detect(
+                FRAME_DT,
+                rest_speed,
+                m.rest_time_s,
+                &b.mass,
+                &b.inv_mass,
+                &b.velocity,
+                &b.omega,
+                &b.angular_momentum,
+                &mut b.rest_time,
+            ),
+            // The position-based model rests by its bodies' motion over the frame; the
+            // kinetic energy reported is the bodies' own.
+            GranularModel::Pbd => {
+                let sc = &mut self.pbd;
+                sc.end_frame(b, FRAME_DT);
+                let (_, all) = kernels::rest_detect(
+                    FRAME_DT,
+                    rest_speed,
+                    m.rest_time_s,
+                    &b.mass,
+                    &b.inv_mass,
+                    &sc.frame_velocity,
+                    &sc.frame_omega,
+                    &sc.frame_angular_momentum,
+                    &mut b.rest_time,
+                );
+                (kernels::kinetic_energy(b), all)
+            }
+        };
         if !self.at_rest && all && !b.is_empty() {
             self.at_rest = true;
             stats.came_to_rest = true;

@@ -324,6 +324,9 @@ pub struct FrameReport {
     /// Contacts of the frames stepped in this update (drawn and hidden) that found no free
     /// contact-history slot, over all patches.
     pub history_overflow: u64,
+    /// The most contact passes one patch frame stepped in this update took (drawn and hidden;
+    /// `FrameStats::passes`), 0 when none stepped.
+    pub contact_passes: u32,
 }
 
 /// A live patch.
@@ -1110,6 +1113,7 @@ impl<B: GranularBackend> TerrainManager<B> {
             report.step_substeps += st.substeps;
             report.step_particle_substeps += st.particles as u64 * u64::from(st.substeps);
             report.history_overflow += st.history_overflow;
+            report.contact_passes = report.contact_passes.max(st.passes);
             self.check_energy(i, &st)?;
             at_rest = st.at_rest;
         }
@@ -1245,6 +1249,7 @@ impl<B: GranularBackend> TerrainManager<B> {
                 Some(st) => {
                     report.patch_frames_stepped += 1;
                     report.history_overflow += st.history_overflow;
+                    report.contact_passes = report.contact_passes.max(st.passes);
                     if let Err(msg) = self.check_energy(i, &st) {
                         self.abort(i, hf, now, msg, report);
                         continue;
@@ -1322,6 +1327,7 @@ impl<B: GranularBackend> TerrainManager<B> {
                     frames_left -= 1;
                     report.patch_frames_stepped += 1;
                     report.history_overflow += st.history_overflow;
+                    report.contact_passes = report.contact_passes.max(st.passes);
                     self.check_energy(i, &st)?;
                     at_rest = st.at_rest;
                     self.patches[i].settle_frames += 1;
