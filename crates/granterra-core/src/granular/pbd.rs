@@ -311,11 +311,13 @@ impl PbdScratch {
         for i in 0..n {
             let v = (bodies.position[i] - self.frame_start[i]) / frame_dt;
             let w = self.frame_rotation[i] / frame_dt;
-            let r = Mat3::from_quat(bodies.orientation[i]);
             self.frame_velocity.push(v);
             self.frame_omega.push(w);
-            self.frame_angular_momentum
-                .push(r * (bodies.inertia[i] * (r.transpose() * w)));
+            self.frame_angular_momentum.push(world_angular_momentum(
+                bodies.orientation[i],
+                bodies.inertia[i],
+                w,
+            ));
         }
     }
 
@@ -808,6 +810,14 @@ pub fn pbd_velocities(dt: f32, state: &mut State, scratch: &mut PbdScratch) {
     });
 }
 
+/// The world angular momentum of a body turned by `q` with body-frame inertia `inertia`
+/// spinning at `w`: `R I R^T w`.
+#[inline]
+fn world_angular_momentum(q: Quat, inertia: Mat3, w: Vec3) -> Vec3 {
+    let r = Mat3::from_quat(q);
+    r * (inertia * (r.transpose() * w))
+}
+
 /// What [`set_velocities`] shows of a body besides its velocities.
 struct BodyAt {
     position: Vec3,
@@ -870,8 +880,7 @@ fn set_velocities(
                 v[k] = vn;
                 w[k] = wn;
                 pm[k] = vn * mass[i];
-                let r = Mat3::from_quat(orientation[i]);
-                l[k] = r * (inertia[i] * (r.transpose() * wn));
+                l[k] = world_angular_momentum(orientation[i], inertia[i], wn);
                 if bad.is_none() && !(vn.is_finite() && wn.is_finite()) {
                     bad = Some(i as u32);
                 }
