@@ -4,7 +4,7 @@
 # SIGINT (the run writes its files whole) and checked:
 #   - at least 100 patch cycles (reverts), no fault, no lost contact history;
 #   - resident memory flat after the warm-up: the least-squares slope of RSS over wall time
-#     after WARMUP_S under 1 MB per 10 minutes;
+#     after WARMUP_S under 1 MB per 10 minutes (the live heap's slope is reported beside it);
 #   - the terrain's sand conserved: the splices' volume after against before (every
 #     `patch_spliced` event) within 1 % over all cycles.
 # Writes $OUT/soak.json and prints it; exits 1 if a check fails.
@@ -47,7 +47,7 @@ python3 - "$OUT" "$WARMUP_S" <<'EOF'
 import csv, json, sys
 
 out, warmup_s = sys.argv[1], float(sys.argv[2])
-wall, rss = [], []
+wall, rss, heap = [], [], []
 t = 0.0
 overflow = 0
 with open(f"{out}/metrics.csv") as f:
@@ -55,6 +55,7 @@ with open(f"{out}/metrics.csv") as f:
         t += float(row["interval_ms"]) / 1000.0
         wall.append(t)
         rss.append(int(row["rss_bytes"]))
+        heap.append(int(row["heap_bytes"]))
         overflow += int(row["history_overflow"])
 events = [json.loads(line) for line in open(f"{out}/events.jsonl")]
 reverted = sum(1 for e in events
@@ -66,17 +67,21 @@ after = sum(e["volume_after_m3"] for e in spliced)
 worst_cycle = max((abs(e["volume_after_m3"] / e["volume_before_m3"] - 1.0)
                    for e in spliced if e["volume_before_m3"] > 0), default=0.0)
 
-# RSS after the warm-up: least-squares slope in MB (10^6 bytes) per 10 minutes.
-pts = [(w, r) for w, r in zip(wall, rss) if w >= warmup_s]
-slope = None
-if len(pts) >= 2:
+# After the warm-up: least-squares slope in MB (10^6 bytes) per 10 minutes.
+def slope_after(values):
+    pts = [(w, r) for w, r in zip(wall, values) if w >= warmup_s]
+    if len(pts) < 2:
+        return None
     n = len(pts)
     mw = sum(w for w, _ in pts) / n
     mr = sum(r for _, r in pts) / n
     sww = sum((w - mw) ** 2 for w, _ in pts)
     swr = sum((w - mw) * (r - mr) for w, r in pts)
-    slope = swr / sww * 600.0 / 1e6 if sww > 0 else 0.0
-after_warm = [r for _, r in pts]
+    return swr / sww * 600.0 / 1e6 if sww > 0 else 0.0
+slope = slope_after(rss)
+heap_slope = slope_after(heap)
+after_warm = [r for w, r in zip(wall, rss) if w >= warmup_s]
+heap_after = [h for w, h in zip(wall, heap) if w >= warmup_s]
 summary = json.load(open(f"{out}/summary.json"))
 report = {
     "wall_s": round(wall[-1] if wall else 0.0, 1),
@@ -93,6 +98,9 @@ report = {
     "rss_mb_min_after_warmup": round(min(after_warm) / 1e6, 2) if after_warm else None,
     "rss_mb_max_after_warmup": round(max(after_warm) / 1e6, 2) if after_warm else None,
     "rss_growth_mb_per_10_min": None if slope is None else round(slope, 4),
+    "heap_mb_min_after_warmup": round(min(heap_after) / 1e6, 2) if heap_after else None,
+    "heap_mb_max_after_warmup": round(max(heap_after) / 1e6, 2) if heap_after else None,
+    "heap_growth_mb_per_10_min": None if heap_slope is None else round(heap_slope, 4),
     "splices": len(spliced),
     "volume_before_m3": round(before, 3),
     "volume_after_m3": round(after, 3),

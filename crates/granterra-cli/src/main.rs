@@ -36,6 +36,11 @@ enum Command {
     Convert(cmd::convert::ConvertArgs),
 }
 
+/// The system allocator, counted: metrics.csv's `heap_bytes`.
+#[global_allocator]
+static ALLOCATOR: granterra_core::metrics::CountingAllocator =
+    granterra_core::metrics::CountingAllocator;
+
 fn main() -> ExitCode {
     ensure_runtime_dir();
     fix_mmap_threshold();
@@ -114,6 +119,23 @@ fn fix_mmap_threshold() {
 
 #[cfg(not(all(target_os = "linux", target_env = "gnu")))]
 fn fix_mmap_threshold() {}
+
+/// Hands the pages of freed heap memory back to the system. glibc keeps them with the process
+/// (in every thread's arena, between blocks still in use), so a run whose live heap stays
+/// flat (metrics.csv's `heap_bytes`) still grows in resident memory as patches come and go
+/// (docs/soak.md). A world run calls this after a frame in which a patch changed state.
+#[cfg(all(target_os = "linux", target_env = "gnu"))]
+#[allow(unsafe_code)]
+pub(crate) fn release_free_pages() {
+    // SAFETY: `malloc_trim` takes the padding to keep and walks glibc's arenas under their
+    // locks; it is safe to call from any thread at any time.
+    unsafe {
+        libc::malloc_trim(0);
+    }
+}
+
+#[cfg(not(all(target_os = "linux", target_env = "gnu")))]
+pub(crate) fn release_free_pages() {}
 
 /// Joins a possibly multi-line message into one line.
 fn one_line(s: &str) -> String {

@@ -249,13 +249,17 @@ fn update_vs_render(rows: &[FrameRow], path: &Path) -> PlotResult {
     Ok(())
 }
 
-/// Host memory (resident set), GPU memory and the pooled simulations' memory over time, MiB.
+/// Host memory (resident set and live heap), GPU memory and the pooled simulations' memory
+/// over time, MiB.
 fn memory(rows: &[FrameRow], path: &Path) -> PlotResult {
     const MIB: f64 = 1024.0 * 1024.0;
     let x_max = rows.last().map_or(1.0, |r| r.sim_time_s).max(0.02);
-    let series: [Series; 3] = [
+    let series: [Series; 4] = [
         ("host (resident set)", RGBColor(30, 90, 180), |r| {
             r.rss_bytes as f64 / MIB
+        }),
+        ("host (live heap)", RGBColor(140, 80, 170), |r| {
+            r.heap_bytes as f64 / MIB
         }),
         (
             "GPU (renderer and GPU simulations)",

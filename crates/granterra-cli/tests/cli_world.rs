@@ -173,6 +173,14 @@ fn a_shrunk_world_goes_through_a_whole_cycle_and_keeps_the_dent() {
     assert!(rows.iter().any(|r| r[col("convert_ms")] > 0.0));
     assert!(rows.iter().all(|r| r[col("objects")] <= 1.0));
     assert!(rows.iter().any(|r| r[col("sim_bytes")] > 0.0));
+    // The binary counts its heap: never empty, and at its largest it holds the pooled
+    // simulations (on the CPU backend they are host memory).
+    let most = |name: &str| rows.iter().map(|r| r[col(name)]).fold(0.0, f64::max);
+    assert!(rows.iter().all(|r| r[col("heap_bytes")] > 0.0));
+    assert!(
+        most("heap_bytes") >= most("sim_bytes"),
+        "the heap under the simulations"
+    );
     // Every contact of the run kept its history (the barrel landing included).
     assert!(rows.iter().all(|r| r[col("history_overflow")] == 0.0));
     // A frame's contact passes are those of its stepped patch frames: none without one.

@@ -119,6 +119,9 @@ pub struct FrameRow {
     /// the position-based model: its iterations and velocity pass a substep), 0 when no patch
     /// stepped.
     pub contact_passes: u32,
+    /// Bytes the process holds allocated on its heap at the end of the frame
+    /// ([`heap_bytes`]; 0 where the [`CountingAllocator`] is not installed).
+    pub heap_bytes: u64,
 }
 
 impl FrameRow {
@@ -133,7 +136,7 @@ impl FrameRow {
 }
 
 /// The columns of `metrics.csv`, in order.
-pub const CSV_COLUMNS: [&str; 26] = [
+pub const CSV_COLUMNS: [&str; 27] = [
     "frame",
     "sim_time_s",
     "frame_ms",
@@ -160,6 +163,7 @@ pub const CSV_COLUMNS: [&str; 26] = [
     "patch_frames_stepped",
     "history_overflow",
     "contact_passes",
+    "heap_bytes",
 ];
 
 /// Writer of `metrics.csv`: a header line, then one line per frame.
@@ -188,7 +192,7 @@ impl MetricsCsv {
         let p = &r.patches;
         writeln!(
             self.out,
-            "{},{:.4},{:.4},{:.4},{:.4},{:.4},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{:.4},{},{},{},{},{}",
+            "{},{:.4},{:.4},{:.4},{:.4},{:.4},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{:.4},{},{},{},{},{},{}",
             r.frame,
             r.sim_time_s,
             r.frame_ms,
@@ -214,7 +218,8 @@ impl MetricsCsv {
             r.patch_frames_skipped,
             r.patch_frames_stepped,
             r.history_overflow,
-            r.contact_passes
+            r.contact_passes,
+            r.heap_bytes
         )
         .map_err(|source| MetricsError::Io {
             path: self.path.clone(),
@@ -305,6 +310,7 @@ pub fn read_rows(path: &Path) -> Result<Vec<FrameRow>, MetricsError> {
             patch_frames_stepped: u(23),
             history_overflow: u(24),
             contact_passes: c(25),
+            heap_bytes: u(26),
         });
     }
     Ok(rows)
@@ -716,6 +722,70 @@ impl RunSummary {
     }
 }
 
+/// The system allocator, counting the bytes it holds allocated. A binary installs it with
+/// `#[global_allocator]`; [`heap_bytes`] then reads the count. Unlike the resident set, the
+/// count does not include pages the allocator keeps after a free, so it tells growth of the
+/// program's data from the allocator's fragmentation.
+pub struct CountingAllocator;
+
+static HEAP_BYTES: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+static HEAP_COUNTED: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
+#[allow(unsafe_code)]
+// SAFETY: every call is passed to `System` unchanged; the counters are atomics updated after
+// the call succeeds, with the layout's size (what the caller frees with).
+unsafe impl std::alloc::GlobalAlloc for CountingAllocator {
+    unsafe fn alloc(&self, layout: std::alloc::Layout) -> *mut u8 {
+        use std::sync::atomic::Ordering::Relaxed;
+        // SAFETY: the caller's contract for `alloc` is `System`'s.
+        let p = unsafe { std::alloc::System.alloc(layout) };
+        if !p.is_null() {
+            HEAP_BYTES.fetch_add(layout.size() as u64, Relaxed);
+            HEAP_COUNTED.store(true, Relaxed);
+        }
+        p
+    }
+
+    unsafe fn alloc_zeroed(&self, layout: std::alloc::Layout) -> *mut u8 {
+        use std::sync::atomic::Ordering::Relaxed;
+        // SAFETY: as `alloc`.
+        let p = unsafe { std::alloc::System.alloc_zeroed(layout) };
+        if !p.is_null() {
+            HEAP_BYTES.fetch_add(layout.size() as u64, Relaxed);
+            HEAP_COUNTED.store(true, Relaxed);
+        }
+        p
+    }
+
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: std::alloc::Layout) {
+        // SAFETY: `ptr` came from this allocator, that is from `System`, with `layout`.
+        unsafe { std::alloc::System.dealloc(ptr, layout) };
+        HEAP_BYTES.fetch_sub(layout.size() as u64, std::sync::atomic::Ordering::Relaxed);
+    }
+
+    unsafe fn realloc(&self, ptr: *mut u8, layout: std::alloc::Layout, new_size: usize) -> *mut u8 {
+        use std::sync::atomic::Ordering::Relaxed;
+        // SAFETY: `ptr` came from `System` with `layout`; the caller's contract is `System`'s.
+        let p = unsafe { std::alloc::System.realloc(ptr, layout, new_size) };
+        if !p.is_null() {
+            HEAP_BYTES.fetch_add(new_size as u64, Relaxed);
+            HEAP_BYTES.fetch_sub(layout.size() as u64, Relaxed);
+        }
+        p
+    }
+}
+
+/// Bytes allocated and not yet freed through the [`CountingAllocator`]; 0 where it is not the
+/// global allocator.
+pub fn heap_bytes() -> u64 {
+    use std::sync::atomic::Ordering::Relaxed;
+    if HEAP_COUNTED.load(Relaxed) {
+        HEAP_BYTES.load(Relaxed)
+    } else {
+        0
+    }
+}
+
 /// Resident set size of this process in bytes, from `/proc/self/status` (`VmRSS`); 0 where
 /// that is not available.
 pub fn rss_bytes() -> u64 {
@@ -957,6 +1027,7 @@ mod tests {
                 patch_frames_stepped: 16,
                 history_overflow: 17 + i,
                 contact_passes: 18,
+                heap_bytes: (19 << 20) + i,
             })
             .collect();
         for r in &rows {

@@ -10,7 +10,7 @@ use anyhow::{Context, Result, bail};
 use granterra_core::granular::GranularError;
 use granterra_core::granular::experiment::{self, FrameSample};
 use granterra_core::metrics::{
-    Event, EventLog, FrameRow, MetricsCsv, PatchCounts, RunSummary, rss_bytes,
+    Event, EventLog, FrameRow, MetricsCsv, PatchCounts, RunSummary, heap_bytes, rss_bytes,
 };
 use granterra_core::scene::Scene;
 
@@ -88,6 +88,7 @@ pub fn run_experiment(scene: Scene, s: &Settings, inputs: &[PathBuf]) -> Result<
                 history_overflow: f.stats.history_overflow,
                 contact_passes: f.stats.passes,
                 rss_bytes: rss_bytes(),
+                heap_bytes: heap_bytes(),
                 ..FrameRow::default()
             };
             csv.write_row(&row)?;

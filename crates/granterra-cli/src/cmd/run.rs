@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
-use granterra_core::metrics::{Event, EventLog, FrameRow, MetricsCsv, rss_bytes};
+use granterra_core::metrics::{Event, EventLog, FrameRow, MetricsCsv, heap_bytes, rss_bytes};
 use granterra_core::scene::{AnimationSpec, MAX_IMAGE_SIDE, Scene};
 use granterra_gpu::clipmap::{ClipmapOptions, ClipmapRenderer};
 use granterra_gpu::render::Compositing;
@@ -255,6 +255,7 @@ pub fn run_scene(scene: Scene, s: &Settings, inputs: &[PathBuf]) -> Result<()> {
         // Unpaced: the interval is the frame's work.
         row.interval_ms = row.frame_ms;
         row.rss_bytes = rss_bytes();
+        row.heap_bytes = heap_bytes();
         // Writing the PNG is output, not part of the frame's cost.
         if let (Some(img), Some(dir)) = (image, &frames_dir) {
             let p = dir.join(format!("frame_{frame:05}.png"));

@@ -34,7 +34,9 @@ use granterra_core::granular::{CpuBackend, GranularBackend};
 use granterra_core::heightfield::{Heightfield, Rect};
 use granterra_core::manager::StateCounts;
 use granterra_core::mesh::TriMesh;
-use granterra_core::metrics::{Event, EventLog, FrameRow, MetricsCsv, PatchCounts, rss_bytes};
+use granterra_core::metrics::{
+    Event, EventLog, FrameRow, MetricsCsv, PatchCounts, heap_bytes, rss_bytes,
+};
 use granterra_core::scene::{CameraPose, Scene, frame_terrain};
 use granterra_core::world::{ObjectView, PatchView, World, WorldFrame, WorldOptions};
 use granterra_gpu::camera::Camera;
@@ -352,8 +354,14 @@ fn drive(
             _ => {}
         }
         row.gpu_bytes = render_bytes + if backend == "gpu" { row.sim_bytes } else { 0 };
+        // A patch leased, adopted or returned frees what it held: its pages go back (part of
+        // the frame's cost).
+        if wf.events.iter().any(|e| e.kind == "patch_transition") {
+            crate::release_free_pages();
+        }
         row.frame_ms = t_frame.elapsed().as_secs_f64() * 1e3;
         row.rss_bytes = rss_bytes();
+        row.heap_bytes = heap_bytes();
         // Writing the PNG and the animation is output, not part of the frame's cost.
         if let (true, Some(img), Some(a)) = (animate, &image, &s.animation) {
             if animation.is_none() {

@@ -180,6 +180,9 @@ pub struct NearPairs {
     /// Each pair's tangential displacement carried from earlier substeps (its contact
     /// history), zero for a new pair.
     pub shear: Vec<Vec3>,
+    /// Each pair's mass scaling of the particle's side, `exp(mass_scaling (up . d) / 2)` with
+    /// `d` the pair's offset after the prediction, between granules; 1 otherwise.
+    pub scale: Vec<f32>,
 }
 
 impl NearPairs {
@@ -190,7 +193,10 @@ impl NearPairs {
     }
 
     fn bytes(&self) -> usize {
-        4 * (self.start.capacity() + self.partner.capacity() + self.lambda.capacity())
+        4 * (self.start.capacity()
+            + self.partner.capacity()
+            + self.lambda.capacity()
+            + self.scale.capacity())
             + 12 * self.shear.capacity()
     }
 }
@@ -233,9 +239,11 @@ impl PbdScratch {
 
     /// Finds the substep's near pairs (closer than `1 + margin`) among the neighbour lists at
     /// the predicted `positions` and loads each one's carried tangential displacement from the
-    /// contact history (by partner id); clears the summed overlaps.
+    /// contact history (by partner id) and its mass scaling (`params.mass_scaling` along
+    /// `params.up` between granules, from `body_granule`); clears the summed overlaps.
     pub fn load(
         &mut self,
+        params: &PbdParams,
         lists: &NeighbourList,
         positions: &[Vec4],
         margin: f32,
@@ -250,6 +258,8 @@ impl PbdScratch {
         self.boundary_shear
             .resize(particles, [Vec3::ZERO; BOUNDARY_SLOTS]);
         let reach2 = (1.0 + margin) * (1.0 + margin);
+        let granule = &self.body_granule[..];
+        let (up, ms) = (params.up, params.mass_scaling);
         self.pairs
             .par_iter_mut()
             .zip(self.boundary_shear.par_chunks_mut(CHUNK))
@@ -260,6 +270,7 @@ impl PbdScratch {
                 pr.partner.clear();
                 pr.lambda.clear();
                 pr.shear.clear();
+                pr.scale.clear();
                 let base = c * CHUNK;
                 for k in 0..bs.len() {
                     let slots = h.particle(k);
@@ -271,13 +282,22 @@ impl PbdScratch {
                             .position(|&p| p == q)
                             .map_or(Vec3::ZERO, |s| slots.shear[s])
                     };
-                    let xi = positions[base + k].truncate();
+                    let pi = positions[base + k];
+                    let xi = pi.truncate();
+                    let gi = ms != 0.0 && granule[pi.w as usize];
                     pr.start.push(pr.partner.len() as u32);
                     for &j in lists.neighbours(base + k) {
-                        if (xi - positions[j as usize].truncate()).length_squared() < reach2 {
+                        let pj = positions[j as usize];
+                        let d = xi - pj.truncate();
+                        if d.length_squared() < reach2 {
                             pr.partner.push(j);
                             pr.lambda.push(0.0);
                             pr.shear.push(find(j));
+                            pr.scale.push(if gi && granule[pj.w as usize] {
+                                (0.5 * ms * up.dot(d)).exp()
+                            } else {
+                                1.0
+                            });
                         }
                     }
                     for (b, &q) in BOUNDARY_PARTNERS.iter().enumerate() {
@@ -675,7 +695,6 @@ pub fn pbd_contacts(
                 }
                 let xi = pi.truncate();
                 let di = xi - start[i];
-                let gi = bodies.granule[bi];
                 let rot_i = body_rotation[bi];
                 let mut acc = Vec3::ZERO;
                 let mut ang = Vec3::ZERO;
@@ -693,11 +712,7 @@ pub fn pbd_contacts(
                     let n = d / dist;
                     let pen = 1.0 - dist;
                     let bj = pj.w as usize;
-                    let scale = if params.mass_scaling != 0.0 && gi && bodies.granule[bj] {
-                        (0.5 * params.mass_scaling * params.up.dot(d)).exp()
-                    } else {
-                        1.0
-                    };
+                    let scale = pr.scale[e];
                     let dj = pj.truncate() - start[j as usize];
                     let dp = pair_slip(di, rot_i, dj, body_rotation[bj], n, pr.shear[e]);
                     let lambda = &mut pr.lambda[e];

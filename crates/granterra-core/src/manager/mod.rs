@@ -64,6 +64,7 @@ mod events;
 mod settings;
 mod settle_job;
 mod slices;
+mod workers;
 
 pub use events::{EventKind, ManagerEvent, PatchId, PatchState, Reason};
 pub use settings::{ConversionBudget, ManagerSettings, StepBudget};

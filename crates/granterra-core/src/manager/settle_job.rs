@@ -14,9 +14,8 @@
 //! [`ConversionBudget::settle_thread`]: super::ConversionBudget::settle_thread
 
 use std::sync::{Arc, Condvar, Mutex, MutexGuard};
-use std::thread::JoinHandle;
 
-use super::slices::panic_message;
+use super::workers::{WorkerHandle, spawn_worker};
 use crate::convert::{
     GranulePatch, OrthoCamera, PatchSpec, SampledDepth, ToGranulesOptions, depth_render,
     sample_depth_in_window, to_granules,
@@ -148,7 +147,7 @@ impl Drop for FinishOnDrop {
 /// (its result is thrown away).
 #[derive(Debug)]
 pub(super) struct SettleJob {
-    handle: Option<JoinHandle<Result<Settled, String>>>,
+    handle: Option<WorkerHandle<Settled>>,
     shared: Arc<Shared>,
     free_running: bool,
 }
@@ -205,10 +204,10 @@ impl SettleJob {
     /// The settled patch (blocks until the worker ends); a fault, an error or a panic there
     /// is an error naming it.
     pub(super) fn take(mut self) -> Result<Settled, String> {
-        join(
-            self.handle.take().ok_or("the settle thread was taken")?,
-            "settle",
-        )
+        self.handle
+            .take()
+            .ok_or("the settle thread was taken")?
+            .join("settle")
     }
 }
 
@@ -288,7 +287,7 @@ fn run(plan: SettlePlan, shared: &Shared) -> Result<Settled, String> {
 /// cancelled the revert).
 #[derive(Debug)]
 pub(super) struct DepthJob {
-    handle: JoinHandle<Result<SampledDepth, String>>,
+    handle: WorkerHandle<SampledDepth>,
 }
 
 /// What a [`DepthJob`] draws and samples: the particles (world, metres) and their radius,
@@ -324,117 +323,13 @@ impl DepthJob {
 
     /// The samples (blocks until they are done); a panic there is an error naming it.
     pub(super) fn take(self) -> Result<SampledDepth, String> {
-        join(self.handle, "depth")
+        self.handle.join("depth")
     }
 }
-
-/// Runs `work(input)` on a new thread `granterra-NAME` at the lowest scheduling priority, in
-/// a rayon pool of `threads` workers of its own (so the frame loop's pool is never handed
-/// its tasks). Where no thread can be started, `input` comes back unused.
-fn spawn_worker<I: Send + 'static, T: Send + 'static>(
-    name: &'static str,
-    threads: usize,
-    input: I,
-    work: impl FnOnce(I) -> Result<T, String> + Send + 'static,
-) -> Result<JoinHandle<Result<T, String>>, I> {
-    let (tx, rx) = std::sync::mpsc::channel::<I>();
-    let spawned = std::thread::Builder::new()
-        .name(format!("granterra-{name}"))
-        .spawn(move || {
-            let input = rx
-                .recv()
-                .map_err(|_| format!("{name} thread: no work handed over"))?;
-            lower_thread_priority();
-            let pool = rayon::ThreadPoolBuilder::new()
-                .num_threads(threads.max(1))
-                .thread_name(move |k| format!("granterra-{name}-{k}"))
-                .start_handler(|_| lower_thread_priority())
-                .build()
-                .map_err(|e| format!("{name} thread: cannot start its workers: {e}"))?;
-            pool.install(|| work(input))
-        });
-    match spawned {
-        Ok(handle) => {
-            // The thread waits for this; where it has already gone, its result says why.
-            let _ = tx.send(input);
-            Ok(handle)
-        }
-        Err(_) => Err(input),
-    }
-}
-
-/// A worker's result (blocks until it ends); a panic there is an error naming the worker.
-fn join<T>(handle: JoinHandle<Result<T, String>>, name: &str) -> Result<T, String> {
-    handle.join().unwrap_or_else(|payload| {
-        Err(format!(
-            "{name} thread panicked: {}",
-            panic_message(payload.as_ref())
-        ))
-    })
-}
-
-/// Lowers the calling thread's scheduling priority to the lowest on Linux: the idle policy
-/// (`SCHED_IDLE`: it runs only on a core no other thread wants, and a waking thread of the
-/// frame loop or the GPU driver takes the core back at once), and nice 19 where the policy
-/// is refused. A worker then takes the cores' idle time and yields them to the frame loop;
-/// elsewhere nothing.
-#[cfg(target_os = "linux")]
-#[allow(unsafe_code)]
-pub(super) fn lower_thread_priority() {
-    // SAFETY: `gettid`, `setpriority` and `sched_setscheduler` take plain integers and a
-    // pointer to a live `sched_param` on our stack, which they only read; on Linux
-    // `PRIO_PROCESS` with a thread id, and `sched_setscheduler` with 0, name the calling
-    // thread only. A refusal leaves the priority as it was, which is harmless.
-    unsafe {
-        let tid = libc::gettid();
-        libc::setpriority(libc::PRIO_PROCESS, tid as libc::id_t, 19);
-        let param = libc::sched_param { sched_priority: 0 };
-        libc::sched_setscheduler(0, libc::SCHED_IDLE, &param);
-    }
-}
-
-/// Lowers the calling thread's scheduling priority (nothing outside Linux).
-#[cfg(not(target_os = "linux"))]
-pub(super) fn lower_thread_priority() {}
 
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    /// The nice value of the calling thread, from /proc (Linux).
-    #[cfg(target_os = "linux")]
-    fn thread_nice() -> i64 {
-        let stat = std::fs::read_to_string("/proc/thread-self/stat").unwrap();
-        // Fields after the command's closing parenthesis: state is field 3, nice field 19.
-        let rest = &stat[stat.rfind(')').unwrap() + 2..];
-        rest.split_whitespace().nth(16).unwrap().parse().unwrap()
-    }
-
-    /// The scheduling policy of the calling thread, from /proc (Linux; field 41).
-    #[cfg(target_os = "linux")]
-    fn thread_policy() -> i64 {
-        let stat = std::fs::read_to_string("/proc/thread-self/stat").unwrap();
-        let rest = &stat[stat.rfind(')').unwrap() + 2..];
-        rest.split_whitespace().nth(38).unwrap().parse().unwrap()
-    }
-
-    #[cfg(target_os = "linux")]
-    #[test]
-    fn a_worker_thread_drops_to_the_lowest_priority_and_the_caller_keeps_its_own() {
-        let before = (thread_nice(), thread_policy());
-        let worker = std::thread::spawn(|| {
-            lower_thread_priority();
-            (thread_nice(), thread_policy())
-        })
-        .join()
-        .unwrap();
-        assert_eq!(worker, (19, i64::from(libc::SCHED_IDLE)));
-        assert_eq!(
-            (thread_nice(), thread_policy()),
-            before,
-            "the calling thread is untouched"
-        );
-    }
 
     #[test]
     fn the_settle_rule_waits_for_the_drag_and_takes_rest_or_the_frame_count() {
