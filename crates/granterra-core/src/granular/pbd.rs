@@ -180,9 +180,6 @@ pub struct NearPairs {
     /// Each pair's tangential displacement carried from earlier substeps (its contact
     /// history), zero for a new pair.
     pub shear: Vec<Vec3>,
-    /// Each pair's mass scaling of the particle's side, `exp(mass_scaling (up . d) / 2)` with
-    /// `d` the pair's offset after the prediction, between granules; 1 otherwise.
-    pub scale: Vec<f32>,
 }
 
 impl NearPairs {
@@ -193,10 +190,7 @@ impl NearPairs {
     }
 
     fn bytes(&self) -> usize {
-        4 * (self.start.capacity()
-            + self.partner.capacity()
-            + self.lambda.capacity()
-            + self.scale.capacity())
+        4 * (self.start.capacity() + self.partner.capacity() + self.lambda.capacity())
             + 12 * self.shear.capacity()
     }
 }
@@ -239,11 +233,9 @@ impl PbdScratch {
 
     /// Finds the substep's near pairs (closer than `1 + margin`) among the neighbour lists at
     /// the predicted `positions` and loads each one's carried tangential displacement from the
-    /// contact history (by partner id) and its mass scaling (`params.mass_scaling` along
-    /// `params.up` between granules, from `body_granule`); clears the summed overlaps.
+    /// contact history (by partner id); clears the summed overlaps.
     pub fn load(
         &mut self,
-        params: &PbdParams,
         lists: &NeighbourList,
         positions: &[Vec4],
         margin: f32,
@@ -258,8 +250,6 @@ impl PbdScratch {
         self.boundary_shear
             .resize(particles, [Vec3::ZERO; BOUNDARY_SLOTS]);
         let reach2 = (1.0 + margin) * (1.0 + margin);
-        let granule = &self.body_granule[..];
-        let (up, ms) = (params.up, params.mass_scaling);
         self.pairs
             .par_iter_mut()
             .zip(self.boundary_shear.par_chunks_mut(CHUNK))
@@ -270,7 +260,6 @@ impl PbdScratch {
                 pr.partner.clear();
                 pr.lambda.clear();
                 pr.shear.clear();
-                pr.scale.clear();
                 let base = c * CHUNK;
                 for k in 0..bs.len() {
                     let slots = h.particle(k);
@@ -282,22 +271,13 @@ impl PbdScratch {
                             .position(|&p| p == q)
                             .map_or(Vec3::ZERO, |s| slots.shear[s])
                     };
-                    let pi = positions[base + k];
-                    let xi = pi.truncate();
-                    let gi = ms != 0.0 && granule[pi.w as usize];
+                    let xi = positions[base + k].truncate();
                     pr.start.push(pr.partner.len() as u32);
                     for &j in lists.neighbours(base + k) {
-                        let pj = positions[j as usize];
-                        let d = xi - pj.truncate();
-                        if d.length_squared() < reach2 {
+                        if (xi - positions[j as usize].truncate()).length_squared() < reach2 {
                             pr.partner.push(j);
                             pr.lambda.push(0.0);
                             pr.shear.push(find(j));
-                            pr.scale.push(if gi && granule[pj.w as usize] {
-                                (0.5 * ms * up.dot(d)).exp()
-                            } else {
-                                1.0
-                            });
                         }
                     }
                     for (b, &q) in BOUNDARY_PARTNERS.iter().enumerate() {
@@ -695,6 +675,7 @@ pub fn pbd_contacts(
                 }
                 let xi = pi.truncate();
                 let di = xi - start[i];
+                let gi = bodies.granule[bi];
                 let rot_i = body_rotation[bi];
                 let mut acc = Vec3::ZERO;
                 let mut ang = Vec3::ZERO;
@@ -712,7 +693,11 @@ pub fn pbd_contacts(
                     let n = d / dist;
                     let pen = 1.0 - dist;
                     let bj = pj.w as usize;
-                    let scale = pr.scale[e];
+                    let scale = if params.mass_scaling != 0.0 && gi && bodies.granule[bj] {
+                        (0.5 * params.mass_scaling * params.up.dot(d)).exp()
+                    } else {
+                        1.0
+                    };
                     let dj = pj.truncate() - start[j as usize];
                     let dp = pair_slip(di, rot_i, dj, body_rotation[bj], n, pr.shear[e]);
                     let lambda = &mut pr.lambda[e];

@@ -533,7 +533,6 @@ impl GranularSim {
         self.neighbours.update(&st.particles.position);
         let margin = pbd::near_margin(self.frame_speed * dt, self.neighbours.skin());
         sc.load(
-            &params,
             &self.neighbours,
             &st.particles.position,
             margin,
