@@ -67,8 +67,19 @@ pub fn convert_and_settle(
     opts: &ToGranulesOptions,
     max_frames: u32,
 ) -> Settled {
+    convert_and_settle_in(hf, spec, opts, max_frames, Material::default())
+}
+
+/// [`convert_and_settle`] in a given material (and its model).
+pub fn convert_and_settle_in(
+    hf: &Heightfield,
+    spec: &PatchSpec,
+    opts: &ToGranulesOptions,
+    max_frames: u32,
+    material: Material,
+) -> Settled {
     let patch = to_granules(hf, spec, opts).unwrap();
-    let mut sim = GranularSim::new(patch.sim_config(Material::default())).unwrap();
+    let mut sim = GranularSim::new(patch.sim_config(material)).unwrap();
     for chunk in &patch.chunks {
         for r in &chunk.granules {
             sim.add_granule(
