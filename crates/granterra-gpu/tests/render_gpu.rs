@@ -4,10 +4,15 @@
 //! rectangle and terrain outside it, and masks nothing for a patch still fading in; alpha 0
 //! draws nothing and alpha 1 hides what is behind; a GPU-resident source draws as its CPU
 //! copy; an object mesh appears where its transform puts it; slot buffers are not reallocated
-//! from frame to frame; bad input is refused with the field named.
+//! from frame to frame; bad input is refused with the field named; a patch at rest, level with
+//! a flat terrain or converted from dunes and settled, is within 3 delta E of the terrain
+//! across its edge.
 
 use glam::{Mat4, Vec3, Vec4};
-use granterra_core::heightfield::Heightfield;
+use granterra_core::convert::calibration::Calibration;
+use granterra_core::convert::{PatchSpec, ToGranulesOptions, to_granules};
+use granterra_core::granular::Material;
+use granterra_core::heightfield::{GeneratorKind, GeneratorSpec, Heightfield, generate};
 use granterra_core::mesh::cuboid;
 use granterra_gpu::camera::Camera;
 use granterra_gpu::clipmap::{ClipmapOptions, ClipmapRenderer};
@@ -78,7 +83,16 @@ impl Bed {
             fog_density: 0.0,
             ..Default::default()
         };
-        let clipmap = ClipmapRenderer::new(&ctx, &hf, &options).unwrap();
+        Self::with_options(ctx, hf, compositing, &options)
+    }
+
+    fn with_options(
+        ctx: GpuContext,
+        hf: Heightfield,
+        compositing: Compositing,
+        options: &ClipmapOptions,
+    ) -> Self {
+        let clipmap = ClipmapRenderer::new(&ctx, &hf, options).unwrap();
         let scene = SceneRenderer::new(
             &ctx,
             &clipmap,
@@ -750,11 +764,94 @@ fn lab_of_linear(rgb: [f32; 3]) -> [f32; 3] {
     [116.0 * fy - 16.0, 500.0 * (fx - fy), 200.0 * (fy - fz)]
 }
 
+/// What a live patch's frame measures at the edge of its square, as CIELAB delta E (CIE76).
+struct Seam {
+    /// The mean colour in a band 0.2-1 m inside the square against the mean 0.2-1 m outside.
+    across: f32,
+    /// By side (-x, +x, -z, +z, those with 20 pixels or more in the bands), the mean colour
+    /// in the inner band against the bare terrain's there.
+    sides: Vec<f32>,
+}
+
+/// [`Seam`] of `live` over the square `lo`-`hi` (world x, z). A pixel's place is where the
+/// bare terrain's depth (`bare`) puts it; pixels without terrain are left out.
+fn seam(camera: &Camera, bare: &Frame, live: &Frame, lo: [f32; 2], hi: [f32; 2]) -> Seam {
+    let (cx, cz) = (0.5 * (lo[0] + hi[0]), 0.5 * (lo[1] + hi[1]));
+    let (hx, hz) = (0.5 * (hi[0] - lo[0]), 0.5 * (hi[1] - lo[1]));
+    // Sums of linear colour and pixel counts by side (-x, +x, -z, +z): the live frame inside
+    // and outside, the bare one inside.
+    let mut sums = [[[0.0f64; 4]; 3]; 4];
+    for y in 0..H {
+        for x in 0..W {
+            let d0 = bare.depth_at(x, y);
+            if d0 <= 0.0 {
+                continue;
+            }
+            let p = unproject(camera, x, y, d0);
+            // Distance outside the square (negative inside), by the larger of the two axes.
+            let (dx, dz) = ((p.x - cx).abs() - hx, (p.z - cz).abs() - hz);
+            let side = if dx >= dz {
+                usize::from(p.x > cx)
+            } else {
+                2 + usize::from(p.z > cz)
+            };
+            let d = dx.max(dz);
+            let mut add = |band: usize, c: [f32; 3]| {
+                let s = &mut sums[side][band];
+                for k in 0..3 {
+                    s[k] += f64::from(c[k]);
+                }
+                s[3] += 1.0;
+            };
+            if (-1.0..-0.2).contains(&d) {
+                add(0, live.linear_at(x, y));
+                add(2, bare.linear_at(x, y));
+            } else if (0.2..1.0).contains(&d) {
+                add(1, live.linear_at(x, y));
+            }
+        }
+    }
+    let lab = |s: [f64; 4]| lab_of_linear([0, 1, 2].map(|k| (s[k] / s[3]) as f32));
+    let delta = |a: [f64; 4], b: [f64; 4]| {
+        let (a, b) = (lab(a), lab(b));
+        ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
+    };
+    let total = |band: usize| {
+        let mut t = [0.0f64; 4];
+        for side in &sums {
+            for k in 0..4 {
+                t[k] += side[band][k];
+            }
+        }
+        t
+    };
+    let (inner, outer) = (total(0), total(1));
+    assert!(
+        inner[3] > 200.0 && outer[3] > 200.0,
+        "{} pixels inside, {} outside",
+        inner[3],
+        outer[3]
+    );
+    let across = delta(inner, outer);
+    let sides: Vec<f32> = sums
+        .iter()
+        .filter(|s| s[0][3] >= 20.0)
+        .map(|s| delta(s[0], s[2]))
+        .collect();
+    println!(
+        "inside Lab {:?}, outside Lab {:?}: delta E {across:.2}; granules against the bare \
+         terrain by side {sides:.2?}",
+        lab(inner),
+        lab(outer)
+    );
+    Seam { across, sides }
+}
+
 /// The colour difference across a live patch's edge, in the simplest case: masked
 /// compositing, a lattice bed level with a flat terrain, seen from 12 m. The mean colour of
 /// the granules in a band 0.2-1 m inside the patch's square against the terrain's in a band
 /// 0.2-1 m outside, as CIELAB delta E (CIE76), at most 3 (a patch at rest is hard to tell
-/// from the terrain). A settled patch on sloped dunes is not measured here.
+/// from the terrain). A settled patch on dunes is measured below.
 #[test]
 fn a_flat_patch_at_rest_is_within_three_delta_e_of_the_terrain_across_its_edge() {
     let Some(ctx) = gpu_test_context("a_patch_at_rest_is_within_three_delta_e") else {
@@ -766,43 +863,113 @@ fn a_flat_patch_at_rest_is_within_three_delta_e_of_the_terrain_across_its_edge()
     let mut bed = Bed::new(ctx, terrain(false), Compositing::Masked, [0.4, 0.6, 0.8]);
     let bare = bed.frame(&camera, &[], &[]);
     let live = bed.frame(&camera, &[patch], &[]);
-    let (mut inner, mut outer) = ([0.0f64; 3], [0.0f64; 3]);
-    let (mut n_in, mut n_out) = (0u32, 0u32);
-    for y in 0..H {
-        for x in 0..W {
-            let d0 = bare.depth_at(x, y);
-            if d0 <= 0.0 {
-                continue;
-            }
-            let p = unproject(&camera, x, y, d0);
-            // Distance outside the square (negative inside), by the larger of the two axes.
-            let dx = (p.x - 32.0).abs() - 3.5;
-            let dz = (p.z - 32.0).abs() - 3.5;
-            let d = dx.max(dz);
-            let c = live.linear_at(x, y);
-            if (-1.0..-0.2).contains(&d) {
-                for k in 0..3 {
-                    inner[k] += f64::from(c[k]);
-                }
-                n_in += 1;
-            } else if (0.2..1.0).contains(&d) {
-                for k in 0..3 {
-                    outer[k] += f64::from(c[k]);
-                }
-                n_out += 1;
-            }
-        }
-    }
-    assert!(
-        n_in > 200 && n_out > 200,
-        "{n_in} pixels inside, {n_out} outside"
-    );
-    let mean = |s: [f64; 3], n: u32| [0, 1, 2].map(|k| (s[k] / f64::from(n)) as f32);
-    let (a, b) = (
-        lab_of_linear(mean(inner, n_in)),
-        lab_of_linear(mean(outer, n_out)),
-    );
-    let de = ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt();
-    println!("inside Lab {a:?}, outside Lab {b:?}: delta E {de:.2}");
+    let de = seam(&camera, &bare, &live, [28.5, 28.5], [35.5, 35.5]).across;
     assert!(de <= 3.0, "delta E {de:.2} across the patch's edge");
+}
+
+/// A dune field like the demo's (crest 2.5 m, 1 m cells), 64 m square.
+fn dunes() -> Heightfield {
+    generate(&GeneratorSpec {
+        kind: GeneratorKind::Dunes,
+        size: [64, 64],
+        seed: 2014,
+        amplitude_m: 2.5,
+        wavelength_m: 30.0,
+        direction_deg: 20.0,
+        ..Default::default()
+    })
+    .unwrap()
+}
+
+/// The seam of a patch converted from dunes and settled by the CPU stepper until at rest
+/// (and past the settling drag, as the manager shows it): 7 m at 0.4 m in a trough at the
+/// foot of a slip face (7 degrees at the centre, the damp sand's edge across the square),
+/// masked compositing, the default lighting with shadows, seen from 15 m. At most 3 delta E
+/// both for the mean colour 0.2-1 m inside the square against 0.2-1 m outside, and for the
+/// granules 0.2-1 m inside against the bare terrain there (mean over the sides: opposite
+/// sides do not cancel, and the terrain's own change across the edge is left out).
+#[test]
+fn a_settled_patch_on_dunes_is_within_three_delta_e_of_the_terrain_across_its_edge() {
+    let Some(ctx) = gpu_test_context("a_settled_patch_on_dunes_is_within_three_delta_e") else {
+        return;
+    };
+    const C: [f32; 2] = [16.0, 24.0];
+    let hf = dunes();
+    let spec = PatchSpec {
+        center_m: [C[0], C[1]],
+        size_m: 7.0,
+        particle_scale_m: 0.4,
+        depth_m: 1.2,
+    };
+    let patch = to_granules(&hf, &spec, &ToGranulesOptions::default()).unwrap();
+    let mut sim = patch.build_sim(Material::default()).unwrap();
+    let drag_frames = Calibration::default().settling.active_frames();
+    let mut frames = 0u32;
+    loop {
+        let st = sim.step_frame().unwrap();
+        frames += 1;
+        if st.at_rest && frames >= drag_frames {
+            break;
+        }
+        assert!(
+            frames < 1500,
+            "the patch is not at rest after {frames} frames"
+        );
+    }
+    let pos: Vec<[f32; 3]> = sim
+        .state()
+        .particles
+        .position
+        .iter()
+        .map(|p| p.truncate().to_array())
+        .collect();
+    let n = hf.normal_at(C[0], C[1]);
+    println!(
+        "{} particles at rest after {frames} frames; slope at the centre {:.1} degrees",
+        pos.len(),
+        n.y.acos().to_degrees()
+    );
+    let h = hf.sample_bilinear(C[0], C[1]);
+    let camera = Camera::look_at(
+        Vec3::new(C[0], h + 9.0, C[1] - 12.0),
+        Vec3::new(C[0], h, C[1]),
+    );
+    let draw = PatchDraw {
+        key: 7,
+        origin_m: patch.frame.origin_m,
+        particle_scale_m: patch.frame.scale_m,
+        alpha: 1.0,
+        rect_min_m: spec.min_m(),
+        rect_max_m: spec.max_m(),
+        particles: ParticleSource::Cpu {
+            positions: &pos,
+            body_ids: &[],
+        },
+    };
+    let options = ClipmapOptions {
+        n: 31,
+        shadows: true,
+        ..Default::default()
+    };
+    let mut bed = Bed::with_options(ctx, hf, Compositing::Masked, &options);
+    let bare = bed.frame(&camera, &[], &[]);
+    let live = bed.frame(&camera, &[draw], &[]);
+    let s = seam(&camera, &bare, &live, spec.min_m(), spec.max_m());
+    let terrain = seam(&camera, &bare, &bare, spec.min_m(), spec.max_m()).across;
+    let by_side = s.sides.iter().sum::<f32>() / s.sides.len() as f32;
+    println!(
+        "delta E across the edge {:.2} (the bare terrain's own {terrain:.2}), granules against \
+         the bare terrain {by_side:.2} (mean over sides)",
+        s.across
+    );
+    if s.across > 3.0 || by_side > 3.0 {
+        let png = std::env::temp_dir().join("granterra-seam-dunes-actual.png");
+        live.rgba.save(&png).unwrap();
+        panic!(
+            "delta E {:.2} across the patch's edge, {by_side:.2} against the terrain (the \
+             frame: {})",
+            s.across,
+            png.display()
+        );
+    }
 }

@@ -25,8 +25,10 @@ struct ParticleOut {
     @location(0) offset: vec3<f32>,
     @location(1) @interpolate(flat) centre: vec3<f32>,
     @location(2) @interpolate(flat) tint: f32,
-    // The terrain's normal under the granule (the heights are a vertex-stage binding).
+    // The terrain's normal and height under the granule's centre (the heights are a
+    // vertex-stage binding).
     @location(3) @interpolate(flat) surface_n: vec3<f32>,
+    @location(4) @interpolate(flat) surface_h: f32,
 };
 
 fn hash_u32(x: u32) -> u32 {
@@ -35,19 +37,21 @@ fn hash_u32(x: u32) -> u32 {
     return (h >> 22u) ^ h;
 }
 
-// The terrain's normal at world `xz`, from the finest clipmap level whose texture holds it
-// (up where none does), so granules are textured and lit as the surface they came from.
-fn terrain_normal_at(xz: vec2<f32>) -> vec3<f32> {
+// The terrain's surface at world `xz`: x the bilinear height, yz the height gradient, from the
+// finest clipmap level whose texture holds it; w 0 where none does. Granules are textured and
+// lit as the surface they came from.
+fn terrain_surface_at(xz: vec2<f32>) -> vec4<f32> {
     let t = i32(g.params.y);
     for (var l = 0u; l < g.params.z; l += 1u) {
         let spacing = g.grid.z * exp2(f32(l));
-        let p = vec2<i32>(round((xz - g.grid.xy) / spacing));
+        let q = (xz - g.grid.xy) / spacing;
+        let p = vec2<i32>(floor(q));
         let o = g.levels[l].xy;
-        if all(p > o) && all(p < o + vec2<i32>(t - 1)) {
-            return normal_from_gradient(gradient_at(l, p));
+        if all(p > o) && all(p + vec2<i32>(1) < o + vec2<i32>(t - 1)) {
+            return vec4<f32>(coarse_sample(l, q), 1.0);
         }
     }
-    return vec3<f32>(0.0, 1.0, 0.0);
+    return vec4<f32>(0.0);
 }
 
 @vertex
@@ -64,7 +68,14 @@ fn vs_particle(@builtin(vertex_index) vi: u32, @builtin(instance_index) ii: u32)
     let d2 = dot(to_c, to_c);
     var out: ParticleOut;
     out.centre = c;
-    out.surface_n = terrain_normal_at(c.xz);
+    let surface = terrain_surface_at(c.xz);
+    if surface.w > 0.5 {
+        out.surface_n = normal_from_gradient(surface.yz);
+        out.surface_h = surface.x;
+    } else {
+        out.surface_n = vec3<f32>(0.0, 1.0, 0.0);
+        out.surface_h = c.y;
+    }
     var body = u32(max(p.w, 0.0));
     if patch_params.params.z > 0.5 {
         body = ii / 4u;
@@ -124,15 +135,20 @@ fn fs_particle(in: ParticleOut) -> ParticleFrag {
     let clip = g.view_proj * vec4<f32>(hit, 1.0);
 
     let surface_n = in.surface_n;
-    var albedo = terrain_albedo(hit, surface_n, hit.xz / g.shading.z);
+    // The albedo of the terrain's surface at the hit's xz (its height on the surface's plane
+    // through the centre's), not at the hit's own height: the albedo's height bands belong
+    // to the place, and a granule a radius above or below the surface is the same sand.
+    let surface_h = in.surface_h - dot(surface_n.xz / surface_n.y, hit.xz - in.centre.xz);
+    var albedo = terrain_albedo(vec3<f32>(hit.x, surface_h, hit.z), surface_n, hit.xz / g.shading.z);
     albedo = albedo * (1.0 + 2.0 * patch_params.params.y * in.tint);
-    // Mostly the surface's shading, partly the sphere's own: granules read as round, and the
-    // bed's mean colour stays that of the terrain it came from.
-    let shade_n = normalize(mix(surface_n, n, 0.25));
+    // The surface's normal tilted by a third of the sphere's relief: the sphere's normal less
+    // its mean over the disc the eye sees (two thirds of the way towards the eye), so granules
+    // read as round and the bed's mean shading stays about the surface's from any view.
+    let shade_n = normalize(surface_n + (n + (2.0 / 3.0) * u) / 3.0);
     var frag: ParticleFrag;
-    // The terrain's shadow map looked up a diameter above the hit: granules just below the
-    // heightfield's surface are not in the terrain's own shadow.
-    let shadow = shadow_factor(hit + surface_n * (2.0 * r), surface_n);
+    // The terrain's shadow at the same surface point: the bed's surface is the heightfield's
+    // (its own shadows between granules are finer than the shadow map).
+    let shadow = shadow_factor(vec3<f32>(hit.x, surface_h, hit.z), surface_n);
     frag.colour = vec4<f32>(terrain_light_with(albedo, hit, shade_n, shadow), patch_params.params.x);
     frag.depth = clamp(clip.z / clip.w, 0.0, 1.0);
     return frag;
