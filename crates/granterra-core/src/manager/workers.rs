@@ -241,7 +241,13 @@ mod tests {
     #[test]
     fn jobs_in_turn_reuse_one_worker_and_a_panic_is_an_error() {
         let threads = 3;
-        let name = || std::thread::current().name().map(str::to_owned);
+        // The worker of the calling pool thread: its name without the thread's index.
+        let name = || {
+            std::thread::current()
+                .name()
+                .and_then(|n| n.rsplit_once('-'))
+                .map(|(worker, _)| worker.to_owned())
+        };
         let first = spawn_worker("test", threads, (), move |()| Ok(name()))
             .unwrap()
             .join("test")
