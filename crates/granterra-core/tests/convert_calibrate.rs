@@ -15,6 +15,19 @@ use convert_support::*;
 use glam::Vec3;
 use granterra_core::convert::{PatchSpec, ToGranulesOptions};
 
+/// The material of a measurement: the sand preset in the DEM, or in the position-based model
+/// with `GRANTERRA_MODEL=pbd`.
+fn measured_material() -> granterra_core::granular::Material {
+    use granterra_core::granular::{GranularModel, Material};
+    match std::env::var("GRANTERRA_MODEL").as_deref() {
+        Ok("pbd") => Material {
+            model: GranularModel::Pbd,
+            ..Material::default()
+        },
+        _ => Material::default(),
+    }
+}
+
 #[test]
 #[ignore = "measurement; prints the calibration"]
 fn measure_packing() {
@@ -38,7 +51,7 @@ fn measure_packing() {
         } else {
             ToGranulesOptions::default()
         };
-        let mut st = convert_and_settle(&hf0, &spec, &opts, 0);
+        let mut st = convert_and_settle_in(&hf0, &spec, &opts, 0, measured_material());
         let a = opts.calibration.column_spacing;
         let n_per_area = granules_per_area(&st, &spec, a);
         let t = std::time::Instant::now();
@@ -77,7 +90,8 @@ fn measure_packing() {
 /// Round trips of the four test terrains under settling drags given as
 /// `GRANTERRA_SETTLING="rate,hold,release;..."` (default: off and the calibrated drag), and
 /// frames as `GRANTERRA_SETTLE_FRAMES` (default 100), constants as
-/// `GRANTERRA_CONSTANTS="volume,surface,slope"`. Prints RMS, mean and volume.
+/// `GRANTERRA_CONSTANTS="volume,surface,slope"`, the model as `GRANTERRA_MODEL`. Prints RMS,
+/// mean and volume.
 #[test]
 #[ignore = "measurement; prints round trips per settling drag"]
 fn measure_settling() {
@@ -139,7 +153,7 @@ fn measure_settling() {
                 ..Default::default()
             };
             let t = std::time::Instant::now();
-            let (rt, _, _) = round_trip_with(hf, &test_spec(), &opts, frames);
+            let (rt, _, _) = round_trip_in(hf, &test_spec(), &opts, frames, measured_material());
             println!(
                 "seed {seed} drag {} x{}+{} {name}: rms {:.3} d mean {:+.3} d (rms about the mean {:.3} d) volume {:+.2}% ({} frames, {:.1} s)",
                 d.rate,

@@ -359,3 +359,22 @@ fn round_trip_without_object() -> f64 {
     );
     rel
 }
+
+/// A scene's patches convert with the packing constants measured in its material's model,
+/// unless the settings give their own.
+#[test]
+fn patches_convert_with_the_packing_of_the_scenes_model() {
+    let calibration = |material: &str, given: bool| {
+        let sc = scene("packing", material);
+        let opts = WorldOptions {
+            manager: if given { options(&sc).manager } else { None },
+            ..options(&sc)
+        };
+        let world = World::from_scene(&sc, vec![CpuBackend::new()], opts).unwrap();
+        world.manager().settings().calibration
+    };
+    let pbd = "[material]\nmodel = \"pbd\"\n";
+    assert_eq!(calibration("", false), Calibration::damped());
+    assert_eq!(calibration(pbd, false), Calibration::position_based());
+    assert_eq!(calibration(pbd, true), Calibration::undamped());
+}

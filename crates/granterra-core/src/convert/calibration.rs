@@ -30,6 +30,16 @@
 //! 0.085 d / -0.13%, rough 0.087 d / -0.13%; 30 degrees 0.160 d / +0.08%: the steep bed
 //! reshapes while it packs, so the drag stays the default.
 //!
+//! In the position-based model ([`Calibration::position_based`], the same drag; the scene's
+//! `[material] model = "pbd"` selects it, [`Calibration::for_model`]):
+//! `GRANTERRA_MODEL=pbd ... measure_packing` gives 3.195 d^3 and 0.572 d (200 frames; 3.193
+//! and 0.579 at 100); the surface offset 0.534 d takes off the flat round trip's mean excess
+//! with it (-0.038 d, seed 0); the slope offset 0.35 zeroes the slopes' means (with it
+//! -0.013 / -0.020 d at 20 / 30 degrees, seed 0; -0.024 / -0.015, seed 1). Round trips
+//! (tests/convert_roundtrip_pbd.rs, seed 0, 100 frames; RMS d / volume): flat 0.048 / -0.91%,
+//! 20 degrees 0.047 / -0.52%, 30 degrees 0.058 / -0.73%, rough 0.066 / -0.32%; seed 1: 0.050 /
+//! -1.00%, 0.054 / -0.83%, 0.056 / -0.56%, 0.060 / -0.47%.
+//!
 //! The edge (`edge_lift`): the bed hangs a little on the frozen ring as it compacts, so the
 //! second to fourth column bands from the ring stand higher than the interior; [`EDGE_LIFT`]
 //! takes that height off their granule counts (`measure_edge_band` prints the bands and the
@@ -42,7 +52,7 @@
 //! material and the stepper: re-measure them when either changes. A material other than sand
 //! packs differently; pass its own [`Calibration`] in [`super::ToGranulesOptions::calibration`].
 
-use crate::granular::material::SettlingDrag;
+use crate::granular::material::{GranularModel, SettlingDrag};
 
 /// The settling drag of a converted patch (measured, see the module documentation).
 pub const SETTLING_DRAG: SettlingDrag = SettlingDrag {
@@ -139,6 +149,25 @@ impl Calibration {
             slope_offset: 0.40,
             settling: SettlingDrag::OFF,
             ..Self::default()
+        }
+    }
+    /// The calibration of a bed settled by the position-based model under the settling drag,
+    /// with its own constants (see the module documentation): 3.195 d^3, surface 0.534 d,
+    /// slope 0.35.
+    pub fn position_based() -> Self {
+        Self {
+            volume_per_granule: 3.195,
+            surface_offset: 0.534,
+            slope_offset: 0.35,
+            ..Self::default()
+        }
+    }
+    /// The calibration measured with the settling of `model`: [`Calibration::damped`] for the
+    /// DEM, [`Calibration::position_based`] for the position-based model.
+    pub fn for_model(model: GranularModel) -> Self {
+        match model {
+            GranularModel::Dem => Self::damped(),
+            GranularModel::Pbd => Self::position_based(),
         }
     }
     /// Granules in a column of `height` diameters (bedrock to surface) on flat ground,

@@ -236,7 +236,18 @@ pub fn round_trip_with(
     opts: &ToGranulesOptions,
     frames: u32,
 ) -> (RoundTrip, Heightfield, Settled) {
-    let st = convert_and_settle(hf0, spec, opts, frames);
+    round_trip_in(hf0, spec, opts, frames, Material::default())
+}
+
+/// [`round_trip_with`] in a given material (and its model).
+pub fn round_trip_in(
+    hf0: &Heightfield,
+    spec: &PatchSpec,
+    opts: &ToGranulesOptions,
+    frames: u32,
+    material: Material,
+) -> (RoundTrip, Heightfield, Settled) {
+    let st = convert_and_settle_in(hf0, spec, opts, frames, material);
     let (rt, hf) = measure_round_trip(hf0, spec, &st);
     println!("{rt:?}");
     (rt, hf, st)
