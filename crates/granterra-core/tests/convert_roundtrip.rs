@@ -27,17 +27,7 @@ use granterra_core::convert::ToGranulesOptions;
 use granterra_core::convert::calibration::Calibration;
 
 fn check(name: &str, rt: RoundTrip, rms_d: f64) {
-    assert!(rt.granules > 500, "{name}: {} granules", rt.granules);
-    assert!(
-        rt.rms_d <= rms_d,
-        "{name}: RMS height error {:.3} diameters > {rms_d} ({rt:?})",
-        rt.rms_d
-    );
-    assert!(
-        rt.volume_pct.abs() <= 1.0,
-        "{name}: volume change {:.2}% ({rt:?})",
-        rt.volume_pct
-    );
+    check_round_trip(name, rt, rms_d);
 }
 
 fn flat() -> granterra_core::heightfield::Heightfield {

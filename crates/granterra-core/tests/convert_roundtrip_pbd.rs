@@ -33,17 +33,7 @@ fn round_trip_pbd(hf0: &Heightfield) -> RoundTrip {
 }
 
 fn check(name: &str, rt: RoundTrip) {
-    assert!(rt.granules > 500, "{name}: {} granules", rt.granules);
-    assert!(
-        rt.rms_d <= 0.1,
-        "{name}: RMS height error {:.3} diameters > 0.1 ({rt:?})",
-        rt.rms_d
-    );
-    assert!(
-        rt.volume_pct.abs() <= 1.0,
-        "{name}: volume change {:.2}% ({rt:?})",
-        rt.volume_pct
-    );
+    check_round_trip(name, rt, 0.1);
 }
 
 #[test]

@@ -155,6 +155,22 @@ pub struct RoundTrip {
     pub granules: usize,
 }
 
+/// Asserts a round trip's targets: more than 500 granules, an RMS height error of at most
+/// `rms_d` diameters and the sand within 1%.
+pub fn check_round_trip(name: &str, rt: RoundTrip, rms_d: f64) {
+    assert!(rt.granules > 500, "{name}: {} granules", rt.granules);
+    assert!(
+        rt.rms_d <= rms_d,
+        "{name}: RMS height error {:.3} diameters > {rms_d} ({rt:?})",
+        rt.rms_d
+    );
+    assert!(
+        rt.volume_pct.abs() <= 1.0,
+        "{name}: volume change {:.2}% ({rt:?})",
+        rt.volume_pct
+    );
+}
+
 /// Sand volume change (cubic metres) from `a` to `b` over `rect`.
 pub fn volume_change(a: &Heightfield, b: &Heightfield, rect: Rect) -> f64 {
     let c = f64::from(a.cell_size());
