@@ -435,6 +435,39 @@ fn demo_without_a_display_runs_headless_and_says_so() {
     }
 }
 
+/// The demo's whole run (its 90 s, on the CPU at the demo's tenth, without drawing): every
+/// drop gets a patch of its own, none is refused for overlapping another, and the patches
+/// revert.
+#[test]
+fn every_drop_of_the_demo_gets_its_own_patch() {
+    let dir = temp_dir("demo-drops");
+    let o = run(
+        &["demo", "--backend", "cpu", "--no-render", "--out", "drops"],
+        &dir,
+    );
+    assert!(o.status.success(), "{}", stderr(&o));
+    let events: Vec<serde_json::Value> = std::fs::read_to_string(dir.join("drops/events.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    let count = |kind: &str| events.iter().filter(|e| e["kind"] == kind).count();
+    let refused: Vec<_> = events
+        .iter()
+        .filter(|e| e["kind"] == "patch_refused")
+        .collect();
+    println!(
+        "{} objects, {} entered a patch, {} patches spliced back, refusals {refused:?}",
+        count("object_spawned"),
+        count("object_entered_patch"),
+        count("patch_spliced")
+    );
+    assert!(refused.is_empty(), "refused: {refused:?}");
+    assert!(count("object_spawned") >= 10);
+    assert!(count("object_entered_patch") >= count("object_spawned"));
+    assert!(count("patch_spliced") >= 10);
+}
+
 #[test]
 fn dem_bench_prints_json() {
     let dir = temp_dir("bench");
