@@ -729,32 +729,35 @@ impl RunSummary {
 pub struct CountingAllocator;
 
 static HEAP_BYTES: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
-static HEAP_COUNTED: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
+/// Adds `delta` bytes (wrapping: a negative change as its two's complement) to the count where
+/// the allocator's call gave a block; returns the block.
+#[inline]
+fn counted(block: *mut u8, delta: u64) -> *mut u8 {
+    if !block.is_null() {
+        HEAP_BYTES.fetch_add(delta, std::sync::atomic::Ordering::Relaxed);
+    }
+    block
+}
 
 #[allow(unsafe_code)]
-// SAFETY: every call is passed to `System` unchanged; the counters are atomics updated after
+// SAFETY: every call is passed to `System` unchanged; the count is an atomic updated after
 // the call succeeds, with the layout's size (what the caller frees with).
 unsafe impl std::alloc::GlobalAlloc for CountingAllocator {
     unsafe fn alloc(&self, layout: std::alloc::Layout) -> *mut u8 {
-        use std::sync::atomic::Ordering::Relaxed;
         // SAFETY: the caller's contract for `alloc` is `System`'s.
-        let p = unsafe { std::alloc::System.alloc(layout) };
-        if !p.is_null() {
-            HEAP_BYTES.fetch_add(layout.size() as u64, Relaxed);
-            HEAP_COUNTED.store(true, Relaxed);
-        }
-        p
+        counted(
+            unsafe { std::alloc::System.alloc(layout) },
+            layout.size() as u64,
+        )
     }
 
     unsafe fn alloc_zeroed(&self, layout: std::alloc::Layout) -> *mut u8 {
-        use std::sync::atomic::Ordering::Relaxed;
         // SAFETY: as `alloc`.
-        let p = unsafe { std::alloc::System.alloc_zeroed(layout) };
-        if !p.is_null() {
-            HEAP_BYTES.fetch_add(layout.size() as u64, Relaxed);
-            HEAP_COUNTED.store(true, Relaxed);
-        }
-        p
+        counted(
+            unsafe { std::alloc::System.alloc_zeroed(layout) },
+            layout.size() as u64,
+        )
     }
 
     unsafe fn dealloc(&self, ptr: *mut u8, layout: std::alloc::Layout) {
@@ -764,26 +767,19 @@ unsafe impl std::alloc::GlobalAlloc for CountingAllocator {
     }
 
     unsafe fn realloc(&self, ptr: *mut u8, layout: std::alloc::Layout, new_size: usize) -> *mut u8 {
-        use std::sync::atomic::Ordering::Relaxed;
+        let delta = (new_size as u64).wrapping_sub(layout.size() as u64);
         // SAFETY: `ptr` came from `System` with `layout`; the caller's contract is `System`'s.
-        let p = unsafe { std::alloc::System.realloc(ptr, layout, new_size) };
-        if !p.is_null() {
-            HEAP_BYTES.fetch_add(new_size as u64, Relaxed);
-            HEAP_BYTES.fetch_sub(layout.size() as u64, Relaxed);
-        }
-        p
+        counted(
+            unsafe { std::alloc::System.realloc(ptr, layout, new_size) },
+            delta,
+        )
     }
 }
 
 /// Bytes allocated and not yet freed through the [`CountingAllocator`]; 0 where it is not the
-/// global allocator.
+/// global allocator (nothing is counted then).
 pub fn heap_bytes() -> u64 {
-    use std::sync::atomic::Ordering::Relaxed;
-    if HEAP_COUNTED.load(Relaxed) {
-        HEAP_BYTES.load(Relaxed)
-    } else {
-        0
-    }
+    HEAP_BYTES.load(std::sync::atomic::Ordering::Relaxed)
 }
 
 /// Resident set size of this process in bytes, from `/proc/self/status` (`VmRSS`); 0 where

@@ -21,15 +21,11 @@ fn round_trip_pbd(hf0: &Heightfield) -> RoundTrip {
         model: GranularModel::Pbd,
         ..Material::default()
     };
-    let spec = test_spec();
     let opts = ToGranulesOptions {
         calibration: Calibration::for_model(material.model),
         ..Default::default()
     };
-    let st = convert_and_settle_in(hf0, &spec, &opts, SETTLE_FRAMES, material);
-    let (rt, _) = measure_round_trip(hf0, &spec, &st);
-    println!("position-based: {rt:?} (at rest: {})", st.at_rest);
-    rt
+    round_trip_in(hf0, &test_spec(), &opts, SETTLE_FRAMES, material).0
 }
 
 fn check(name: &str, rt: RoundTrip) {

@@ -8,6 +8,7 @@
 //! 550 granules with the frozen ring).
 
 use glam::Vec3;
+use granterra_core::convert::calibration::Calibration;
 use granterra_core::convert::{OrthoCamera, depth_render};
 use granterra_core::granular::sim::SubstepSlice;
 use granterra_core::granular::{
@@ -229,7 +230,10 @@ fn a_failing_worker_conversion_and_a_bad_read_back_abort_with_the_lease_restored
         to_granules_thread: true,
         ..Default::default()
     });
-    s.calibration.jitter = -1.0;
+    s.calibration = Some(Calibration {
+        jitter: -1.0,
+        ..Calibration::default()
+    });
     let mut run = sliced_run(s, SliceBackend::default());
     let id = run.m.request_patch(CENTRE, 0.0).unwrap();
     run.until(id, PatchState::Free, 500);

@@ -10,6 +10,7 @@
 //! Patches as in `manager_lifecycle.rs`: 5 m at a quarter-metre particle, 0.75 m deep, with
 //! the default calibration (its settling drag: no patch is shown before 60 frames).
 
+use granterra_core::convert::calibration::Calibration;
 use granterra_core::granular::{
     BackendStats, BodyState, CpuBackend, FrameStats, GranularBackend, GranularError, SimConfig,
     UploadChunk,
@@ -162,7 +163,10 @@ fn a_free_running_settle_thread_settles_while_no_simulated_time_passes() {
 fn faults_on_the_settle_thread_abort_the_patch_with_the_lease_restored() {
     // The worker's to_granules fails (a negative jitter is refused there).
     let mut s = settings(true, false);
-    s.calibration.jitter = -1.0;
+    s.calibration = Some(Calibration {
+        jitter: -1.0,
+        ..Calibration::default()
+    });
     let mut run = Run::new(s, vec![CpuBackend::new()], rolling());
     let id = run.m.request_patch(CENTRE, 0.0).unwrap();
     run.until(id, PatchState::Free, 500);

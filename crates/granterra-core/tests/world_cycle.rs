@@ -56,7 +56,7 @@ fn options(sc: &Scene) -> WorldOptions {
             // Objects here meet their patch within half a second of asking for it, sooner
             // than the default calibration's settling drag lets a bed show (60 frames): these
             // tests of the objects' path settle without the drag, 10 frames.
-            calibration: Calibration::undamped(),
+            calibration: Some(Calibration::undamped()),
             settle_frames: 10,
             revert_resolution: [160, 160],
             grid_height_m: 4.0,
@@ -371,7 +371,7 @@ fn patches_convert_with_the_packing_of_the_scenes_model() {
             ..options(&sc)
         };
         let world = World::from_scene(&sc, vec![CpuBackend::new()], opts).unwrap();
-        world.manager().settings().calibration
+        world.manager().settings().resolved_calibration()
     };
     let pbd = "[material]\nmodel = \"pbd\"\n";
     assert_eq!(calibration("", false), Calibration::damped());

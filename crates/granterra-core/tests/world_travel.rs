@@ -64,7 +64,7 @@ fn options(sc: &Scene) -> WorldOptions {
             // Objects here meet their patch within half a second of asking for it, sooner
             // than the default calibration's settling drag lets a bed show (60 frames): these
             // tests of the objects' path settle without the drag, 10 frames.
-            calibration: Calibration::undamped(),
+            calibration: Some(Calibration::undamped()),
             settle_frames: 10,
             revert_resolution: [96, 96],
             grid_height_m: 3.0,

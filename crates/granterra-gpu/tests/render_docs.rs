@@ -79,13 +79,7 @@ fn write_compositing_screenshots() {
     for _ in 0..SETTLE_FRAMES {
         sim.step_frame().unwrap();
     }
-    let positions: Vec<[f32; 3]> = sim
-        .state()
-        .particles
-        .position
-        .iter()
-        .map(|p| p.truncate().to_array())
-        .collect();
+    let positions: Vec<[f32; 3]> = sim.state().particles.xyz().collect();
     eprintln!(
         "patch: {kept} of {} granules kept around the barrel, {} particles, settled {SETTLE_FRAMES} frames",
         patch.granules(),

@@ -916,13 +916,7 @@ fn a_settled_patch_on_dunes_is_within_three_delta_e_of_the_terrain_across_its_ed
             "the patch is not at rest after {frames} frames"
         );
     }
-    let pos: Vec<[f32; 3]> = sim
-        .state()
-        .particles
-        .position
-        .iter()
-        .map(|p| p.truncate().to_array())
-        .collect();
+    let pos: Vec<[f32; 3]> = sim.state().particles.xyz().collect();
     let n = hf.normal_at(C[0], C[1]);
     println!(
         "{} particles at rest after {frames} frames; slope at the centre {:.1} degrees",

@@ -282,13 +282,7 @@ impl GranularBackend for CpuBackend {
     fn read_positions(&mut self, out: &mut Vec<[f32; 3]>) -> Result<(), GranularError> {
         let sim = self.sim_mut()?;
         out.clear();
-        out.extend(
-            sim.state()
-                .particles
-                .position
-                .iter()
-                .map(|p| p.truncate().to_array()),
-        );
+        out.extend(sim.state().particles.xyz());
         Ok(())
     }
 

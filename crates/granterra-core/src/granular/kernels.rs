@@ -1046,11 +1046,15 @@ pub fn kinetic_energy(b: &super::state::Bodies) -> f64 {
         if b.inv_mass[i] == 0.0 {
             continue;
         }
-        let e = 0.5 * b.mass[i] * b.velocity[i].length_squared()
-            + 0.5 * b.omega[i].dot(b.angular_momentum[i]);
-        ke += e as f64;
+        ke += body_energy(b.mass[i], b.velocity[i], b.omega[i], b.angular_momentum[i]) as f64;
     }
     ke
+}
+
+/// A body's kinetic energy, translational and rotational: `m v^2 / 2 + w . L / 2`.
+#[inline]
+fn body_energy(mass: f32, velocity: Vec3, omega: Vec3, angular_momentum: Vec3) -> f32 {
+    0.5 * mass * velocity.length_squared() + 0.5 * omega.dot(angular_momentum)
 }
 
 /// Rest detection (once per frame of `frame_dt` seconds): a body whose kinetic energy per mass
@@ -1074,8 +1078,7 @@ pub fn rest_detect(
         if inv_mass[b] == 0.0 {
             continue;
         }
-        let e =
-            0.5 * mass[b] * velocity[b].length_squared() + 0.5 * omega[b].dot(angular_momentum[b]);
+        let e = body_energy(mass[b], velocity[b], omega[b], angular_momentum[b]);
         ke += e as f64;
         if e / mass[b] < limit {
             rest_time[b] += frame_dt;

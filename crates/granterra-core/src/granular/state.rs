@@ -289,6 +289,11 @@ impl Bodies {
 }
 
 impl Particles {
+    /// The particles' positions (sim units) as `[x, y, z]`, in order.
+    pub fn xyz(&self) -> impl Iterator<Item = [f32; 3]> + '_ {
+        self.position.iter().map(|p| p.truncate().to_array())
+    }
+
     /// Empty storage for up to `capacity` particles.
     pub fn with_capacity(capacity: usize) -> Self {
         Self {

@@ -1342,7 +1342,11 @@ impl<B: GranularBackend> TerrainManager<B> {
         }
         // A bed still under its settling drag is never shown: an object landing on it would
         // meet damped sand.
-        let drag_frames = self.settings.calibration.settling.active_frames();
+        let drag_frames = self
+            .settings
+            .resolved_calibration()
+            .settling
+            .active_frames();
         if settled(
             self.patches[i].settle_frames,
             at_rest,
@@ -1454,7 +1458,11 @@ impl<B: GranularBackend> TerrainManager<B> {
                 opts,
                 sim: self.patch_sim(),
                 settle_frames: self.settings.settle_frames,
-                drag_frames: self.settings.calibration.settling.active_frames(),
+                drag_frames: self
+                    .settings
+                    .resolved_calibration()
+                    .settling
+                    .active_frames(),
                 ke_limit: self.ke_limit(i),
                 free_running: self.settings.conversion_budget.settle_free_running,
                 threads: rayon::current_num_threads(),
@@ -1605,7 +1613,7 @@ impl<B: GranularBackend> TerrainManager<B> {
             seed: set.seed ^ self.patches[i].id.0.wrapping_mul(0x9e37_79b9_7f4a_7c15),
             chunk_bytes: set.chunk_bytes.min(set.upload_budget_bytes_per_frame),
             max_granules: self.body_capacity - set.object_reserve_particles,
-            calibration: set.calibration,
+            calibration: set.resolved_calibration(),
             ..Default::default()
         }
     }

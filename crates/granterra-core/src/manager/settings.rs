@@ -41,7 +41,7 @@ pub struct ManagerSettings {
     pub revert_rest_wait_s: f64,
     /// Frames (20 ms each) a freshly uploaded patch is stepped hidden before it fades in; the
     /// settle ends earlier if the backend reports the patch at rest, but not before the
-    /// calibration's settling drag is released (`calibration.settling.active_frames()`, 60 by
+    /// calibration's settling drag is released (`resolved_calibration().settling.active_frames()`, 60 by
     /// default). (default: 100, 2 s)
     pub settle_frames: u32,
     /// Bytes of granule records uploaded per frame, over all staging patches together; at
@@ -94,8 +94,9 @@ pub struct ManagerSettings {
     pub seed: u64,
     /// The granular material. (default: sand)
     pub material: Material,
-    /// The packing constants of the conversion. (default: the measured calibration)
-    pub calibration: Calibration,
+    /// The packing constants of the conversion. (default: none, those measured with the
+    /// material's model, [`Calibration::for_model`]; see [`Self::resolved_calibration`])
+    pub calibration: Option<Calibration>,
 }
 
 /// The per-update budget of conversion work, so that no frame stutters while a patch is
@@ -307,7 +308,7 @@ impl Default for ManagerSettings {
             step_budget: StepBudget::default(),
             seed: 0,
             material: Material::default(),
-            calibration: Calibration::default(),
+            calibration: None,
         }
     }
 }
@@ -339,6 +340,13 @@ impl ManagerSettings {
             },
             ..Self::default()
         }
+    }
+
+    /// The packing constants the conversions use: the given ones, or those measured with the
+    /// material's model.
+    pub fn resolved_calibration(&self) -> Calibration {
+        self.calibration
+            .unwrap_or_else(|| Calibration::for_model(self.material.model))
     }
 
     /// The material with the rest overrides applied.
@@ -473,7 +481,7 @@ impl ManagerSettings {
     /// Granules a patch of side `size_m` at particle scale `particle_scale_m` needs at most
     /// (see [`Self::granule_capacity`]).
     pub fn granule_capacity_at(&self, particle_scale_m: f32, size_m: f32) -> usize {
-        let cal = &self.calibration;
+        let cal = self.resolved_calibration();
         let s = particle_scale_m;
         let n_cols = (size_m / s / cal.column_spacing).floor() as usize;
         let side =
@@ -494,7 +502,7 @@ impl ManagerSettings {
     pub fn nominal_ready_s(&self) -> f64 {
         let settle = self
             .settle_frames
-            .max(self.calibration.settling.active_frames());
+            .max(self.resolved_calibration().settling.active_frames());
         let bytes = self
             .granule_capacity()
             .saturating_mul(crate::convert::GRANULE_RECORD_BYTES);

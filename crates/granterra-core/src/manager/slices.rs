@@ -9,6 +9,7 @@ use glam::Vec3;
 use rayon::prelude::*;
 
 use super::settings::ConversionBudget;
+use super::workers::panic_message;
 use crate::convert::{
     ConvertError, DepthImage, GranulePatch, OrthoCamera, PatchSpec, ToGranulesOptions,
     rasterise_rows, sorted_by_z, to_granules,
@@ -172,15 +173,6 @@ impl GranulesJob {
             )),
         }
     }
-}
-
-/// The message a worker thread panicked with (`"no message"` where it gave none).
-pub(super) fn panic_message(payload: &(dyn std::any::Any + Send)) -> String {
-    payload
-        .downcast_ref::<&str>()
-        .map(|s| (*s).to_string())
-        .or_else(|| payload.downcast_ref::<String>().cloned())
-        .unwrap_or_else(|| "no message".into())
 }
 
 /// What is left of one update's conversion budget.

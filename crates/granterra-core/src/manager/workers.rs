@@ -12,8 +12,6 @@ use std::panic::AssertUnwindSafe;
 use std::sync::mpsc::{Sender, channel};
 use std::sync::{Arc, Condvar, Mutex, MutexGuard};
 
-use super::slices::panic_message;
-
 /// A job as a worker runs it: it calls the given function (the worker is idle again) before
 /// it hands its result over.
 type Job = Box<dyn FnOnce(&dyn Fn()) + Send>;
@@ -127,6 +125,15 @@ pub(super) fn spawn_worker<I: Send + 'static, T: Send + 'static>(
         put(&slot, Ok(Err(format!("{name} thread: its worker is gone"))));
     }
     Ok(WorkerHandle { slot })
+}
+
+/// The message a worker thread panicked with (`"no message"` where it gave none).
+pub(super) fn panic_message(payload: &(dyn std::any::Any + Send)) -> String {
+    payload
+        .downcast_ref::<&str>()
+        .map(|s| (*s).to_string())
+        .or_else(|| payload.downcast_ref::<String>().cloned())
+        .unwrap_or_else(|| "no message".into())
 }
 
 /// Starts a worker with a rayon pool of `threads`; its job queue, or why it could not start.

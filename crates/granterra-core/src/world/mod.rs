@@ -84,7 +84,6 @@ use std::time::Instant;
 
 use glam::{Mat3, Mat4, Quat, Vec3};
 
-use crate::convert::calibration::Calibration;
 use crate::granular::{BodyInit, FRAME_DT, GranularBackend, GranularSim};
 use crate::heightfield::{Heightfield, Rect};
 use crate::manager::{
@@ -722,10 +721,6 @@ impl<B: GranularBackend> World<B> {
             .material
             .resolve()
             .map_err(|e| WorldError::Scene(scene.granular_error(e)))?;
-        // The packing constants measured with the material's model, unless given.
-        if settings.calibration == Calibration::default() {
-            settings.calibration = Calibration::for_model(settings.material.model);
-        }
         check_pool_memory(&settings, finest, finest_field)?;
         let mut shells = ShellCache::new();
         let mut largest = 0usize;
