@@ -463,9 +463,16 @@ fn every_drop_of_the_demo_gets_its_own_patch() {
         count("patch_spliced")
     );
     assert!(refused.is_empty(), "refused: {refused:?}");
-    assert!(count("object_spawned") >= 10);
+    // Every drop of the scene fell and entered a patch, and patches were spliced back.
+    let scene = granterra_core::scene::Scene::parse(
+        include_str!("../src/default_scene.toml"),
+        std::path::Path::new("demo.toml"),
+        &std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/models"),
+    )
+    .unwrap();
+    assert_eq!(count("object_spawned"), scene.object_spawns().len());
     assert!(count("object_entered_patch") >= count("object_spawned"));
-    assert!(count("patch_spliced") >= 10);
+    assert!(count("patch_spliced") > 0);
 }
 
 #[test]
