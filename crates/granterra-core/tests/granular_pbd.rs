@@ -227,3 +227,83 @@ fn bad_position_based_settings_are_refused_by_name() {
     let e = toml::from_str::<MaterialSpec>("model = \"mpm\"").unwrap_err();
     assert!(e.to_string().contains("unknown variant"), "{e}");
 }
+
+/// A particle pressed among more partners than a sphere's kissing number (eighteen particles
+/// of a rigid shell around one free particle, each overlapping it by a fifth of a diameter)
+/// keeps a history entry for every one of its contacts, and each partner keeps one for it.
+#[test]
+fn a_particle_with_eighteen_contacts_keeps_the_history_of_every_one() {
+    let m = pbd().resolve().unwrap();
+    let config = SimConfig {
+        body_capacity: 2,
+        particle_capacity: 19,
+        particle_scale_m: 0.05,
+        origin_m: Vec3::ZERO,
+        gravity_m_s2: Vec3::ZERO,
+        bounds_min: Vec3::splat(-4.0),
+        bounds_max: Vec3::splat(4.0),
+        bedrock: Bedrock::Flat { height: -3.0 },
+        walls: None,
+        material: m,
+    };
+    let mut sim = GranularSim::new(config).unwrap();
+    // Eighteen points on a sphere of radius 0.8 (a Fibonacci lattice).
+    let n = 18;
+    let golden = std::f32::consts::PI * (3.0 - 5f32.sqrt());
+    let shell: Vec<Vec3> = (0..n)
+        .map(|k| {
+            let y = 1.0 - 2.0 * (k as f32 + 0.5) / n as f32;
+            let r = (1.0 - y * y).sqrt();
+            let a = golden * k as f32;
+            0.8 * Vec3::new(r * a.cos(), y, r * a.sin())
+        })
+        .collect();
+    let centre = Vec3::new(0.0, 1.0, 0.0);
+    let mass = 1.0e3;
+    sim.add_object(
+        &shell,
+        mass,
+        Mat3::from_diagonal(Vec3::splat(mass * 0.64)),
+        centre,
+        Quat::IDENTITY,
+        Vec3::ZERO,
+        Vec3::ZERO,
+    )
+    .unwrap();
+    let inner = sim
+        .add_object(
+            &[Vec3::ZERO],
+            1.0,
+            Mat3::from_diagonal(Vec3::splat(0.1)),
+            centre,
+            Quat::IDENTITY,
+            Vec3::ZERO,
+            Vec3::ZERO,
+        )
+        .unwrap() as usize;
+    for _ in 0..3 {
+        let st = sim.step_frame().unwrap();
+        assert_eq!(st.history_overflow, 0);
+    }
+    let p = &sim.state().particles;
+    let i = sim.state().bodies.first_particle[inner] as usize;
+    let (chunk, entries) = p.contacts.of(i);
+    let mut partners: Vec<u32> = chunk.partner[entries].to_vec();
+    partners.sort();
+    assert_eq!(
+        partners,
+        (0..n as u32).collect::<Vec<_>>(),
+        "the inner particle's history holds each shell particle once"
+    );
+    for j in 0..n {
+        let (chunk, entries) = p.contacts.of(j);
+        let back = chunk.partner[entries]
+            .iter()
+            .filter(|&&q| q as usize == i)
+            .count();
+        assert_eq!(
+            back, 1,
+            "shell particle {j} keeps its contact with the inner one"
+        );
+    }
+}

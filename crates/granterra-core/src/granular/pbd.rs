@@ -34,8 +34,7 @@ use super::kernels::PARTICLE_CHUNK;
 use super::material::{Material, PbdMaterial};
 use super::neighbors::NeighbourList;
 use super::state::{
-    Bodies, BodyKind, ContactHistory, HISTORY_SLOTS, NO_PARTNER, PARTNER_BEDROCK,
-    PARTNER_CONTAINER, PARTNER_WALL0, State,
+    Bodies, BodyKind, ContactList, PARTNER_BEDROCK, PARTNER_CONTAINER, PARTNER_WALL0, State,
 };
 use super::{FRAME_DT, PARTICLE_RADIUS};
 
@@ -147,6 +146,9 @@ pub struct PbdScratch {
     pub boundary_lambda: Vec<[f32; BOUNDARY_SLOTS]>,
     /// The same per particle for its boundaries, as [`NearPairs::shear`].
     pub boundary_shear: Vec<[Vec3; BOUNDARY_SLOTS]>,
+    /// Per particle, bit `s` set where boundary slot `s` lies within the substep's margin
+    /// after the prediction (the boundaries' near pairs): the iterations test only these.
+    pub boundary_near: Vec<u8>,
 }
 
 /// Particles per chunk of the particle stages (and of [`NearPairs`]).
@@ -229,17 +231,21 @@ impl PbdScratch {
             + self.pairs.iter().map(NearPairs::bytes).sum::<usize>()
             + 4 * BOUNDARY_SLOTS * self.boundary_lambda.capacity()
             + 12 * BOUNDARY_SLOTS * self.boundary_shear.capacity()
+            + self.boundary_near.capacity()
     }
 
     /// Finds the substep's near pairs (closer than `1 + margin`) among the neighbour lists at
-    /// the predicted `positions` and loads each one's carried tangential displacement from the
-    /// contact history (by partner id); clears the summed overlaps.
+    /// the predicted `positions`, and the boundaries within `margin` of each particle, and
+    /// loads each one's carried tangential displacement from the contact history (by partner
+    /// id); clears the summed overlaps.
     pub fn load(
         &mut self,
+        params: &PbdParams,
+        bounds: PbdBoundaries<'_>,
         lists: &NeighbourList,
         positions: &[Vec4],
         margin: f32,
-        history: &mut ContactHistory,
+        history: &ContactList,
     ) {
         let particles = positions.len();
         let chunks = particles.div_ceil(CHUNK);
@@ -249,27 +255,28 @@ impl PbdScratch {
             .resize(particles, [0.0; BOUNDARY_SLOTS]);
         self.boundary_shear
             .resize(particles, [Vec3::ZERO; BOUNDARY_SLOTS]);
+        self.boundary_near.resize(particles, 0);
         let reach2 = (1.0 + margin) * (1.0 + margin);
         self.pairs
             .par_iter_mut()
             .zip(self.boundary_shear.par_chunks_mut(CHUNK))
-            .zip(history.par_chunks_mut(CHUNK))
+            .zip(self.boundary_near.par_chunks_mut(CHUNK))
+            .zip(history.chunks.par_iter())
             .enumerate()
-            .for_each(|(c, ((pr, bs), mut h))| {
+            .for_each(|(c, (((pr, bs), near), h))| {
                 pr.start.clear();
                 pr.partner.clear();
                 pr.lambda.clear();
                 pr.shear.clear();
                 let base = c * CHUNK;
                 for k in 0..bs.len() {
-                    let slots = h.particle(k);
+                    let had = h.of(k);
+                    let (partners, shears) = (&h.partner[had.clone()], &h.shear[had]);
                     let find = |q: u32| {
-                        slots
-                            .partner
+                        partners
                             .iter()
-                            .take_while(|&&p| p != NO_PARTNER)
                             .position(|&p| p == q)
-                            .map_or(Vec3::ZERO, |s| slots.shear[s])
+                            .map_or(Vec3::ZERO, |s| shears[s])
                     };
                     let xi = positions[base + k].truncate();
                     pr.start.push(pr.partner.len() as u32);
@@ -283,6 +290,20 @@ impl PbdScratch {
                     for (b, &q) in BOUNDARY_PARTNERS.iter().enumerate() {
                         bs[k][b] = find(q);
                     }
+                    let mut mask = 0u8;
+                    for_each_boundary(
+                        params,
+                        bounds,
+                        xi,
+                        margin,
+                        ALL_BOUNDARIES,
+                        |slot, _, pen, _, _| {
+                            if pen > -margin {
+                                mask |= 1 << slot;
+                            }
+                        },
+                    );
+                    near[k] = mask;
                 }
                 pr.start.push(pr.partner.len() as u32);
             });
@@ -472,6 +493,27 @@ pub fn pbd_positions(state: &mut State) {
         });
 }
 
+/// Particle velocities from their bodies (`v = V + w x R o`) as
+/// [`super::kernels::particle_update`] computes them, the positions left as they are: after
+/// the last iteration's [`pbd_positions`] they are already the bodies' poses'.
+pub fn pbd_particle_velocities(state: &mut State) {
+    let b = &state.bodies;
+    let p = &mut state.particles;
+    let (body, offset) = (&p.body, &p.offset);
+    p.velocity
+        .par_chunks_mut(PARTICLE_CHUNK)
+        .enumerate()
+        .for_each(|(chunk, vs)| {
+            let base = chunk * PARTICLE_CHUNK;
+            for (k, v) in vs.iter_mut().enumerate() {
+                let i = base + k;
+                let bi = body[i] as usize;
+                let r = b.orientation[bi] * offset[i];
+                *v = (b.velocity[bi] + b.omega[bi].cross(r)).extend(0.0);
+            }
+        });
+}
+
 /// What the contact stages read of the bodies: centre, inverse mass and world inverse inertia.
 #[derive(Debug, Clone, Copy)]
 pub struct BodyView<'a> {
@@ -596,24 +638,36 @@ fn pair_slip(di: Vec3, rot_i: Vec3, dj: Vec3, rot_j: Vec3, n: Vec3, carried: Vec
     di + ri - (dj + rj) + carried
 }
 
-/// Calls `f(slot, n, overlap, wall_velocity, mu)` for each boundary of a particle at `xi`:
-/// the bedrock under it (slot 0, normal from the surface's gradient), each wall (slots 1-4) and
-/// a container within `reach` of touching (slot 5, moving up at its lift speed). `n` pushes the
-/// particle off the boundary; the overlap is positive in contact.
+/// Every boundary slot of [`for_each_boundary`]'s mask.
+const ALL_BOUNDARIES: u8 = (1 << BOUNDARY_SLOTS) - 1;
+
+/// Calls `f(slot, n, overlap, wall_velocity, mu)` for each boundary of a particle at `xi`
+/// whose bit is set in `mask`: the bedrock under it (slot 0, normal from the surface's
+/// gradient), each wall (slots 1-4) and a container within `reach` of touching (slot 5,
+/// moving up at its lift speed). `n` pushes the particle off the boundary; the overlap is
+/// positive in contact.
 #[inline(always)]
 fn for_each_boundary(
     params: &PbdParams,
     bounds: PbdBoundaries<'_>,
     xi: Vec3,
     reach: f32,
+    mask: u8,
     mut f: impl FnMut(usize, Vec3, f32, Vec3, f32),
 ) {
+    if mask == 0 {
+        return;
+    }
     let r = PARTICLE_RADIUS;
-    if let Some((h, hx, hz)) = bounds.bedrock.sample(xi.x, xi.z) {
+    if mask & 1 != 0
+        && let Some((h, hx, hz)) = bounds.bedrock.sample(xi.x, xi.z)
+    {
         let up = Vec3::new(-hx, 1.0, -hz).normalize();
         f(0, up, r - (xi.y - h) * up.y, Vec3::ZERO, params.mu_bed);
     }
-    if let Some(w) = bounds.walls {
+    if mask & 0b11110 != 0
+        && let Some(w) = bounds.walls
+    {
         for (slot, (dist, n)) in [
             (xi.x - w.min[0], Vec3::X),
             (w.max[0] - xi.x, Vec3::NEG_X),
@@ -623,10 +677,13 @@ fn for_each_boundary(
         .into_iter()
         .enumerate()
         {
-            f(1 + slot, n, r - dist, Vec3::ZERO, params.mu_wall);
+            if mask & (2 << slot) != 0 {
+                f(1 + slot, n, r - dist, Vec3::ZERO, params.mu_wall);
+            }
         }
     }
-    if let Some(cn) = bounds.container
+    if mask & 0b100000 != 0
+        && let Some(cn) = bounds.container
         && let Some((pen, n)) = cn.contact(xi, r + reach)
     {
         // Its normal points to the wall.
@@ -651,6 +708,7 @@ pub fn pbd_contacts(
     pairs: &mut [NearPairs],
     boundary_lambda: &mut [[f32; BOUNDARY_SLOTS]],
     boundary_shear: &[[Vec3; BOUNDARY_SLOTS]],
+    boundary_near: &[u8],
     correction: &mut [Vec4],
     angular: &mut [Vec4],
 ) {
@@ -661,8 +719,9 @@ pub fn pbd_contacts(
         .zip(pairs.par_iter_mut())
         .zip(boundary_lambda.par_chunks_mut(CHUNK))
         .zip(boundary_shear.par_chunks(CHUNK))
+        .zip(boundary_near.par_chunks(CHUNK))
         .enumerate()
-        .for_each(|(c, ((((out, out_ang), pr), blam), bsh))| {
+        .for_each(|(c, (((((out, out_ang), pr), blam), bsh), bnear))| {
             let base = c * CHUNK;
             for k in 0..out.len() {
                 let i = base + k;
@@ -710,16 +769,24 @@ pub fn pbd_contacts(
                 }
                 // Static boundaries take no correction: the particle's body takes it whole.
                 let (bl, bu) = (&mut blam[k], &bsh[k]);
-                for_each_boundary(params, bounds, xi, 0.0, |slot, n, pen, wall, mu| {
-                    if pen > 0.0 {
-                        bl[slot] += pen;
-                        let dp = di - wall * params.dt + rot_i.cross(-r * n) + bu[slot];
-                        let corr = n * pen - capped_tangential(dp, n, bl[slot], mu);
-                        let m = impulse(&bodies, bi, xi - r * n, corr, None, &mut acc, &mut ang);
-                        count += m;
-                        peak = peak.max(m);
-                    }
-                });
+                for_each_boundary(
+                    params,
+                    bounds,
+                    xi,
+                    0.0,
+                    bnear[k],
+                    |slot, n, pen, wall, mu| {
+                        if pen > 0.0 {
+                            bl[slot] += pen;
+                            let dp = di - wall * params.dt + rot_i.cross(-r * n) + bu[slot];
+                            let corr = n * pen - capped_tangential(dp, n, bl[slot], mu);
+                            let m =
+                                impulse(&bodies, bi, xi - r * n, corr, None, &mut acc, &mut ang);
+                            count += m;
+                            peak = peak.max(m);
+                        }
+                    },
+                );
                 out[k] = acc.extend(count);
                 out_ang[k] = ang.extend(peak);
             }
@@ -917,17 +984,16 @@ pub fn pbd_pre_velocities(state: &State, scratch: &mut PbdScratch) {
 /// separating speed than it had before the solve; the contact points' tangential relative
 /// velocity loses up to `mu lambda / dt` (dynamic friction). Each change is an impulse split by
 /// the two bodies' inverse masses along it at the contact point, written as in
-/// [`pbd_contacts`]. In the same pass every particle of a free body writes its contact
-/// history: for each of these contacts, its partner and its carried displacement
-/// ([`capped_tangential`]), in its pairs' order then the boundaries'; contacts beyond
-/// [`HISTORY_SLOTS`] are dropped and counted. Returns the contacts kept and dropped (pairs
-/// counted from both sides).
+/// [`pbd_contacts`]. In the same pass every particle writes its contact history
+/// ([`ContactList`], which holds every contact): for each of these contacts, its partner and
+/// its carried displacement ([`capped_tangential`]), in its pairs' order then the
+/// boundaries'. Returns the contacts kept (pairs counted from both sides).
 pub fn pbd_velocity_pass(
     params: &PbdParams,
     bounds: PbdBoundaries<'_>,
     state: &mut State,
     scratch: &mut PbdScratch,
-) -> (u64, u64) {
+) -> u64 {
     let r = PARTICLE_RADIUS;
     let dt = params.dt;
     // Dynamic friction (Mueller et al. 2020): the contact points' tangential relative velocity
@@ -980,26 +1046,14 @@ pub fn pbd_velocity_pass(
         .zip(pairs.par_iter())
         .zip(boundary_lambda.par_chunks(CHUNK))
         .zip(boundary_shear.par_chunks(CHUNK))
-        .zip(p.history.par_chunks_mut(CHUNK))
+        .zip(p.contacts.chunks.par_iter_mut())
         .enumerate()
-        .map(|(c, (((((out, out_ang), pr), blam), bsh), mut h))| {
+        .map(|(c, (((((out, out_ang), pr), blam), bsh), h))| {
             let base = c * CHUNK;
-            let mut overflow = 0u64;
-            let mut kept = 0u64;
+            h.clear();
             for k in 0..out.len() {
                 let i = base + k;
-                let slots = h.particle(k);
-                let mut used = 0usize;
-                let mut push = |q: u32, u: Vec3| {
-                    if used < HISTORY_SLOTS {
-                        slots.partner[used] = q;
-                        slots.shear[used] = u;
-                        slots.roll[used] = Vec3::ZERO;
-                        used += 1;
-                    } else {
-                        overflow += 1;
-                    }
-                };
+                h.begin();
                 let pi = positions[i];
                 let bi = pi.w as usize;
                 let mut acc = Vec3::ZERO;
@@ -1025,7 +1079,7 @@ pub fn pbd_velocity_pass(
                         let bj = pj.w as usize;
                         let dj = pj.truncate() - start[j];
                         let dp = pair_slip(di, rot_i, dj, rot[bj], n, pr.shear[e]);
-                        push(j as u32, capped_tangential(dp, n, pr.lambda[e], params.mu));
+                        h.push(j as u32, capped_tangential(dp, n, pr.lambda[e], params.mu));
                         let vn_pre = (ui - pre[j].truncate()).dot(n);
                         // Contact points half a diameter from each centre.
                         let v = vi + wi_rot.cross(-0.5 * n)
@@ -1038,11 +1092,16 @@ pub fn pbd_velocity_pass(
                         count += m;
                         peak = peak.max(m);
                     }
-                    for_each_boundary(params, bounds, xi, 0.5, |slot, n, _, wall, mu| {
+                    // The boundaries touched in the iterations.
+                    let touched = blam[k]
+                        .iter()
+                        .enumerate()
+                        .fold(0u8, |m, (s, &l)| if l > 0.0 { m | 1 << s } else { m });
+                    for_each_boundary(params, bounds, xi, 0.5, touched, |slot, n, _, wall, mu| {
                         let lambda = blam[k][slot];
                         if lambda > 0.0 {
                             let dp = di - wall * dt + rot_i.cross(-r * n) + bsh[k][slot];
-                            push(
+                            h.push(
                                 BOUNDARY_PARTNERS[slot],
                                 capped_tangential(dp, n, lambda, mu),
                             );
@@ -1058,19 +1117,11 @@ pub fn pbd_velocity_pass(
                 }
                 out[k] = acc.extend(count);
                 out_ang[k] = ang.extend(peak);
-                kept += used as u64;
-                for s in used..HISTORY_SLOTS {
-                    if slots.partner[s] == NO_PARTNER {
-                        break;
-                    }
-                    slots.partner[s] = NO_PARTNER;
-                    slots.shear[s] = Vec3::ZERO;
-                    slots.roll[s] = Vec3::ZERO;
-                }
             }
-            (kept, overflow)
+            h.finish();
+            h.partner.len() as u64
         })
-        .reduce(|| (0, 0), |a, b| (a.0 + b.0, a.1 + b.1))
+        .sum()
 }
 
 /// Applies the velocity pass: each free body takes its contacts' velocity impulses averaged

@@ -467,6 +467,7 @@ impl GranularSim {
             + (self.neighbours.grid().cell_count() * 3 + 1) * 4
             + self.neighbours.list_bytes()
             + self.pbd.bytes()
+            + self.state.particles.contacts.bytes()
     }
 
     /// The contact candidates: Verlet neighbour lists (see [`super::neighbors`]).
@@ -533,10 +534,12 @@ impl GranularSim {
         self.neighbours.update(&st.particles.position);
         let margin = pbd::near_margin(self.frame_speed * dt, self.neighbours.skin());
         sc.load(
+            &params,
+            bounds,
             &self.neighbours,
             &st.particles.position,
             margin,
-            &mut st.particles.history,
+            &st.particles.contacts,
         );
         let fault = |body| GranularError::NonFinite {
             frame: self.frame,
@@ -559,6 +562,7 @@ impl GranularSim {
                 &mut sc.pairs,
                 &mut sc.boundary_lambda,
                 &sc.boundary_shear,
+                &sc.boundary_near,
                 &mut sc.correction,
                 &mut sc.angular,
             );
@@ -568,17 +572,16 @@ impl GranularSim {
             pbd::pbd_positions(st);
         }
         pbd::pbd_velocities(dt, st, sc);
-        kernels::update_particles(st);
+        pbd::pbd_particle_velocities(st);
         pbd::pbd_pre_velocities(st, sc);
-        let (contacts, overflow) = pbd::pbd_velocity_pass(&params, bounds, st, sc);
+        let contacts = pbd::pbd_velocity_pass(&params, bounds, st, sc);
         if let Some(b) = pbd::pbd_apply_velocity(st, sc) {
             return Err(fault(b));
         }
-        kernels::update_particles(st);
+        pbd::pbd_particle_velocities(st);
         self.time += dt as f64;
         Ok(ContactCounts {
             contacts,
-            history_overflow: overflow,
             ..ContactCounts::default()
         })
     }

@@ -120,9 +120,147 @@ pub struct Particles {
     pub force: Vec<Vec4>,
     /// Contact torque about the particle centre of the last substep; `w` is 0.
     pub torque: Vec<Vec4>,
-    /// Contact history, [`HISTORY_SLOTS`] slots per particle.
+    /// Contact history, [`HISTORY_SLOTS`] slots per particle (the DEM's).
     pub history: ContactHistory,
+    /// Contact history of the position-based model: every contact of every particle.
+    pub contacts: ContactList,
     capacity: usize,
+}
+
+/// Particles per chunk of a [`ContactList`] (the stages' chunk, so a chunk of particles and
+/// its contacts go to one work item).
+pub const CONTACT_CHUNK: usize = super::kernels::PARTICLE_CHUNK;
+
+/// The contacts of one chunk of [`CONTACT_CHUNK`] particles: particle `k` of the chunk has the
+/// entries `start[k]..start[k + 1]`, in the order its contact stage wrote them.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct ContactChunk {
+    /// Where each particle's entries begin (one more entry than particles).
+    pub start: Vec<u32>,
+    /// Each entry's partner: a particle index or a boundary id (`PARTNER_*`).
+    pub partner: Vec<u32>,
+    /// Each entry's carried tangential displacement.
+    pub shear: Vec<Vec3>,
+}
+
+impl ContactChunk {
+    /// The entries of the chunk's `k`-th particle.
+    #[inline(always)]
+    pub fn of(&self, k: usize) -> std::ops::Range<usize> {
+        self.start[k] as usize..self.start[k + 1] as usize
+    }
+
+    /// Empties the chunk for rewriting: call [`Self::begin`] for each particle in order, push
+    /// its entries, then [`Self::finish`].
+    pub fn clear(&mut self) {
+        self.start.clear();
+        self.partner.clear();
+        self.shear.clear();
+    }
+
+    /// Starts the next particle's entries.
+    #[inline(always)]
+    pub fn begin(&mut self) {
+        self.start.push(self.partner.len() as u32);
+    }
+
+    /// Adds an entry to the current particle.
+    #[inline(always)]
+    pub fn push(&mut self, partner: u32, shear: Vec3) {
+        self.partner.push(partner);
+        self.shear.push(shear);
+    }
+
+    /// Ends the chunk after its last particle.
+    pub fn finish(&mut self) {
+        self.start.push(self.partner.len() as u32);
+    }
+
+    fn particles(&self) -> usize {
+        self.start.len().saturating_sub(1)
+    }
+
+    fn bytes(&self) -> usize {
+        4 * (self.start.capacity() + self.partner.capacity()) + 12 * self.shear.capacity()
+    }
+}
+
+/// Contact history that holds every contact, however many a particle has: a list of entries
+/// (partner and carried displacement) per particle, stored by chunks of [`CONTACT_CHUNK`]
+/// particles so that the stage that rewrites them runs one chunk per work item. Chunk `c`
+/// holds particles `c * CONTACT_CHUNK ..`; every chunk but the last is full.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct ContactList {
+    /// The chunks, in particle order.
+    pub chunks: Vec<ContactChunk>,
+}
+
+impl ContactList {
+    /// Appends a particle without contacts.
+    pub fn push_particle(&mut self) {
+        if self
+            .chunks
+            .last()
+            .is_none_or(|c| c.particles() == CONTACT_CHUNK)
+        {
+            self.chunks.push(ContactChunk {
+                start: vec![0],
+                ..ContactChunk::default()
+            });
+        }
+        let c = self.chunks.last_mut().expect("a chunk was just ensured");
+        c.start.push(c.partner.len() as u32);
+    }
+
+    /// Number of particles.
+    pub fn len(&self) -> usize {
+        self.chunks.iter().map(ContactChunk::particles).sum()
+    }
+
+    /// Whether it holds no particle.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// The entries of particle `i`: the chunk and the range within it.
+    #[inline(always)]
+    pub fn of(&self, i: usize) -> (&ContactChunk, std::ops::Range<usize>) {
+        let c = &self.chunks[i / CONTACT_CHUNK];
+        (c, c.of(i % CONTACT_CHUNK))
+    }
+
+    /// Entries over all particles.
+    pub fn entries(&self) -> usize {
+        self.chunks.iter().map(|c| c.partner.len()).sum()
+    }
+
+    /// Bytes allocated now.
+    pub fn bytes(&self) -> usize {
+        self.chunks.iter().map(ContactChunk::bytes).sum()
+    }
+
+    /// Removes particles `lo..hi`: their entries go, entries whose partner was removed are
+    /// dropped and the other particle ids move down ([`renumber_partner`]), each particle's
+    /// remaining entries kept in order; the chunks are cut again at [`CONTACT_CHUNK`].
+    pub fn remove_particles(&mut self, lo: usize, hi: usize) {
+        let old = std::mem::take(&mut self.chunks);
+        let mut i = 0usize;
+        for c in &old {
+            for k in 0..c.particles() {
+                if !(lo..hi).contains(&i) {
+                    self.push_particle();
+                    let out = self.chunks.last_mut().expect("pushed");
+                    for e in c.of(k) {
+                        if let Some(q) = renumber_partner(c.partner[e], lo as u32, hi as u32) {
+                            out.push(q, c.shear[e]);
+                        }
+                    }
+                    *out.start.last_mut().expect("pushed") = out.partner.len() as u32;
+                }
+                i += 1;
+            }
+        }
+    }
 }
 
 /// Contact history of the spring shear model, [`HISTORY_SLOTS`] slots per particle, one per
@@ -304,6 +442,7 @@ impl Particles {
             force: Vec::with_capacity(capacity),
             torque: Vec::with_capacity(capacity),
             history: ContactHistory::with_capacity(capacity),
+            contacts: ContactList::default(),
             capacity,
         }
     }
@@ -485,6 +624,7 @@ impl State {
             p.force.push(Vec4::ZERO);
             p.torque.push(Vec4::ZERO);
             p.history.push_particle();
+            p.contacts.push_particle();
         }
         Ok(id)
     }
@@ -538,6 +678,7 @@ impl State {
         }
         // Contact histories: partners are particle ids (or boundary ids, kept).
         p.history.renumber(first as u32, (first + count) as u32);
+        p.contacts.remove_particles(first, first + count);
         Ok((first, count))
     }
 
@@ -561,5 +702,78 @@ impl State {
             omega,
             frozen,
         )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A list of `n` particles where particle `i` has partners `partners(i)`, with the shear
+    /// `(i, partner, 0)`.
+    fn list(n: usize, partners: impl Fn(usize) -> Vec<u32>) -> ContactList {
+        let mut l = ContactList::default();
+        for i in 0..n {
+            l.push_particle();
+            let c = l.chunks.last_mut().unwrap();
+            for q in partners(i) {
+                c.push(q, Vec3::new(i as f32, q as f32, 0.0));
+            }
+            *c.start.last_mut().unwrap() = c.partner.len() as u32;
+        }
+        l
+    }
+
+    #[test]
+    fn a_contact_list_keeps_its_chunks_full_and_renumbers_on_removal() {
+        let n = 2 * CONTACT_CHUNK + 17;
+        // Each particle touches its two neighbours and, for every third one, the bedrock.
+        let partners = |i: usize| {
+            let mut v = vec![(i + n - 1) as u32 % n as u32, (i + 1) as u32 % n as u32];
+            if i % 3 == 0 {
+                v.push(PARTNER_BEDROCK);
+            }
+            v
+        };
+        let mut l = list(n, partners);
+        assert_eq!(l.len(), n);
+        assert_eq!(l.chunks.len(), 3);
+        let (c, r) = l.of(CONTACT_CHUNK + 4);
+        assert_eq!(
+            &c.partner[r],
+            &[CONTACT_CHUNK as u32 + 3, CONTACT_CHUNK as u32 + 5]
+        );
+        // Remove particles 10..20: the particles after them move down by ten.
+        l.remove_particles(10, 20);
+        assert_eq!(l.len(), n - 10);
+        assert_eq!(l.chunks.len(), 3);
+        assert!(
+            l.chunks[..2]
+                .iter()
+                .all(|c| c.start.len() == CONTACT_CHUNK + 1)
+        );
+        // Old particle 9 lost its partner 10, kept 8.
+        let (c, r) = l.of(9);
+        assert_eq!(&c.partner[r.clone()], &[8, PARTNER_BEDROCK]);
+        assert_eq!(c.shear[r.start], Vec3::new(9.0, 8.0, 0.0));
+        // Old particle 20 (now 10) lost 19, kept 21 (now 11).
+        let (c, r) = l.of(10);
+        assert_eq!(&c.partner[r.clone()], &[11]);
+        assert_eq!(c.shear[r.start], Vec3::new(20.0, 21.0, 0.0));
+        // Old particle 30 (now 20): partners 29, 31 and the bedrock, renumbered.
+        let (c, r) = l.of(20);
+        assert_eq!(&c.partner[r], &[19, 21, PARTNER_BEDROCK]);
+        assert_eq!(
+            l.entries(),
+            (0..n)
+                .filter(|i| !(10..20).contains(i))
+                .map(|i| {
+                    partners(i)
+                        .iter()
+                        .filter(|&&q| !(10..20).contains(&q))
+                        .count()
+                })
+                .sum::<usize>()
+        );
     }
 }
