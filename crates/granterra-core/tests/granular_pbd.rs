@@ -61,10 +61,8 @@ fn a_heap_left_alone_comes_to_rest() {
 }
 
 /// Under 1% of a diameter over ten simulated minutes, after 5 s of settling, stepping every
-/// frame (rest detection would stop the patch). Not met: 128 granules, drift over 600 s median
-/// 0.023 d, 99th percentile 0.71, largest 2.24 (granules on the heap's flank roll off).
+/// frame (rest detection would stop the patch): the granules sleep.
 #[test]
-#[ignore = "target not met: largest drift 2.24 d over 600 s (median 0.023; target 0.01)"]
 fn a_settled_heap_stays_put_for_ten_simulated_minutes() {
     let mut lab = heap(0.4, false, 3);
     run(&mut lab, 250);
@@ -81,6 +79,35 @@ fn a_settled_heap_stays_put_for_ten_simulated_minutes() {
         drift[n - 1]
     );
     assert!(drift[n - 1] < 0.01, "largest drift {} d", drift[n - 1]);
+}
+
+/// A settled box whose granules sleep still flows once its walls go: sleeping holds only
+/// granules that the frame's solve leaves where they were.
+#[test]
+fn a_sleeping_bed_flows_when_its_walls_are_taken_away() {
+    let mut lab = heap(0.4, true, 5);
+    // The walled lattice packs for about 16 s.
+    run(&mut lab, 1000);
+    let start = lab.sim().state().bodies.position.clone();
+    run(&mut lab, 50);
+    let still = lab.sim().state().bodies.position.clone();
+    let moved = |a: &[Vec3], b: &[Vec3]| {
+        a.iter()
+            .zip(b)
+            .map(|(p, q)| p.distance(*q))
+            .fold(0.0f32, f32::max)
+    };
+    let asleep = moved(&start, &still);
+    println!("largest motion of the walled bed over 1 s: {asleep:.5} d");
+    assert!(asleep < 0.01, "the walled bed moved {asleep} d in 1 s");
+    lab.sim_mut().set_walls(None);
+    run(&mut lab, 100);
+    let spread = moved(&still, &lab.sim().state().bodies.position);
+    println!("largest motion 2 s after the walls went: {spread:.2} d");
+    assert!(
+        spread > 2.0,
+        "the bed without walls moved at most {spread} d"
+    );
 }
 
 /// A ball of particles (an object of 57 particles, 0.35 m across at 5 cm) dropped at 20 m/s

@@ -144,6 +144,12 @@ pub struct MaterialSpec {
     /// height (the upper granule of a pair is `exp(k dh)` lighter in the position solve, so a
     /// deep bed stands in a few iterations; 0 turns it off; default 2).
     pub mass_scaling: Option<f32>,
+    /// Position-based model only: a granule that moved slower than this over each frame
+    /// (diameters per `t0`, as `rest_speed`) for `rest_time_s` sleeps while it stays that
+    /// slow: at each frame's end it is put back where the frame found it, with no velocity
+    /// (the particle sleeping of Macklin et al. 2014), so a bed at rest does not creep by the
+    /// solve's residual; 0 turns it off, and it is at most `rest_speed`. (default 0.01)
+    pub sleep_speed: Option<f32>,
 }
 
 fn default_preset() -> Preset {
@@ -184,6 +190,7 @@ impl MaterialSpec {
             max_travel: None,
             relaxation: None,
             mass_scaling: None,
+            sleep_speed: None,
         }
     }
 
@@ -217,6 +224,7 @@ impl MaterialSpec {
         p.max_travel = o(self.max_travel, p.max_travel);
         p.relaxation = o(self.relaxation, p.relaxation);
         p.mass_scaling = o(self.mass_scaling, p.mass_scaling);
+        p.sleep_speed = o(self.sleep_speed, p.sleep_speed);
         m.validate()?;
         Ok(m)
     }
@@ -282,6 +290,8 @@ pub struct PbdMaterial {
     pub relaxation: f32,
     /// Mass scaling per diameter of height.
     pub mass_scaling: f32,
+    /// Speed over a frame under which a granule sleeps, diameters per `t0` (0: never).
+    pub sleep_speed: f32,
 }
 
 impl PbdMaterial {
@@ -427,6 +437,7 @@ impl Material {
                 max_travel: 0.4,
                 relaxation: 1.0,
                 mass_scaling: 2.0,
+                sleep_speed: 0.01,
             },
         };
         // Rock: stiffer, with the friction, the DEM's damping and the position-based model's
@@ -537,6 +548,14 @@ impl Material {
         }
         if !(p.mass_scaling.is_finite() && (0.0..=10.0).contains(&p.mass_scaling)) {
             return bad("mass_scaling", p.mass_scaling, "must be between 0 and 10");
+        }
+        if !(p.sleep_speed.is_finite() && p.sleep_speed >= 0.0 && p.sleep_speed <= self.rest_speed)
+        {
+            return bad(
+                "sleep_speed",
+                p.sleep_speed,
+                "must be at least 0 and at most rest_speed",
+            );
         }
         Ok(())
     }

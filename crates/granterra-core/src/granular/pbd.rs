@@ -130,6 +130,15 @@ pub struct PbdScratch {
     pub body_granule: Vec<bool>,
     /// Body positions at the start of the frame.
     pub frame_start: Vec<Vec3>,
+    /// Body orientations at the start of the frame.
+    pub frame_start_orientation: Vec<Quat>,
+    /// The contact history at the start of the frame (what a sleeping granule's particles
+    /// keep).
+    pub frame_start_contacts: ContactList,
+    /// Per particle: whether its granule slept at the end of the frame.
+    pub asleep: Vec<bool>,
+    /// Per body: frames in a row it moved less than the sleeping limit ([`Self::sleep`]).
+    pub slow_frames: Vec<u32>,
     /// Rotation vector of each body over the frame so far.
     pub frame_rotation: Vec<Vec3>,
     /// Each body's velocity, angular velocity and angular momentum averaged over the last
@@ -223,6 +232,10 @@ impl PbdScratch {
             + 36 * self.body_inv_inertia.capacity()
             + 4 * self.body_iso_inertia.capacity()
             + self.body_granule.capacity()
+            + 16 * self.frame_start_orientation.capacity()
+            + self.frame_start_contacts.bytes()
+            + self.asleep.capacity()
+            + 4 * self.slow_frames.capacity()
             + 12 * (self.frame_start.capacity()
                 + self.frame_rotation.capacity()
                 + self.frame_velocity.capacity()
@@ -309,10 +322,14 @@ impl PbdScratch {
             });
     }
 
-    /// Starts a frame: the bodies' positions now, no rotation yet.
-    pub fn begin_frame(&mut self, bodies: &Bodies) {
+    /// Starts a frame: the bodies' poses and the contact history now, no rotation yet.
+    pub fn begin_frame(&mut self, bodies: &Bodies, contacts: &ContactList) {
+        self.frame_start_contacts.clone_from(contacts);
         self.frame_start.clear();
         self.frame_start.extend_from_slice(&bodies.position);
+        self.frame_start_orientation.clear();
+        self.frame_start_orientation
+            .extend_from_slice(&bodies.orientation);
         self.frame_rotation.clear();
         self.frame_rotation.resize(bodies.len(), Vec3::ZERO);
     }
@@ -340,6 +357,71 @@ impl PbdScratch {
                 w,
             ));
         }
+    }
+
+    /// Granule sleeping (Macklin et al. 2014's particle sleeping, by bodies), before
+    /// [`Self::end_frame`]: a free granule that moved less than `limit` (diameters) over the
+    /// frame, its centre and its particles' turn about it alike, counts a slow frame (any other
+    /// frame restarts its count); once it has counted `frames` in a row it sleeps in each
+    /// further slow frame: it is put back in the pose the frame found it in, with no velocity,
+    /// and its particles' contact history as the frame found it. The solve's residual then
+    /// moves a bed at rest back and forth within a frame but not from frame to frame, while a
+    /// granule that starts to move from rest (a support gone, a push) moves more than `limit`
+    /// in a frame and goes on. Objects never sleep. Returns how many granules slept (their
+    /// particles still need their poses' positions).
+    pub fn sleep(
+        &mut self,
+        bodies: &mut Bodies,
+        contacts: &mut ContactList,
+        limit: f32,
+        frames: u32,
+    ) -> usize {
+        // Bodies added or removed: the counts start again.
+        if self.slow_frames.len() != bodies.len() {
+            self.slow_frames.clear();
+            self.slow_frames.resize(bodies.len(), 0);
+        }
+        // Bodies or particles added or removed within the frame: nothing to compare with.
+        if bodies.len() != self.frame_start.len()
+            || contacts.len() != self.frame_start_contacts.len()
+        {
+            return 0;
+        }
+        // A granule's particles lie sqrt(3/8) from its centre.
+        let arm = (3.0f32 / 8.0).sqrt();
+        let limit2 = limit * limit;
+        let mut slept = 0;
+        self.asleep.clear();
+        self.asleep.resize(contacts.len(), false);
+        for i in 0..bodies.len() {
+            if bodies.inv_mass[i] == 0.0 || bodies.kind[i] != BodyKind::Granule {
+                continue;
+            }
+            let moved = (bodies.position[i] - self.frame_start[i]).length_squared();
+            let turned = self.frame_rotation[i].length_squared() * arm * arm;
+            if !(moved < limit2 && turned < limit2) {
+                self.slow_frames[i] = 0;
+                continue;
+            }
+            if self.slow_frames[i] < frames {
+                self.slow_frames[i] += 1;
+                continue;
+            }
+            bodies.position[i] = self.frame_start[i];
+            bodies.orientation[i] = self.frame_start_orientation[i];
+            bodies.velocity[i] = Vec3::ZERO;
+            bodies.omega[i] = Vec3::ZERO;
+            bodies.momentum[i] = Vec3::ZERO;
+            bodies.angular_momentum[i] = Vec3::ZERO;
+            let first = bodies.first_particle[i] as usize;
+            let last = first + bodies.particle_count[i] as usize;
+            self.asleep[first..last].fill(true);
+            slept += 1;
+        }
+        if slept > 0 {
+            contacts.restore(&self.frame_start_contacts, &self.asleep);
+        }
+        slept
     }
 
     fn resize(&mut self, bodies: usize, particles: usize) {

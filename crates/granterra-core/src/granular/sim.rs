@@ -6,6 +6,7 @@ use serde::Serialize;
 use super::boundary::{Bedrock, Container, Walls};
 use super::grid::GridParams;
 use super::kernels::{self, ContactCounts, LawInputs};
+use super::material::STANDARD_GRAVITY;
 use super::material::{ContactParams, GranularModel, Material};
 use super::neighbors::{self, NeighbourList};
 use super::pbd::{self, BodyView, PbdBoundaries, PbdParams, PbdScratch};
@@ -696,7 +697,8 @@ impl GranularSim {
                 self.params.dt = FRAME_DT / self.substeps as f32;
             }
             if self.config.material.model == GranularModel::Pbd {
-                self.pbd.begin_frame(&self.state.bodies);
+                self.pbd
+                    .begin_frame(&self.state.bodies, &self.state.particles.contacts);
             }
         }
         let mut taken = 0;
@@ -730,8 +732,22 @@ impl GranularSim {
         };
         self.frame_progress = 0;
         self.frame_overflow = 0;
-        let b = &mut self.state.bodies;
         let m = &self.config.material;
+        if m.model == GranularModel::Pbd && stats.substeps > 0 && m.pbd.sleep_speed > 0.0 {
+            let limit = m.pbd.sleep_speed
+                * (STANDARD_GRAVITY / self.config.particle_scale_m).sqrt()
+                * FRAME_DT;
+            if self.pbd.sleep(
+                &mut self.state.bodies,
+                &mut self.state.particles.contacts,
+                limit,
+                (m.rest_time_s / FRAME_DT).ceil() as u32,
+            ) > 0
+            {
+                kernels::update_particles(&mut self.state);
+            }
+        }
+        let b = &mut self.state.bodies;
         let rest_speed = m.rest_speed_sim(self.config.particle_scale_m);
         let (ke, all) = match m.model {
             GranularModel::Dem => kernels::rest_detect(

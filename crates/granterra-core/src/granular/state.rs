@@ -239,6 +239,30 @@ impl ContactList {
         self.chunks.iter().map(ContactChunk::bytes).sum()
     }
 
+    /// Gives every particle `i` with `take[i]` its entries in `from` (a list of the same
+    /// particles), the others keeping theirs, in order.
+    pub fn restore(&mut self, from: &ContactList, take: &[bool]) {
+        debug_assert_eq!(self.len(), from.len());
+        let mut spare = ContactChunk::default();
+        for (c, (cur, old)) in self.chunks.iter_mut().zip(&from.chunks).enumerate() {
+            let base = c * CONTACT_CHUNK;
+            let n = cur.particles();
+            if !take[base..base + n].iter().any(|&t| t) {
+                continue;
+            }
+            spare.clear();
+            for k in 0..n {
+                let src = if take[base + k] { &*old } else { &*cur };
+                spare.begin();
+                let r = src.of(k);
+                spare.partner.extend_from_slice(&src.partner[r.clone()]);
+                spare.shear.extend_from_slice(&src.shear[r]);
+            }
+            spare.finish();
+            std::mem::swap(cur, &mut spare);
+        }
+    }
+
     /// Removes particles `lo..hi`: their entries go, entries whose partner was removed are
     /// dropped and the other particle ids move down ([`renumber_partner`]), each particle's
     /// remaining entries kept in order; the chunks are cut again at [`CONTACT_CHUNK`].
