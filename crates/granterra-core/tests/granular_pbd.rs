@@ -111,7 +111,8 @@ fn a_sleeping_bed_flows_when_its_walls_are_taken_away() {
 }
 
 /// A ball of particles (an object of 57 particles, 0.35 m across at 5 cm) dropped at 20 m/s
-/// onto a settled heap: no fault, no energy gained, the object stopped by the sand.
+/// onto a settled heap: no fault, no energy gained, the object stopped by the sand. The ball
+/// rebounds about 5 m and lands again about 2 s later, so it is judged after 6 s.
 #[test]
 fn an_object_hitting_the_sand_at_twenty_metres_a_second_stays_finite() {
     let mut lab = heap(0.4, true, 5);
@@ -159,7 +160,7 @@ fn an_object_hitting_the_sand_at_twenty_metres_a_second_stays_finite() {
         .unwrap() as usize;
     let e0 = sim.energy().kinetic + sim.energy().potential;
     let mut most = 0;
-    for frame in 0..150 {
+    for frame in 0..300 {
         let st = sim.step_frame().unwrap();
         most = most.max(st.passes);
         let e = sim.energy();
@@ -173,7 +174,7 @@ fn an_object_hitting_the_sand_at_twenty_metres_a_second_stays_finite() {
     let b = &sim.state().bodies;
     assert!(b.position.iter().all(|p| p.is_finite()));
     let v = b.velocity[ball].length() * 0.05;
-    println!("impact: most passes in a frame {most}, ball speed after 3 s {v:.3} m/s");
+    println!("impact: most passes in a frame {most}, ball speed after 6 s {v:.3} m/s");
     assert!(v < 0.5, "the ball still moves at {v} m/s");
     assert!(
         most > 8,
@@ -246,6 +247,8 @@ fn bad_position_based_settings_are_refused_by_name() {
         ("restitution = 1.5", "material.restitution"),
         ("max_travel = nan", "material.max_travel"),
         ("mass_scaling = -1.0", "material.mass_scaling"),
+        ("sleep_speed = -0.01", "material.sleep_speed"),
+        ("sleep_speed = 0.5", "material.sleep_speed"),
     ] {
         let spec: MaterialSpec = toml::from_str(&format!("model = \"pbd\"\n{text}")).unwrap();
         let e = spec.resolve().unwrap_err().to_string();

@@ -35,6 +35,7 @@ use super::material::{Material, PbdMaterial};
 use super::neighbors::NeighbourList;
 use super::state::{
     Bodies, BodyKind, ContactList, PARTNER_BEDROCK, PARTNER_CONTAINER, PARTNER_WALL0, State,
+    is_boundary_partner,
 };
 use super::{FRAME_DT, PARTICLE_RADIUS};
 
@@ -139,6 +140,10 @@ pub struct PbdScratch {
     pub asleep: Vec<bool>,
     /// Per body: frames in a row it moved less than the sleeping limit ([`Self::sleep`]).
     pub slow_frames: Vec<u32>,
+    /// Per body: its parent in the islands' union-find ([`Self::sleep`]).
+    pub island: Vec<u32>,
+    /// Per island root: whether one of its bodies is not slow.
+    pub island_awake: Vec<bool>,
     /// Rotation vector of each body over the frame so far.
     pub frame_rotation: Vec<Vec3>,
     /// Each body's velocity, angular velocity and angular momentum averaged over the last
@@ -235,7 +240,8 @@ impl PbdScratch {
             + 16 * self.frame_start_orientation.capacity()
             + self.frame_start_contacts.bytes()
             + self.asleep.capacity()
-            + 4 * self.slow_frames.capacity()
+            + 4 * (self.slow_frames.capacity() + self.island.capacity())
+            + self.island_awake.capacity()
             + 12 * (self.frame_start.capacity()
                 + self.frame_rotation.capacity()
                 + self.frame_velocity.capacity()
@@ -359,52 +365,98 @@ impl PbdScratch {
         }
     }
 
-    /// Granule sleeping (Macklin et al. 2014's particle sleeping, by bodies), before
-    /// [`Self::end_frame`]: a free granule that moved less than `limit` (diameters) over the
-    /// frame, its centre and its particles' turn about it alike, counts a slow frame (any other
-    /// frame restarts its count); once it has counted `frames` in a row it sleeps in each
-    /// further slow frame: it is put back in the pose the frame found it in, with no velocity,
-    /// and its particles' contact history as the frame found it. The solve's residual then
-    /// moves a bed at rest back and forth within a frame but not from frame to frame, while a
-    /// granule that starts to move from rest (a support gone, a push) moves more than `limit`
-    /// in a frame and goes on. Objects never sleep. Returns how many granules slept (their
-    /// particles still need their poses' positions).
-    pub fn sleep(
-        &mut self,
-        bodies: &mut Bodies,
-        contacts: &mut ContactList,
-        limit: f32,
-        frames: u32,
-    ) -> usize {
+    /// Sleeping (Macklin et al. 2014's particle sleeping, by islands of bodies, as rigid-body
+    /// engines sleep islands), before [`Self::end_frame`]. A free body that moved less than
+    /// `limit` (diameters) over the frame, its centre and its particles' turn about it alike,
+    /// counts a slow frame (any other frame restarts its count); it is slow once it has
+    /// counted `frames` in a row. The free bodies that touch (the contact history's entries)
+    /// form islands; an island whose bodies are all slow sleeps: each of its bodies is put
+    /// back in the pose the frame found it in, with no velocity, and its particles' contact
+    /// history as the frame found it. A bed at rest then moves back and forth within a frame
+    /// by the solve's residual but not from frame to frame; an island with one body moving
+    /// stays awake whole (a body put back beside one that was not would push it every frame),
+    /// and a body that starts to move from rest moves more than `limit` in a frame and wakes
+    /// its island. Returns how many bodies slept (their particles still need their poses'
+    /// positions).
+    pub fn sleep(&mut self, state: &mut State, limit: f32, frames: u32) -> usize {
+        let State { bodies, particles } = state;
+        let n = bodies.len();
         // Bodies added or removed: the counts start again.
-        if self.slow_frames.len() != bodies.len() {
+        if self.slow_frames.len() != n {
             self.slow_frames.clear();
-            self.slow_frames.resize(bodies.len(), 0);
+            self.slow_frames.resize(n, 0);
         }
         // Bodies or particles added or removed within the frame: nothing to compare with.
-        if bodies.len() != self.frame_start.len()
-            || contacts.len() != self.frame_start_contacts.len()
-        {
+        let contacts = &mut particles.contacts;
+        if n != self.frame_start.len() || contacts.len() != self.frame_start_contacts.len() {
             return 0;
         }
-        // A granule's particles lie sqrt(3/8) from its centre.
-        let arm = (3.0f32 / 8.0).sqrt();
         let limit2 = limit * limit;
+        for i in 0..n {
+            if bodies.inv_mass[i] == 0.0 {
+                continue;
+            }
+            let first = bodies.first_particle[i] as usize;
+            let last = first + bodies.particle_count[i] as usize;
+            // The farthest particle centre from the body's centre.
+            let arm2 = particles.offset[first..last]
+                .iter()
+                .map(|o| o.length_squared())
+                .fold(0.0f32, f32::max);
+            let moved = (bodies.position[i] - self.frame_start[i]).length_squared();
+            let turned = self.frame_rotation[i].length_squared() * arm2;
+            self.slow_frames[i] = if moved < limit2 && turned < limit2 {
+                self.slow_frames[i].saturating_add(1)
+            } else {
+                0
+            };
+        }
+        // Islands: union-find over the contacts between free bodies.
+        let island = &mut self.island;
+        island.clear();
+        island.extend(0..n as u32);
+        fn root(island: &mut [u32], mut a: u32) -> u32 {
+            while island[a as usize] != a {
+                let up = island[island[a as usize] as usize];
+                island[a as usize] = up;
+                a = up;
+            }
+            a
+        }
+        for (p, &b) in particles.body.iter().enumerate() {
+            if bodies.inv_mass[b as usize] == 0.0 {
+                continue;
+            }
+            let (c, r) = contacts.of(p);
+            for &q in &c.partner[r] {
+                if is_boundary_partner(q) {
+                    continue;
+                }
+                let other = particles.body[q as usize];
+                if bodies.inv_mass[other as usize] == 0.0 {
+                    continue;
+                }
+                let (x, y) = (root(island, b), root(island, other));
+                if x != y {
+                    island[x.max(y) as usize] = x.min(y);
+                }
+            }
+        }
+        // An island is awake where one of its bodies is not slow.
+        let awake = &mut self.island_awake;
+        awake.clear();
+        awake.resize(n, false);
+        for i in 0..n {
+            if bodies.inv_mass[i] != 0.0 && self.slow_frames[i] <= frames {
+                let r = root(island, i as u32) as usize;
+                awake[r] = true;
+            }
+        }
         let mut slept = 0;
         self.asleep.clear();
         self.asleep.resize(contacts.len(), false);
-        for i in 0..bodies.len() {
-            if bodies.inv_mass[i] == 0.0 || bodies.kind[i] != BodyKind::Granule {
-                continue;
-            }
-            let moved = (bodies.position[i] - self.frame_start[i]).length_squared();
-            let turned = self.frame_rotation[i].length_squared() * arm * arm;
-            if !(moved < limit2 && turned < limit2) {
-                self.slow_frames[i] = 0;
-                continue;
-            }
-            if self.slow_frames[i] < frames {
-                self.slow_frames[i] += 1;
+        for i in 0..n {
+            if bodies.inv_mass[i] == 0.0 || awake[root(island, i as u32) as usize] {
                 continue;
             }
             bodies.position[i] = self.frame_start[i];

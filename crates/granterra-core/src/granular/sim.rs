@@ -738,8 +738,7 @@ impl GranularSim {
                 * (STANDARD_GRAVITY / self.config.particle_scale_m).sqrt()
                 * FRAME_DT;
             if self.pbd.sleep(
-                &mut self.state.bodies,
-                &mut self.state.particles.contacts,
+                &mut self.state,
                 limit,
                 (m.rest_time_s / FRAME_DT).ceil() as u32,
             ) > 0
