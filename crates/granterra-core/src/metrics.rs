@@ -567,6 +567,13 @@ pub struct RunSummary {
     /// patches in the frames a conversion overlaps; this measures what the conversion adds to
     /// a frame. None without conversion work.
     pub conversion_cost_ratio: Option<f64>,
+    /// Frame times of the frames that stepped a patch (`patch_frames_stepped` above 0): the
+    /// frames that do the simulation's work.
+    pub frame_ms_stepping: MsStats,
+    /// The work ratio: the worst frame during a conversion over the median frame that
+    /// stepped a patch. Idle frames (nothing to step) do not lower the median it divides by,
+    /// as they do `stutter_ratio`'s. None without a conversion or without a stepping frame.
+    pub work_ratio: Option<f64>,
     /// Frame intervals (`FrameRow::interval_ms`: start to start, the pacing wait included).
     pub interval_ms: MsStats,
     /// The stutter ratio of the intervals: the longest interval of a frame during a
@@ -633,6 +640,15 @@ impl RunSummary {
             let worst = converting.iter().map(|r| r.frame_ms).fold(0.0, f64::max);
             Some(worst / frame_ms.median)
         };
+        let frame_ms_stepping = MsStats::of(
+            rows.iter()
+                .filter(|r| r.patch_frames_stepped > 0)
+                .map(|r| r.frame_ms),
+        );
+        let work_ratio = (!converting.is_empty() && frame_ms_stepping.median > 0.0).then(|| {
+            let worst = converting.iter().map(|r| r.frame_ms).fold(0.0, f64::max);
+            worst / frame_ms_stepping.median
+        });
         let worst_work = rows.iter().map(|r| r.convert_ms).fold(0.0, f64::max);
         let conversion_cost_ratio = (worst_work > 0.0 && frame_ms.median > 0.0)
             .then(|| (frame_ms.median + worst_work) / frame_ms.median);
@@ -676,6 +692,8 @@ impl RunSummary {
             stutter_ratio,
             stutter_ratio_local,
             conversion_cost_ratio,
+            frame_ms_stepping,
+            work_ratio,
             interval_ms,
             stutter_ratio_paced,
             patch_frames_stepped: rows.iter().map(|r| r.patch_frames_stepped).sum(),
@@ -876,9 +894,38 @@ mod tests {
         // The work's ratio takes the median of the work (nearest rank: an idle frame's).
         assert_eq!(s.frame_ms.median, 2.0);
         assert_eq!(s.stutter_ratio, Some(13.0));
+        // Every frame stepped a patch here, so the work ratio divides by the same median.
+        assert_eq!(s.work_ratio, Some(13.0));
         assert_eq!((s.patch_frames_stepped, s.patch_frames_skipped), (20, 10));
         rows[5].patches.staging = 0;
         assert_eq!(RunSummary::from_rows(&rows).stutter_ratio_paced, None);
+    }
+
+    #[test]
+    fn the_work_ratio_divides_by_the_frames_that_step_a_patch() {
+        // 80 idle frames of 0.5 ms and 20 frames of 12 ms that step a patch; a conversion
+        // frame of 15 ms among the stepping ones.
+        let mut rows: Vec<FrameRow> = (0..100)
+            .map(|i| FrameRow {
+                frame: i,
+                frame_ms: if i < 80 { 0.5 } else { 12.0 },
+                patch_frames_stepped: u64::from(i >= 80),
+                ..Default::default()
+            })
+            .collect();
+        assert_eq!(RunSummary::from_rows(&rows).work_ratio, None);
+        rows[90].patches.settling = 1;
+        rows[90].frame_ms = 15.0;
+        let s = RunSummary::from_rows(&rows);
+        assert_eq!(s.frame_ms_stepping.median, 12.0);
+        assert_eq!(s.work_ratio, Some(1.25));
+        // Over every frame the same conversion reads 30 times the median (an idle frame).
+        assert_eq!(s.stutter_ratio, Some(30.0));
+        // No frame steps a patch: no work ratio.
+        for r in &mut rows {
+            r.patch_frames_stepped = 0;
+        }
+        assert_eq!(RunSummary::from_rows(&rows).work_ratio, None);
     }
 
     #[test]
