@@ -556,9 +556,9 @@ fn patch_granules(scene: &Scene, x: f32, z: f32, s: f32) -> usize {
     let hf = scene.build_heightfield().unwrap();
     let spec = PatchSpec {
         center_m: [x, z],
-        size_m: scene.manager.patch_size_m,
+        size_m: scene.manager.settings.pool.patch_size_m,
         particle_scale_m: s,
-        depth_m: scene.manager.patch_depth_m,
+        depth_m: scene.manager.settings.pool.patch_depth_m,
     };
     to_granules(&hf, &spec, &ToGranulesOptions::default())
         .unwrap()
@@ -571,7 +571,7 @@ fn scale_at(scene: &Scene, x: f32, z: f32, t: f32) -> f32 {
     let frame: CameraPose = frame_terrain(&hf);
     let eye = scene.camera.pose_at(t, frame).eye;
     let p = glam::Vec3::new(x, hf.sample_bilinear(x, z), z);
-    scene.manager.scale_for_distance(eye.distance(p))
+    scene.manager.trigger.scale_for_distance(eye.distance(p))
 }
 
 fn shell_particles(scene: &Scene, object: usize, s: f32) -> usize {
@@ -663,9 +663,15 @@ fn paper_scenes_have_the_papers_counts() {
         places(spawns.iter().map(|s| s.position).collect()),
         places(at_once.iter().map(|s| s.position).collect())
     );
-    assert_eq!(s3b.manager.particle_scale_m, s3.manager.particle_scale_m);
-    assert_eq!(s3b.manager.patch_size_m, s3.manager.patch_size_m);
-    assert_eq!(s3b.manager.pool_size, 10);
+    assert_eq!(
+        s3b.manager.trigger.particle_scale_m,
+        s3.manager.trigger.particle_scale_m
+    );
+    assert_eq!(
+        s3b.manager.settings.pool.patch_size_m,
+        s3.manager.settings.pool.patch_size_m
+    );
+    assert_eq!(s3b.manager.settings.pool.size, 10);
 }
 
 #[test]

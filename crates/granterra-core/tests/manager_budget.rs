@@ -23,11 +23,10 @@ mod manager_support;
 use manager_support::*;
 
 fn settings(budget: ConversionBudget) -> ManagerSettings {
-    ManagerSettings {
-        revert_after_s: 1.0,
-        conversion_budget: budget,
-        ..small_patches()
-    }
+    let mut cfg = small_patches();
+    cfg.revert.after_s = 1.0;
+    cfg.conversion.budget = budget;
+    cfg
 }
 
 /// The CPU backend, counting its sliced calls, failing at a chosen one or reading back a NaN.
@@ -114,12 +113,17 @@ fn sliced_conversions_keep_to_the_budget_and_match_the_unsliced_patch_bit_for_bi
     assert!(particles > 1000, "{particles} particles");
     // Unsliced: the conversion and the first upload in the first update, a whole frame of
     // settling per update, the revert's image whole in one update.
-    assert_eq!(whole.reports[0].to_granules_inline, 1);
-    assert!(whole.reports.iter().any(|r| r.revert_rows == 128));
+    assert_eq!(whole.reports[0].conversion.to_granules_inline, 1);
+    assert!(
+        whole
+            .reports
+            .iter()
+            .any(|r| r.conversion.revert_rows == 128)
+    );
     let spf = whole
         .reports
         .iter()
-        .map(|r| r.settle_substeps)
+        .map(|r| r.conversion.settle_substeps)
         .max()
         .unwrap();
     assert!(spf > 4, "{spf} substeps per frame");
@@ -141,35 +145,59 @@ fn sliced_conversions_keep_to_the_budget_and_match_the_unsliced_patch_bit_for_bi
     let (settled_sliced, hf_sliced) = cycle(&mut sliced);
     for (k, r) in sliced.reports.iter().enumerate() {
         assert!(
-            r.settle_particle_substeps <= budget,
+            r.conversion.settle_particle_substeps <= budget,
             "update {k}: {} particle-substeps of settling (budget {budget})",
-            r.settle_particle_substeps
+            r.conversion.settle_particle_substeps
         );
-        assert!(r.settle_substeps <= 4, "update {k}: {}", r.settle_substeps);
-        assert!(r.revert_rows <= 16, "update {k}: {} rows", r.revert_rows);
-        assert_eq!(r.to_granules_inline, 0, "update {k}");
+        assert!(
+            r.conversion.settle_substeps <= 4,
+            "update {k}: {}",
+            r.conversion.settle_substeps
+        );
+        assert!(
+            r.conversion.revert_rows <= 16,
+            "update {k}: {} rows",
+            r.conversion.revert_rows
+        );
+        assert_eq!(r.conversion.to_granules_inline, 0, "update {k}");
     }
-    let started: u32 = sliced.reports.iter().map(|r| r.to_granules_started).sum();
-    let finished: u32 = sliced.reports.iter().map(|r| r.to_granules_finished).sum();
+    let started: u32 = sliced
+        .reports
+        .iter()
+        .map(|r| r.conversion.to_granules_started)
+        .sum();
+    let finished: u32 = sliced
+        .reports
+        .iter()
+        .map(|r| r.conversion.to_granules_finished)
+        .sum();
     assert_eq!((started, finished), (1, 1));
     // The worker's result is taken in at a later update than the one that started it.
     let start = sliced
         .reports
         .iter()
-        .position(|r| r.to_granules_started == 1)
+        .position(|r| r.conversion.to_granules_started == 1)
         .unwrap();
     let taken = sliced
         .reports
         .iter()
-        .position(|r| r.to_granules_finished == 1)
+        .position(|r| r.conversion.to_granules_finished == 1)
         .unwrap();
     assert!(taken > start);
     // The work really was spread: 128 rows in 8 updates, settling over more updates than
     // the unsliced run's.
-    let revert_updates = sliced.reports.iter().filter(|r| r.revert_rows > 0).count();
+    let revert_updates = sliced
+        .reports
+        .iter()
+        .filter(|r| r.conversion.revert_rows > 0)
+        .count();
     assert_eq!(revert_updates, 8);
-    let settle_updates =
-        |run: &Run<SliceBackend>| run.reports.iter().filter(|r| r.settle_substeps > 0).count();
+    let settle_updates = |run: &Run<SliceBackend>| {
+        run.reports
+            .iter()
+            .filter(|r| r.conversion.settle_substeps > 0)
+            .count()
+    };
     assert!(
         settle_updates(&sliced) >= settle_updates(&whole) * (spf as usize / 4),
         "{} sliced vs {} whole settle updates",
@@ -230,7 +258,7 @@ fn a_failing_worker_conversion_and_a_bad_read_back_abort_with_the_lease_restored
         to_granules_thread: true,
         ..Default::default()
     });
-    s.calibration = Some(Calibration {
+    s.conversion.calibration = Some(Calibration {
         jitter: -1.0,
         ..Calibration::default()
     });
@@ -286,18 +314,21 @@ fn a_contact_during_a_sliced_revert_cancels_it_and_the_patch_reverts_later() {
         run.frame();
     }
     assert_eq!(run.state(id), Some(PatchState::Reverting));
-    assert_eq!(run.reports.last().unwrap().revert_rows, 8);
+    assert_eq!(run.reports.last().unwrap().conversion.revert_rows, 8);
     assert!(run.reports.last().unwrap().reverted.is_empty());
     run.m.notify_contact(id, run.now).unwrap();
     assert_eq!(run.state(id), Some(PatchState::Active));
     assert!(bits(&run.hf) == bits(&rolling()));
     run.frame();
-    assert_eq!(run.reports.last().unwrap().revert_rows, 0);
+    assert_eq!(run.reports.last().unwrap().conversion.revert_rows, 0);
     assert!(run.reports.last().unwrap().particles_drawn > 1000);
     // It reverts in full (16 bands from the start) once idle again.
     let before = run.reports.len();
     run.until(id, PatchState::Free, 2000);
-    let rows: u32 = run.reports[before..].iter().map(|r| r.revert_rows).sum();
+    let rows: u32 = run.reports[before..]
+        .iter()
+        .map(|r| r.conversion.revert_rows)
+        .sum();
     assert_eq!(rows, 128);
     assert_eq!(
         run.last_transition(id),
@@ -400,7 +431,7 @@ fn bad_budgets_are_refused_naming_the_field() {
          revert_budget_rows = 32\nto_granules_thread = true\n",
     )
     .unwrap();
-    let b = ManagerSettings::from_spec(&scene.manager).conversion_budget;
+    let b = scene.manager.settings.conversion.budget;
     assert_eq!(
         b,
         ConversionBudget {
@@ -413,11 +444,7 @@ fn bad_budgets_are_refused_naming_the_field() {
         }
     );
     let default = parse("[manager]\npool_size = 2\n").unwrap();
-    assert!(
-        !ManagerSettings::from_spec(&default.manager)
-            .conversion_budget
-            .is_sliced()
-    );
+    assert!(!default.manager.settings.conversion.budget.is_sliced());
     for (text, field) in [
         (
             "conversion_budget_ms = -1.0",

@@ -18,10 +18,9 @@ mod manager_support;
 use manager_support::*;
 
 fn settings(pool: usize) -> ManagerSettings {
-    ManagerSettings {
-        pool_size: pool,
-        ..small_patches()
-    }
+    let mut cfg = small_patches();
+    cfg.pool.size = pool;
+    cfg
 }
 
 /// A backend wrapping the CPU one that fails on command: an error or a NaN energy at a chosen
@@ -107,9 +106,10 @@ fn rms_over(a: &Heightfield, b: &Heightfield, r: granterra_core::heightfield::Re
 fn a_full_cycle_on_flat_terrain_walks_every_state_and_returns_the_heightfield() {
     let hf0 = flat();
     let mut run = Run::new(
-        ManagerSettings {
-            revert_after_s: 4.0,
-            ..settings(1)
+        {
+            let mut cfg = settings(1);
+            cfg.revert.after_s = 4.0;
+            cfg
         },
         vec![CpuBackend::new()],
         hf0.clone(),
@@ -136,7 +136,7 @@ fn a_full_cycle_on_flat_terrain_walks_every_state_and_returns_the_heightfield() 
         alphas.push(run.m.patch(id).unwrap().alpha);
         let r = run.frame().clone();
         if run.state(id) == Some(PatchState::FadingIn) {
-            assert!(r.patch_frames_stepped > 0, "a fading patch steps");
+            assert!(r.step.patch_frames > 0, "a fading patch steps");
         }
     }
     assert!(
@@ -156,7 +156,7 @@ fn a_full_cycle_on_flat_terrain_walks_every_state_and_returns_the_heightfield() 
     // At rest: drawn, not stepped.
     let r = run.frame().clone();
     assert_eq!(run.state(id), Some(PatchState::AtRest));
-    assert_eq!(r.patch_frames_stepped, 0);
+    assert_eq!(r.step.patch_frames, 0);
     assert_eq!(r.particles_active, 0);
     assert!(r.particles_drawn > 1000);
     assert_eq!(r.counts.at_rest, 1);
@@ -230,9 +230,10 @@ fn a_full_cycle_on_flat_terrain_walks_every_state_and_returns_the_heightfield() 
 #[test]
 fn contacts_wake_a_resting_patch_keep_a_fading_one_fading_and_cancel_a_revert() {
     let mut run = Run::new(
-        ManagerSettings {
-            revert_after_s: 3.0,
-            ..settings(1)
+        {
+            let mut cfg = settings(1);
+            cfg.revert.after_s = 3.0;
+            cfg
         },
         vec![CpuBackend::new()],
         flat(),
@@ -246,7 +247,7 @@ fn contacts_wake_a_resting_patch_keep_a_fading_one_fading_and_cancel_a_revert() 
     let a0 = run.m.patch(id).unwrap().alpha;
     let r = run.frame().clone();
     assert_eq!(run.state(id), Some(PatchState::FadingIn));
-    assert!(r.patch_frames_stepped > 0);
+    assert!(r.step.patch_frames > 0);
     assert!(run.m.patch(id).unwrap().alpha > a0);
     assert_eq!(
         run.transitions(id).len(),
@@ -261,7 +262,7 @@ fn contacts_wake_a_resting_patch_keep_a_fading_one_fading_and_cancel_a_revert() 
     run.m.notify_contact(id, t_contact).unwrap();
     assert_eq!(run.state(id), Some(PatchState::Active));
     let r = run.frame().clone();
-    assert!(r.patch_frames_stepped > 0, "a woken patch steps");
+    assert!(r.step.patch_frames > 0, "a woken patch steps");
     let last = *run.transitions(id).last().unwrap();
     assert!(
         matches!(
@@ -301,10 +302,11 @@ fn contacts_wake_a_resting_patch_keep_a_fading_one_fading_and_cancel_a_revert() 
 fn staging_spreads_the_upload_over_frames_under_the_byte_budget() {
     let budget = 2048; // 64 granule records
     let mut run = Run::new(
-        ManagerSettings {
-            upload_budget_bytes_per_frame: budget,
-            lease_margin_m: 0.5,
-            ..settings(2)
+        {
+            let mut cfg = settings(2);
+            cfg.conversion.upload_budget_bytes_per_frame = budget;
+            cfg.lease.margin_m = 0.5;
+            cfg
         },
         vec![CpuBackend::new(), CpuBackend::new()],
         Heightfield::from_vec(40, 24, 0.5, vec![SURFACE; 40 * 24]).unwrap(),
@@ -317,17 +319,17 @@ fn staging_spreads_the_upload_over_frames_under_the_byte_budget() {
         let r = run.frame().clone();
         frames += 1;
         assert!(
-            r.upload_bytes <= budget,
+            r.conversion.upload_bytes <= budget,
             "{} bytes in one frame",
-            r.upload_bytes
+            r.conversion.upload_bytes
         );
-        assert!(r.upload_bytes > 0, "every staging frame uploads");
+        assert!(r.conversion.upload_bytes > 0, "every staging frame uploads");
         let p = run.m.patch(a).unwrap().particles;
         assert!(p >= last_particles);
         last_particles = p;
         assert!(frames < 100);
     }
-    let total: usize = run.reports.iter().map(|r| r.upload_bytes).sum();
+    let total: usize = run.reports.iter().map(|r| r.conversion.upload_bytes).sum();
     let particles: usize = run.m.patches().iter().map(|p| p.particles).sum();
     assert_eq!(total, particles / 4 * 32, "every granule uploaded once");
     assert!(
@@ -402,9 +404,10 @@ fn a_full_pool_overlaps_and_merges_are_events_not_panics() {
             got: 1
         })
     ));
-    let bad = ManagerSettings {
-        patch_size_m: f32::NAN,
-        ..settings(1)
+    let bad = {
+        let mut cfg = settings(1);
+        cfg.pool.patch_size_m = f32::NAN;
+        cfg
     };
     match TerrainManager::new(bad, vec![CpuBackend::new()]) {
         Err(ManagerError::InvalidSetting { field, .. }) => {
@@ -416,10 +419,13 @@ fn a_full_pool_overlaps_and_merges_are_events_not_panics() {
     // sized for the finest of the default scale bands.
     let spec = granterra_core::scene::ManagerSpec::default();
     assert_eq!(
-        ManagerSettings::from_spec(&spec),
+        spec.settings,
         ManagerSettings {
-            particle_scale_m: 0.1,
-            ..ManagerSettings::default()
+            pool: PoolSettings {
+                particle_scale_m: 0.1,
+                ..Default::default()
+            },
+            ..Default::default()
         }
     );
     // A patch outside the terrain is aborted at its first update; nothing is written.
@@ -444,9 +450,10 @@ impl<B: GranularBackend> Run<B> {
 fn abort_run(backend: TestBackend, scribble: bool) -> (Run<TestBackend>, PatchId, Heightfield) {
     let hf0 = rolling();
     let mut run = Run::new(
-        ManagerSettings {
-            revert_after_s: 0.3,
-            ..settings(1)
+        {
+            let mut cfg = settings(1);
+            cfg.revert.after_s = 0.3;
+            cfg
         },
         vec![backend],
         hf0.clone(),
@@ -528,9 +535,10 @@ fn an_aborted_patch_restores_its_region_bit_for_bit() {
 fn a_crater_dug_in_the_particles_survives_the_revert() {
     let hf0 = flat();
     let mut run = Run::new(
-        ManagerSettings {
-            revert_after_s: 2.0,
-            ..settings(1)
+        {
+            let mut cfg = settings(1);
+            cfg.revert.after_s = 2.0;
+            cfg
         },
         vec![TestBackend::default()],
         hf0.clone(),
@@ -575,11 +583,12 @@ fn a_crater_dug_in_the_particles_survives_the_revert() {
 fn thin_cycle(patch_depth_m: f32, min_depth_d: f32) -> (f32, f64) {
     let hf0 = flat();
     let mut run = Run::new(
-        ManagerSettings {
-            patch_depth_m,
-            min_depth_d,
-            revert_after_s: 0.5,
-            ..settings(1)
+        {
+            let mut cfg = settings(1);
+            cfg.pool.patch_depth_m = patch_depth_m;
+            cfg.pool.min_depth_d = min_depth_d;
+            cfg.revert.after_s = 0.5;
+            cfg
         },
         vec![CpuBackend::new()],
         hf0.clone(),
@@ -623,14 +632,16 @@ fn a_thin_patch_reaches_down_to_the_least_depth_and_keeps_its_sand() {
         "the two-diameter bed gains {gained:+.2}%, the deeper one {kept:+.2}%"
     );
     // A patch already deeper than the least depth keeps its own.
-    let s = ManagerSettings {
-        patch_depth_m: 1.0,
-        ..settings(1)
+    let s = {
+        let mut cfg = settings(1);
+        cfg.pool.patch_depth_m = 1.0;
+        cfg
     };
-    assert_eq!((s.depth_at(0.25), s.depth_at(0.5)), (1.0, 1.5));
-    let bad = ManagerSettings {
-        min_depth_d: f32::NAN,
-        ..settings(1)
+    assert_eq!((s.pool.depth_at(0.25), s.pool.depth_at(0.5)), (1.0, 1.5));
+    let bad = {
+        let mut cfg = settings(1);
+        cfg.pool.min_depth_d = f32::NAN;
+        cfg
     };
     match TerrainManager::new(bad, vec![CpuBackend::new()]) {
         Err(e) => assert!(e.to_string().contains("manager.min_depth_d"), "{e}"),
@@ -640,12 +651,13 @@ fn a_thin_patch_reaches_down_to_the_least_depth_and_keeps_its_sand() {
 
 #[test]
 fn memory_stays_flat_over_twenty_cycles() {
-    let fast = ManagerSettings {
-        settle_frames: 25,
-        fade_in_s: 0.0,
-        revert_after_s: 0.6,
-        upload_budget_bytes_per_frame: 8 << 10,
-        ..settings(2)
+    let fast = {
+        let mut cfg = settings(2);
+        cfg.conversion.settle_frames = 25;
+        cfg.conversion.fade_in_s = 0.0;
+        cfg.revert.after_s = 0.6;
+        cfg.conversion.upload_budget_bytes_per_frame = 8 << 10;
+        cfg
     };
     let hf = Heightfield::from_vec(40, 24, 0.5, vec![SURFACE; 40 * 24]).unwrap();
     let mut run = Run::new(fast, vec![CpuBackend::new(), CpuBackend::new()], hf);
@@ -751,10 +763,11 @@ fn a_request_whose_lease_would_touch_a_live_one_is_refused_up_front() {
     // 20 m x 12 m at 0.5 m cells; a lease reaches 2 samples (1 m) past its square's samples,
     // more than the 0.1 m margin asked for.
     let hf = Heightfield::from_vec(40, 24, 0.5, vec![SURFACE; 40 * 24]).unwrap();
-    let settings = ManagerSettings {
-        pool_size: 2,
-        lease_margin_m: 0.1,
-        ..small_patches()
+    let settings = {
+        let mut cfg = small_patches();
+        cfg.pool.size = 2;
+        cfg.lease.margin_m = 0.1;
+        cfg
     };
     let mut run = Run::new(settings, vec![CpuBackend::new(), CpuBackend::new()], hf);
     // Before any update the manager has not seen the heightfield: the margin as asked.

@@ -22,15 +22,14 @@ mod manager_support;
 use manager_support::*;
 
 fn settings(settle_thread: bool, free_running: bool) -> ManagerSettings {
-    ManagerSettings {
-        revert_after_s: 1.0,
-        conversion_budget: ConversionBudget {
-            settle_thread,
-            settle_free_running: free_running,
-            ..Default::default()
-        },
-        ..small_patches()
-    }
+    let mut cfg = small_patches();
+    cfg.revert.after_s = 1.0;
+    cfg.conversion.budget = ConversionBudget {
+        settle_thread,
+        settle_free_running: free_running,
+        ..Default::default()
+    };
+    cfg
 }
 
 /// One patch's cycle: the update index at which it faded in, its positions then, its
@@ -70,15 +69,27 @@ fn a_patch_settled_on_a_thread_in_lock_step_is_the_patch_settled_in_frames() {
 
     // The whole conversion went to the worker: nothing converted, uploaded or settled in
     // the frames.
-    assert_eq!(sum(&thread, |r| u64::from(r.settle_threads_started)), 1);
-    assert_eq!(sum(&thread, |r| u64::from(r.settle_threads_finished)), 1);
-    assert_eq!(sum(&thread, |r| u64::from(r.to_granules_inline)), 0);
-    assert_eq!(sum(&thread, |r| r.chunks_uploaded as u64), 0);
-    assert_eq!(sum(&frames, |r| u64::from(r.settle_threads_started)), 0);
+    assert_eq!(
+        sum(&thread, |r| u64::from(r.conversion.settle_threads_started)),
+        1
+    );
+    assert_eq!(
+        sum(&thread, |r| u64::from(r.conversion.settle_threads_finished)),
+        1
+    );
+    assert_eq!(
+        sum(&thread, |r| u64::from(r.conversion.to_granules_inline)),
+        0
+    );
+    assert_eq!(sum(&thread, |r| r.conversion.chunks_uploaded as u64), 0);
+    assert_eq!(
+        sum(&frames, |r| u64::from(r.conversion.settle_threads_started)),
+        0
+    );
     // The worker's settling is booked in the update that takes it in.
     assert_eq!(
-        sum(&thread, |r| r.settle_particle_substeps),
-        sum(&frames, |r| r.settle_particle_substeps)
+        sum(&thread, |r| r.conversion.settle_particle_substeps),
+        sum(&frames, |r| r.conversion.settle_particle_substeps)
     );
 
     // The revert's depth image was drawn on a worker thread: taken in whole (128 rows) in
@@ -86,12 +97,18 @@ fn a_patch_settled_on_a_thread_in_lock_step_is_the_patch_settled_in_frames() {
     let rows: Vec<u32> = thread
         .reports
         .iter()
-        .map(|r| r.revert_rows)
+        .map(|r| r.conversion.revert_rows)
         .filter(|&r| r > 0)
         .collect();
     assert_eq!(rows, vec![128]);
-    assert_eq!(sum(&thread, |r| u64::from(r.depth_threads_finished)), 1);
-    assert_eq!(sum(&frames, |r| u64::from(r.depth_threads_finished)), 0);
+    assert_eq!(
+        sum(&thread, |r| u64::from(r.conversion.depth_threads_finished)),
+        1
+    );
+    assert_eq!(
+        sum(&frames, |r| u64::from(r.conversion.depth_threads_finished)),
+        0
+    );
     // The same lifecycle, the same bed bit for bit, the same reverted heightfield.
     assert_eq!(b.transitions, a.transitions);
     assert!(!a.settled.is_empty());
@@ -121,7 +138,7 @@ fn a_free_running_settle_thread_settles_while_no_simulated_time_passes() {
     let id = run.m.request_patch(CENTRE, 0.0).unwrap();
     // The first update leases the region and starts the worker.
     run.frame();
-    assert_eq!(run.reports[0].settle_threads_started, 1);
+    assert_eq!(run.reports[0].conversion.settle_threads_started, 1);
     // From here on the clock stands still: updates with no time passing.
     let started = std::time::Instant::now();
     let mut updates = 0u32;
@@ -133,7 +150,7 @@ fn a_free_running_settle_thread_settles_while_no_simulated_time_passes() {
         let r = run.m.update(&mut run.hf, run.now, 0.0);
         assert_eq!(r.frames, 0);
         assert_eq!(
-            r.settle_wait_ms, 0.0,
+            r.timings.settle_wait_ms, 0.0,
             "a free-running worker is never waited for"
         );
         run.events.extend(run.m.events_drain());
@@ -163,7 +180,7 @@ fn a_free_running_settle_thread_settles_while_no_simulated_time_passes() {
 fn faults_on_the_settle_thread_abort_the_patch_with_the_lease_restored() {
     // The worker's to_granules fails (a negative jitter is refused there).
     let mut s = settings(true, false);
-    s.calibration = Some(Calibration {
+    s.conversion.calibration = Some(Calibration {
         jitter: -1.0,
         ..Calibration::default()
     });
@@ -181,7 +198,7 @@ fn faults_on_the_settle_thread_abort_the_patch_with_the_lease_restored() {
 
     // A runaway energy in the worker's first frame (a speed limit nothing can keep).
     let mut s = settings(true, false);
-    s.max_speed_m_s = 1e-9;
+    s.step.max_speed_m_s = 1e-9;
     let mut run = Run::new(s, vec![CpuBackend::new()], rolling());
     let id = run.m.request_patch(CENTRE, 0.0).unwrap();
     // Something written in the lease in the meantime: the abort must undo it.
@@ -244,7 +261,10 @@ fn a_backend_that_cannot_adopt_settles_in_its_frames() {
     let mut run = Run::new(settings(true, false), vec![NoAdopt::default()], rolling());
     let id = run.m.request_patch(CENTRE, 0.0).unwrap();
     run.until(id, PatchState::FadingIn, 3000);
-    assert_eq!(sum(&run, |r| u64::from(r.settle_threads_started)), 0);
-    assert_eq!(sum(&run, |r| u64::from(r.to_granules_inline)), 1);
-    assert!(sum(&run, |r| u64::from(r.settle_substeps)) > 0);
+    assert_eq!(
+        sum(&run, |r| u64::from(r.conversion.settle_threads_started)),
+        0
+    );
+    assert_eq!(sum(&run, |r| u64::from(r.conversion.to_granules_inline)), 1);
+    assert!(sum(&run, |r| u64::from(r.conversion.settle_substeps)) > 0);
 }

@@ -18,12 +18,11 @@ mod manager_support;
 use manager_support::*;
 
 fn settings(budget: StepBudget, pool: usize) -> ManagerSettings {
-    ManagerSettings {
-        pool_size: pool,
-        rest_speed: Some(1e-9),
-        step_budget: budget,
-        ..small_patches()
-    }
+    let mut cfg = small_patches();
+    cfg.pool.size = pool;
+    cfg.step.rest_speed = Some(1e-9);
+    cfg.step.budget = budget;
+    cfg
 }
 
 /// A pool of one on the rolling terrain, its patch at `CENTRE` settled (fading in).
@@ -61,9 +60,9 @@ fn a_patch_stepped_within_a_budget_keeps_to_it_and_matches_the_whole_patch_frame
     let mut reference = Vec::new();
     for _ in 0..12 {
         let r = whole.frame();
-        assert_eq!(r.patch_frames_stepped, 1);
-        assert_eq!(r.step_particle_substeps, particles * substeps);
-        assert_eq!((r.step_frames_owed, r.step_frames_skipped), (0, 0));
+        assert_eq!(r.step.patch_frames, 1);
+        assert_eq!(r.step.particle_substeps, particles * substeps);
+        assert_eq!((r.step.frames_owed, r.step.frames_skipped), (0, 0));
         reference.push(whole.positions(id));
     }
 
@@ -89,14 +88,14 @@ fn a_patch_stepped_within_a_budget_keeps_to_it_and_matches_the_whole_patch_frame
         assert!(updates < 100, "{done} frames in {updates} updates");
         // Never more than the budget, in whole substeps.
         assert!(
-            r.step_particle_substeps <= budget,
+            r.step.particle_substeps <= budget,
             "{} particle-substeps over a budget of {budget}",
-            r.step_particle_substeps
+            r.step.particle_substeps
         );
-        assert!(r.step_particle_substeps >= particles, "no substep taken");
-        assert!(r.step_frames_owed <= 2, "owes {}", r.step_frames_owed);
-        assert!(r.patch_frames_stepped <= 1);
-        done += r.patch_frames_stepped as usize;
+        assert!(r.step.particle_substeps >= particles, "no substep taken");
+        assert!(r.step.frames_owed <= 2, "owes {}", r.step.frames_owed);
+        assert!(r.step.patch_frames <= 1);
+        done += r.step.patch_frames as usize;
         // Where the update ended on a frame's end: bit-identical to the frame stepped whole.
         if done > 0 && sliced.m.pool()[0].sim().unwrap().frame_progress() == 0 {
             let same = sliced.positions(id) == reference[done - 1];
@@ -107,12 +106,9 @@ fn a_patch_stepped_within_a_budget_keeps_to_it_and_matches_the_whole_patch_frame
     assert!(compared >= 3, "{compared} frame ends compared");
     // Every frame due is stepped, skipped or still owed; the patch fell behind the world.
     let after = &sliced.reports[start + 1..];
-    let stepped: u64 = after
-        .iter()
-        .map(|r| u64::from(r.patch_frames_stepped))
-        .sum();
-    let skipped: u64 = after.iter().map(|r| u64::from(r.step_frames_skipped)).sum();
-    let owed = u64::from(after.last().unwrap().step_frames_owed);
+    let stepped: u64 = after.iter().map(|r| u64::from(r.step.patch_frames)).sum();
+    let skipped: u64 = after.iter().map(|r| u64::from(r.step.frames_skipped)).sum();
+    let owed = u64::from(after.last().unwrap().step.frames_owed);
     assert_eq!(
         stepped + skipped + owed,
         updates,
@@ -136,12 +132,12 @@ fn a_budget_below_one_substep_still_steps_one() {
     let (particles, substeps) = load(&run);
     for _ in 0..(2 * substeps) {
         let r = run.frame();
-        assert_eq!(r.step_substeps, 1);
-        assert_eq!(r.step_particle_substeps, particles);
+        assert_eq!(r.step.substeps, 1);
+        assert_eq!(r.step.particle_substeps, particles);
     }
     let stepped: u32 = run.reports[first_drawn(&run) + 1..]
         .iter()
-        .map(|r| r.patch_frames_stepped)
+        .map(|r| r.step.patch_frames)
         .sum();
     assert_eq!(
         stepped,
@@ -201,11 +197,11 @@ fn two_patches_share_the_budget_and_neither_starves() {
         // Both patches' slices together: the budget, and at most one substep of the patch
         // that found it spent.
         assert!(
-            r.step_particle_substeps <= budget + largest,
+            r.step.particle_substeps <= budget + largest,
             "{}",
-            r.step_particle_substeps
+            r.step.particle_substeps
         );
-        assert!(r.step_frames_owed <= 6);
+        assert!(r.step.frames_owed <= 6);
     }
     let after = frames(&run);
     let gained: Vec<u64> = after.iter().zip(&before).map(|(a, b)| a - b).collect();

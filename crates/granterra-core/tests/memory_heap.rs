@@ -26,17 +26,18 @@ const GROWTH_PER_CYCLE: u64 = 1_000_000 / 107;
 
 #[test]
 fn the_live_heap_stays_flat_over_patch_cycles_on_worker_threads() {
-    let settings = ManagerSettings {
-        pool_size: 2,
-        settle_frames: 25,
-        fade_in_s: 0.0,
-        revert_after_s: 0.6,
-        conversion_budget: ConversionBudget {
+    let settings = {
+        let mut cfg = small_patches();
+        cfg.pool.size = 2;
+        cfg.conversion.settle_frames = 25;
+        cfg.conversion.fade_in_s = 0.0;
+        cfg.revert.after_s = 0.6;
+        cfg.conversion.budget = ConversionBudget {
             to_granules_thread: true,
             settle_thread: true,
             ..Default::default()
-        },
-        ..small_patches()
+        };
+        cfg
     };
     let mut hf = Heightfield::from_vec(40, 24, 0.5, vec![SURFACE; 40 * 24]).unwrap();
     let mut m = TerrainManager::new(settings, vec![CpuBackend::new(), CpuBackend::new()]).unwrap();

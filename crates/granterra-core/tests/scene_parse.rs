@@ -43,11 +43,11 @@ fn empty_scene_fills_every_default() {
     assert_eq!(s.terrain.cell_size_m, 1.0);
     assert_eq!(s.terrain.height_range_m, [0.0, 60.0]);
     assert_eq!(s.terrain.origin_m, [0.0, 0.0]);
-    assert_eq!(s.manager.pool_size, 10);
-    assert_eq!(s.manager.patch_size_m, 16.0);
-    assert_eq!(s.manager.patch_depth_m, 2.0);
-    assert_eq!(s.manager.revert_after_s, 120.0);
-    assert_eq!(s.manager.fade_in_s, 1.0);
+    assert_eq!(s.manager.settings.pool.size, 10);
+    assert_eq!(s.manager.settings.pool.patch_size_m, 16.0);
+    assert_eq!(s.manager.settings.pool.patch_depth_m, 2.0);
+    assert_eq!(s.manager.settings.revert.after_s, 120.0);
+    assert_eq!(s.manager.settings.conversion.fade_in_s, 1.0);
     assert_eq!(s.camera.fov_deg, 60.0);
     assert!(s.camera.position.is_none() && s.camera.path.is_empty());
     assert!(s.objects.is_empty() && s.patches.is_empty() && s.blocks.is_empty());
@@ -99,10 +99,10 @@ height = 32
     );
     assert_eq!(s.terrain.cell_size_m, 0.5);
     assert_eq!(s.terrain.height_range_m, [-2.0, 30.0]);
-    assert_eq!(s.manager.pool_size, 4);
-    assert_eq!(s.manager.patch_size_m, 8.0);
+    assert_eq!(s.manager.settings.pool.size, 4);
+    assert_eq!(s.manager.settings.pool.patch_size_m, 8.0);
     assert_eq!(
-        s.manager.patch_depth_m, 2.0,
+        s.manager.settings.pool.patch_depth_m, 2.0,
         "unset fields keep their defaults"
     );
     assert_eq!(s.objects.len(), 1);
@@ -413,17 +413,17 @@ fn blocks_and_material_parse_and_are_checked() {
 fn the_world_fields_default_and_expand_into_spawns() {
     let dir = temp_dir("world-defaults");
     let s = Scene::load(&write_scene(&dir, "")).unwrap();
-    assert_eq!(s.manager.lookahead_s, 0.5);
-    assert_eq!(s.manager.min_depth_d, 3.0);
+    assert_eq!(s.manager.trigger.lookahead_s, 0.5);
+    assert_eq!(s.manager.settings.pool.min_depth_d, 3.0);
     assert_eq!(
-        s.manager.scale_bands,
+        s.manager.trigger.scale_bands,
         vec![[0.0, 0.1], [60.0, 0.2], [150.0, 0.4]]
     );
-    assert_eq!(s.manager.particle_scale_m, None);
-    assert_eq!(s.manager.finest_scale(), 0.1);
-    assert_eq!(s.manager.scale_for_distance(10.0), 0.1);
-    assert_eq!(s.manager.scale_for_distance(60.0), 0.2);
-    assert_eq!(s.manager.scale_for_distance(1000.0), 0.4);
+    assert_eq!(s.manager.trigger.particle_scale_m, None);
+    assert_eq!(s.manager.trigger.finest_scale(), 0.1);
+    assert_eq!(s.manager.trigger.scale_for_distance(10.0), 0.1);
+    assert_eq!(s.manager.trigger.scale_for_distance(60.0), 0.2);
+    assert_eq!(s.manager.trigger.scale_for_distance(1000.0), 0.4);
 
     std::fs::write(dir.join("m.obj"), "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n").unwrap();
     let p = write_scene(
@@ -435,8 +435,12 @@ fn the_world_fields_default_and_expand_into_spawns() {
          [[patch]]\nparticle_scale_m = 0.5\n",
     );
     let s = Scene::load(&p).unwrap();
-    assert_eq!(s.manager.scale_for_distance(1000.0), 0.3, "fixed scale");
-    assert_eq!(s.manager.finest_scale(), 0.3);
+    assert_eq!(
+        s.manager.trigger.scale_for_distance(1000.0),
+        0.3,
+        "fixed scale"
+    );
+    assert_eq!(s.manager.trigger.finest_scale(), 0.3);
     assert_eq!(s.objects[1].repeat_count, 1);
     assert_eq!(s.objects[1].repeat_step_m, [0.0; 3]);
     assert_eq!(s.patches[0].particle_scale_m, Some(0.5));

@@ -11,7 +11,6 @@ use std::path::{Path, PathBuf};
 use glam::Vec3;
 use granterra_core::convert::calibration::Calibration;
 use granterra_core::granular::{CpuBackend, GranularBackend as _};
-use granterra_core::manager::ManagerSettings;
 use granterra_core::mesh::cuboid;
 use granterra_core::metrics::Event;
 use granterra_core::scene::Scene;
@@ -52,17 +51,18 @@ fade_in_s = 0.2
 
 fn options(sc: &Scene) -> WorldOptions {
     WorldOptions {
-        manager: Some(ManagerSettings {
+        manager: Some({
+            let mut cfg = sc.manager.settings.clone();
             // Objects here meet their patch within half a second of asking for it, sooner
             // than the default calibration's settling drag lets a bed show (60 frames): these
             // tests of the objects' path settle without the drag, 10 frames.
-            calibration: Some(Calibration::undamped()),
-            settle_frames: 10,
-            revert_resolution: [160, 160],
-            grid_height_m: 4.0,
-            rest_speed: Some(0.1),
-            rest_time_s: Some(0.2),
-            ..ManagerSettings::from_spec(&sc.manager)
+            cfg.conversion.calibration = Some(Calibration::undamped());
+            cfg.conversion.settle_frames = 10;
+            cfg.revert.resolution = [160, 160];
+            cfg.pool.grid_height_m = 4.0;
+            cfg.step.rest_speed = Some(0.1);
+            cfg.step.rest_time_s = Some(0.2);
+            cfg
         }),
         ..Default::default()
     }

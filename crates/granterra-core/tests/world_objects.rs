@@ -53,14 +53,13 @@ revert_after_s = 60.0
 ";
 
 fn fast_settings(scene: &Scene) -> ManagerSettings {
-    ManagerSettings {
-        settle_frames: 20,
-        revert_resolution: [128, 128],
-        grid_height_m: 2.5,
-        rest_speed: Some(0.05),
-        rest_time_s: Some(0.2),
-        ..ManagerSettings::from_spec(&scene.manager)
-    }
+    let mut cfg = scene.manager.settings.clone();
+    cfg.conversion.settle_frames = 20;
+    cfg.revert.resolution = [128, 128];
+    cfg.pool.grid_height_m = 2.5;
+    cfg.step.rest_speed = Some(0.05);
+    cfg.step.rest_time_s = Some(0.2);
+    cfg
 }
 
 fn kinds(events: &[Event], kind: &str) -> Vec<Event> {
@@ -206,9 +205,10 @@ density_kg_m3 = 900.0
     );
     let sc = scene(&text);
     let opts = WorldOptions {
-        manager: Some(ManagerSettings {
-            grid_height_m: 12.0,
-            ..fast_settings(&sc)
+        manager: Some({
+            let mut cfg = fast_settings(&sc);
+            cfg.pool.grid_height_m = 12.0;
+            cfg
         }),
         ..Default::default()
     };
@@ -372,7 +372,7 @@ position = [6.0, 4.5, 6.0]
     assert_eq!(at(79.0), 0.4);
     assert_eq!(at(200.0), 0.8);
     // The pool is sized for the finest band.
-    assert_eq!(world.manager().settings().particle_scale_m, 0.2);
+    assert_eq!(world.manager().settings().pool.particle_scale_m, 0.2);
 
     // shrink = 1/8 doubles every scale: an eighth of the particles.
     let small = World::from_scene(
@@ -651,7 +651,7 @@ fn a_wall_time_step_budget_applies_to_paced_worlds_only() {
             ..WorldOptions::default()
         };
         let w = World::from_scene(&sc, vec![CpuBackend::new()], opts).unwrap();
-        w.manager().settings().step_budget
+        w.manager().settings().step.budget
     };
     let paced = budget(true);
     assert_eq!(paced.ms, Some(12.0));

@@ -16,7 +16,6 @@ use granterra_core::granular::{
     Bedrock, BodyKind, CpuBackend, GranularSim, MaterialSpec, Preset, ShearModel, SimConfig,
 };
 use granterra_core::heightfield::Heightfield;
-use granterra_core::manager::ManagerSettings;
 use granterra_core::mesh::cuboid;
 use granterra_core::metrics::Event;
 use granterra_core::scene::Scene;
@@ -60,18 +59,19 @@ fade_in_s = 0.1
 
 fn options(sc: &Scene) -> WorldOptions {
     WorldOptions {
-        manager: Some(ManagerSettings {
+        manager: Some({
+            let mut cfg = sc.manager.settings.clone();
             // Objects here meet their patch within half a second of asking for it, sooner
             // than the default calibration's settling drag lets a bed show (60 frames): these
             // tests of the objects' path settle without the drag, 10 frames.
-            calibration: Some(Calibration::undamped()),
-            settle_frames: 10,
-            revert_resolution: [96, 96],
-            grid_height_m: 3.0,
-            rest_speed: Some(0.1),
-            rest_time_s: Some(0.2),
-            lease_margin_m: 0.15,
-            ..ManagerSettings::from_spec(&sc.manager)
+            cfg.conversion.calibration = Some(Calibration::undamped());
+            cfg.conversion.settle_frames = 10;
+            cfg.revert.resolution = [96, 96];
+            cfg.pool.grid_height_m = 3.0;
+            cfg.step.rest_speed = Some(0.1);
+            cfg.step.rest_time_s = Some(0.2);
+            cfg.lease.margin_m = 0.15;
+            cfg
         }),
         travel_margin_m: 0.1,
         ..Default::default()

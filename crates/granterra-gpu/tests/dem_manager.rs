@@ -34,18 +34,30 @@ fn rolling() -> Heightfield {
 /// substeps of a dozen dispatches), and the revert a second after the lease.
 fn settings() -> ManagerSettings {
     ManagerSettings {
-        pool_size: 1,
-        patch_size_m: 3.0,
-        patch_depth_m: 0.5,
-        particle_scale_m: S,
-        settle_frames: 5,
-        fade_in_s: 0.06,
-        revert_after_s: 1.0,
-        revert_resolution: [64, 64],
-        grid_height_m: 2.0,
-        rest_speed: Some(0.4),
-        rest_time_s: Some(0.06),
-        upload_budget_bytes_per_frame: 1024,
+        pool: PoolSettings {
+            size: 1,
+            patch_size_m: 3.0,
+            patch_depth_m: 0.5,
+            particle_scale_m: S,
+            grid_height_m: 2.0,
+            ..Default::default()
+        },
+        conversion: ConversionSettings {
+            settle_frames: 5,
+            fade_in_s: 0.06,
+            upload_budget_bytes_per_frame: 1024,
+            ..Default::default()
+        },
+        step: StepSettings {
+            rest_speed: Some(0.4),
+            rest_time_s: Some(0.06),
+            ..Default::default()
+        },
+        revert: RevertSettings {
+            after_s: 1.0,
+            resolution: [64, 64],
+            ..Default::default()
+        },
         ..Default::default()
     }
 }

@@ -115,7 +115,8 @@ mod tests {
         assert!(times.windows(2).all(|w| w[1] - w[0] <= 5.0));
         assert!(f64::from(*times.last().unwrap()) > s.run.seconds - 10.0);
         // The first patch can revert well within the run (settle, fade, rest, revert).
-        assert!(f64::from(times[0] + 3.0 + s.manager.fade_in_s + s.manager.revert_after_s) < 60.0);
+        let m = &s.manager.settings;
+        assert!(f64::from(times[0] + 3.0) + m.conversion.fade_in_s + m.revert.after_s < 60.0);
         assert!(s.objects.iter().all(|o| o.mesh.is_file()));
     }
 }

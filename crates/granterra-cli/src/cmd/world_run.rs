@@ -133,7 +133,7 @@ impl AnyWorld {
             realtime,
             ..Default::default()
         };
-        let pool_size = scene.manager.pool_size as usize;
+        let pool_size = scene.manager.settings.pool.size;
         let build_err = |e: granterra_core::world::WorldError| {
             anyhow::anyhow!("{}: {e}", scene.source.display())
         };
@@ -319,11 +319,11 @@ fn drive(
             particles_drawn: wf.particles_drawn as u64,
             objects: wf.objects as u64,
             sim_bytes: world.sim_bytes(),
-            patch_frames_owed: u64::from(wf.report.step_frames_owed),
-            patch_frames_skipped: u64::from(wf.report.step_frames_skipped),
-            patch_frames_stepped: u64::from(wf.report.patch_frames_stepped),
-            history_overflow: wf.report.history_overflow,
-            contact_passes: wf.report.contact_passes,
+            patch_frames_owed: u64::from(wf.report.step.frames_owed),
+            patch_frames_skipped: u64::from(wf.report.step.frames_skipped),
+            patch_frames_stepped: u64::from(wf.report.step.patch_frames),
+            history_overflow: wf.report.step.history_overflow,
+            contact_passes: wf.report.step.contact_passes,
             ..Default::default()
         };
         // Streamed: each frame's events reach the file at the frame's end, so a run that

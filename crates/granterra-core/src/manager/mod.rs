@@ -41,10 +41,10 @@
 //! Overlaps: a request whose centre lies inside a live patch is *merged* (served by that
 //! patch, counted as a contact); one whose square, grown by `lease_margin_m`, overlaps a live
 //! patch's grown square is *refused*. At conversion the leased rectangles are checked again
-//! and a patch whose lease would touch another's is aborted.
+//! and a patch whose lease would touch another's is aborted. The rules are in [`lease`].
 //!
 //! Scale: each patch has its own particle scale ([`PatchRequest::particle_scale_m`]); the
-//! pool's capacity is sized for the finest, `ManagerSettings::particle_scale_m`, and a request
+//! pool's capacity is sized for the finest, `PoolSettings::particle_scale_m`, and a request
 //! that would need more granules than that is refused (`capacity` event).
 //!
 //! Objects: [`TerrainManager::add_object`] adds a body (an object's particle shell) to a live
@@ -60,16 +60,26 @@
 //! Every transition, wake, refusal and merge is a [`ManagerEvent`], collected until
 //! [`TerrainManager::events_drain`]; a full pool is an event and an error, never a panic.
 
+mod budget;
 mod events;
+pub mod lease;
+mod objects;
+mod report;
 mod settings;
 mod settle_job;
 mod slices;
 mod workers;
 
+pub use budget::{ConversionBudget, StepBudget};
 pub use events::{EventKind, ManagerEvent, PatchId, PatchState, Reason};
-pub use settings::{ConversionBudget, ManagerSettings, StepBudget};
+pub use objects::PatchObject;
+pub use report::{ConversionCounts, FrameReport, FrameTimings, StateCounts, StepCounts};
+pub use settings::{
+    ConversionSettings, LeaseSettings, ManagerSettings, PoolSettings, RevertSettings, StepSettings,
+};
 pub use slices::{DEPTH_BAND_ROWS, SlicedDepthRender};
 
+use lease::{Square, leases_touch};
 use settle_job::{DepthInput, DepthJob, PatchSim, SettleJob, SettlePlan, energy_fault, settled};
 use slices::{GranulesJob, SliceBudget};
 
@@ -88,9 +98,9 @@ use crate::heightfield::{Heightfield, Rect};
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum ManagerError {
     /// A setting is NaN, infinite, zero or negative, or otherwise out of range.
-    #[error("{field} = {value}: {reason}")]
+    #[error("{field}: {reason}, not {value}")]
     InvalidSetting {
-        /// The setting, e.g. `manager.patch_size_m`.
+        /// The setting as a scene's `[manager]` table spells it, e.g. `manager.patch_size_m`.
         field: &'static str,
         /// The offending value.
         value: f64,
@@ -179,10 +189,10 @@ pub enum ManagerError {
 pub struct PatchRequest {
     /// Centre (x, z), metres.
     pub center_m: [f32; 2],
-    /// Side of the square, metres; at most `ManagerSettings::patch_size_m`. (default: none,
+    /// Side of the square, metres; at most `PoolSettings::patch_size_m`. (default: none,
     /// `patch_size_m`)
     pub size_m: Option<f32>,
-    /// Particle scale, metres; not finer than `ManagerSettings::particle_scale_m` allows.
+    /// Particle scale, metres; not finer than `PoolSettings::particle_scale_m` allows.
     /// (default: none, `particle_scale_m`)
     pub particle_scale_m: Option<f32>,
 }
@@ -196,17 +206,6 @@ impl PatchRequest {
             particle_scale_m: None,
         }
     }
-}
-
-/// An object's body in a patch's simulation.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct PatchObject {
-    /// Its body index in the backend.
-    pub body: u32,
-    /// Its first particle.
-    pub first_particle: usize,
-    /// Its particles.
-    pub particles: usize,
 }
 
 /// What a caller sees of a live patch.
@@ -234,100 +233,6 @@ pub struct PatchInfo {
     pub granule_particles: usize,
     /// The objects added to the patch.
     pub objects: Vec<PatchObject>,
-}
-
-/// Patches in each state, at the end of an update.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
-pub struct StateCounts {
-    /// Staging.
-    pub staging: u32,
-    /// Settling.
-    pub settling: u32,
-    /// Fading in.
-    pub fading_in: u32,
-    /// Active.
-    pub active: u32,
-    /// At rest.
-    pub at_rest: u32,
-    /// Reverting.
-    pub reverting: u32,
-}
-
-/// What one [`TerrainManager::update`] did.
-#[derive(Debug, Clone, Default, PartialEq)]
-pub struct FrameReport {
-    /// 20 ms frames due this update (the accumulated `dt`, at most `max_frames_per_update`).
-    pub frames: u32,
-    /// Frames due beyond `max_frames_per_update`, dropped.
-    pub frames_dropped: u32,
-    /// Bytes of granule records uploaded.
-    pub upload_bytes: usize,
-    /// Chunks uploaded.
-    pub chunks_uploaded: usize,
-    /// Backend frames stepped, over all patches.
-    pub patch_frames_stepped: u32,
-    /// Particles of the patches stepped this update.
-    pub particles_active: usize,
-    /// Particles of the patches drawn (fading in, active, at rest, reverting).
-    pub particles_drawn: usize,
-    /// Patches in each state at the end of the update.
-    pub counts: StateCounts,
-    /// Patches converted back into the heightfield, with what the splice changed.
-    pub reverted: Vec<(PatchId, SpliceReport)>,
-    /// Patches aborted (region restored).
-    pub aborted: Vec<PatchId>,
-    /// Wall time of the conversion work (to granules, hidden settling, to heightfield),
-    /// milliseconds: what `ConversionBudget::ms` bounds, with the splice and the take-in of a
-    /// worker's granules (allocation) on top.
-    pub convert_ms: f64,
-    /// Wall time of the uploads, milliseconds.
-    pub upload_ms: f64,
-    /// Wall time of the stepping of the drawn patches (fading in, active), milliseconds.
-    pub step_ms: f64,
-    /// Wall time of the hidden settling, milliseconds (part of `convert_ms`).
-    pub settle_ms: f64,
-    /// Substeps of hidden settling taken, over all settling patches.
-    pub settle_substeps: u32,
-    /// Particle-substeps (particles x substeps) of hidden settling, over all settling patches:
-    /// the work `ConversionBudget::settle_particle_substeps` bounds.
-    pub settle_particle_substeps: u64,
-    /// Rows of revert depth images rasterised, over all reverting patches: the work
-    /// `ConversionBudget::revert_rows` bounds.
-    pub revert_rows: u32,
-    /// Conversions to granules run within this update (none with `to_granules_thread`).
-    pub to_granules_inline: u32,
-    /// Conversions to granules started on a worker thread.
-    pub to_granules_started: u32,
-    /// Conversions to granules from a worker thread taken in (allocated, first chunks
-    /// uploaded).
-    pub to_granules_finished: u32,
-    /// Patches whose conversion and settling started on a worker thread
-    /// (`ConversionBudget::settle_thread`).
-    pub settle_threads_started: u32,
-    /// Patches settled on a worker thread and adopted (they fade in from this update).
-    pub settle_threads_finished: u32,
-    /// Revert depth images drawn on a worker thread and taken in (spliced this update).
-    pub depth_threads_finished: u32,
-    /// Wall time this update waited for settle threads to keep step with simulated time,
-    /// milliseconds (part of `convert_ms` and `settle_ms`).
-    pub settle_wait_ms: f64,
-    /// Substeps of the drawn patches taken, over all drawn patches.
-    pub step_substeps: u32,
-    /// Particle-substeps (particles x substeps) of the drawn patches' stepping: the work
-    /// `StepBudget::particle_substeps` bounds.
-    pub step_particle_substeps: u64,
-    /// Frames due that drawn patches skipped under a [`StepBudget`], owing more than
-    /// `max_lag_frames` (simulated time they lost against the world's), over all patches.
-    pub step_frames_skipped: u32,
-    /// Frames the drawn patches still owe at the end of the update under a [`StepBudget`]
-    /// (a frame begun counts as owed), over all patches.
-    pub step_frames_owed: u32,
-    /// Contacts of the frames stepped in this update (drawn and hidden) that found no free
-    /// contact-history slot, over all patches.
-    pub history_overflow: u64,
-    /// The most contact passes one patch frame stepped in this update took (drawn and hidden;
-    /// `FrameStats::passes`), 0 when none stepped.
-    pub contact_passes: u32,
 }
 
 /// A live patch.
@@ -415,13 +320,13 @@ pub struct TerrainManager<B: GranularBackend> {
 }
 
 impl<B: GranularBackend> TerrainManager<B> {
-    /// A manager over a pool of backends (exactly `settings.pool_size`; they are allocated
+    /// A manager over a pool of backends (exactly `settings.pool.size`; they are allocated
     /// at each lease with the same fixed capacity).
     pub fn new(settings: ManagerSettings, pool: Vec<B>) -> Result<Self, ManagerError> {
         settings.validate()?;
-        if pool.len() != settings.pool_size {
+        if pool.len() != settings.pool.size {
             return Err(ManagerError::PoolSize {
-                expected: settings.pool_size,
+                expected: settings.pool.size,
                 got: pool.len(),
             });
         }
@@ -454,28 +359,12 @@ impl<B: GranularBackend> TerrainManager<B> {
         self.last_ready_s.map_or(nominal, |m| m.max(nominal))
     }
 
-    /// The margin each square grows by in the overlap check of a request, metres:
-    /// `lease_margin_m`, but at least `border_ring + 1` cells of the heightfield once an
-    /// update has seen it (the world's gap between a travelling object's patches). A lease
-    /// reaches `border_ring` samples past the samples inside its square, so two squares
-    /// more than `2 border_ring + 1` cells apart have leases that do not touch; leases that
-    /// touch are refused at conversion (a fault), so a request whose lease would is refused
-    /// here instead.
+    /// The margin each square grows by in the overlap check of a request, metres
+    /// ([`LeaseSettings::margin_on`] of the heightfield the last update saw): `lease_margin_m`,
+    /// but at least `border_ring + 1` cells. Leases that touch are refused at conversion (a
+    /// fault), so a request whose lease would is refused here instead.
     pub fn lease_margin_m(&self) -> f32 {
-        self.lease_margin_on(self.cell_m)
-    }
-
-    /// [`Self::lease_margin_m`] on a heightfield of cells `cell_m` (metres; `None`: not seen).
-    pub fn lease_margin_on(&self, cell_m: Option<f32>) -> f32 {
-        let reach = cell_m.map_or(0.0, |c| (self.settings.border_ring as f32 + 1.0) * c);
-        self.settings.lease_margin_m.max(reach)
-    }
-
-    /// Whether two patch squares, each `(centre, side)` in metres, lie too close for both to
-    /// be leased on a heightfield of cells `cell_m`: grown by the lease margin, they overlap
-    /// (the rule a request is refused by, [`ManagerError::Overlap`]).
-    pub fn squares_conflict(&self, a: ([f32; 2], f32), b: ([f32; 2], f32), cell_m: f32) -> bool {
-        squares_within(a, b, self.lease_margin_on(Some(cell_m)))
+        self.settings.lease.margin_on(self.cell_m)
     }
 
     /// The settings.
@@ -542,7 +431,7 @@ impl<B: GranularBackend> TerrainManager<B> {
         match p.state {
             PatchState::Free | PatchState::Staging | PatchState::Settling => 0.0,
             // The fade's clock is the `now` of the last update.
-            PatchState::FadingIn => p.fade_alpha(self.settings.fade_in_s),
+            PatchState::FadingIn => p.fade_alpha(self.settings.conversion.fade_in_s),
             PatchState::Active | PatchState::AtRest | PatchState::Reverting => 1.0,
         }
     }
@@ -607,11 +496,11 @@ impl<B: GranularBackend> TerrainManager<B> {
         if !(x.is_finite() && z.is_finite()) {
             return Err(ManagerError::InvalidCenter { x, z });
         }
-        let size = req.size_m.unwrap_or(self.settings.patch_size_m);
+        let size = req.size_m.unwrap_or(self.settings.pool.patch_size_m);
         let scale = req
             .particle_scale_m
-            .unwrap_or(self.settings.particle_scale_m);
-        if !(size.is_finite() && size > 0.0 && size <= self.settings.patch_size_m) {
+            .unwrap_or(self.settings.pool.particle_scale_m);
+        if !(size.is_finite() && size > 0.0 && size <= self.settings.pool.patch_size_m) {
             return Err(ManagerError::InvalidRequest {
                 field: "size_m",
                 value: size,
@@ -625,7 +514,7 @@ impl<B: GranularBackend> TerrainManager<B> {
                 reason: "must be positive and at most half the patch size",
             });
         }
-        let granule_capacity = self.body_capacity - self.settings.object_reserve_particles;
+        let granule_capacity = self.body_capacity - self.settings.pool.object_reserve_particles;
         let needed = self.settings.granule_capacity_at(scale, size);
         if needed > granule_capacity {
             self.event(
@@ -641,7 +530,7 @@ impl<B: GranularBackend> TerrainManager<B> {
             );
             return Err(ManagerError::ScaleTooFine {
                 scale_m: scale,
-                finest_m: self.settings.particle_scale_m,
+                finest_m: self.settings.pool.particle_scale_m,
                 needed,
                 capacity: granule_capacity,
             });
@@ -664,12 +553,12 @@ impl<B: GranularBackend> TerrainManager<B> {
             self.notify_contact(id, now)?;
             return Ok(id);
         }
-        let margin = self.lease_margin_m();
+        let square = Square::new([x, z], 2.0 * half);
         if let Some(p) = self.patches.iter().find(|p| {
-            squares_within(
-                ([x, z], 2.0 * half),
-                (p.spec.center_m, p.spec.size_m),
-                margin,
+            self.settings.lease.squares_conflict(
+                square,
+                Square::new(p.spec.center_m, p.spec.size_m),
+                self.cell_m,
             )
         }) {
             let existing = p.id;
@@ -712,7 +601,7 @@ impl<B: GranularBackend> TerrainManager<B> {
                 center_m: center_xz,
                 size_m: size,
                 particle_scale_m: scale,
-                depth_m: self.settings.depth_at(scale),
+                depth_m: self.settings.pool.depth_at(scale),
             },
             granules: None,
             snapshot: None,
@@ -829,9 +718,9 @@ impl<B: GranularBackend> TerrainManager<B> {
 
     /// Takes an object's body out of a live patch's simulation (an object leaving the patch):
     /// the backend drops it ([`GranularBackend::remove_body`]) and the objects added after it
-    /// move down one body and its particle count. Its granules stay (they revert as usual).
-    /// A backend that cannot remove bodies refuses ([`ManagerError::Backend`]) and nothing
-    /// changes.
+    /// move down one body and its particle count ([`PatchObject::object_after_removal`]). Its
+    /// granules stay (they revert as usual). A backend that cannot remove bodies refuses
+    /// ([`ManagerError::Backend`]) and nothing changes.
     pub fn remove_object(&mut self, id: PatchId, body: u32) -> Result<PatchObject, ManagerError> {
         let i = self.index(id)?;
         let Some(k) = self.patches[i].objects.iter().position(|o| o.body == body) else {
@@ -848,9 +737,8 @@ impl<B: GranularBackend> TerrainManager<B> {
                 message: format!("removing an object: {e}"),
             })?;
         let gone = self.patches[i].objects.remove(k);
-        for o in &mut self.patches[i].objects[k..] {
-            o.body -= 1;
-            o.first_particle -= gone.particles;
+        for o in &mut self.patches[i].objects {
+            *o = gone.object_after_removal(*o);
         }
         Ok(gone)
     }
@@ -935,7 +823,7 @@ impl<B: GranularBackend> TerrainManager<B> {
             .floor()
             .max(0.0) as u64;
         self.accum_s = (self.accum_s - due as f64 * f64::from(FRAME_DT)).max(0.0);
-        let max = u64::from(self.settings.max_frames_per_update);
+        let max = u64::from(self.settings.step.max_frames_per_update);
         report.frames = due.min(max) as u32;
         report.frames_dropped = due.saturating_sub(max) as u32;
 
@@ -951,13 +839,13 @@ impl<B: GranularBackend> TerrainManager<B> {
 
         // Reverts marked at an earlier update: the depth image drawn within the budget, the
         // splice in one update once the image is whole (the patch is drawn until then).
-        let mut slice = SliceBudget::new(&self.settings.conversion_budget);
+        let mut slice = SliceBudget::new(&self.settings.conversion.budget);
         let mut i = 0;
         while i < self.patches.len() {
             if self.patches[i].state == PatchState::Reverting {
                 let t = Instant::now();
                 let r = self.revert(i, hf, &mut slice, &mut report);
-                report.convert_ms += t.elapsed().as_secs_f64() * 1e3;
+                report.timings.convert_ms += t.elapsed().as_secs_f64() * 1e3;
                 match r {
                     Ok(Some(splice)) => {
                         let id = self.patches[i].id;
@@ -976,7 +864,7 @@ impl<B: GranularBackend> TerrainManager<B> {
         // Stepping: hidden settling in substeps within the budget, the drawn patches in whole
         // frames, or within the step budget.
         let t = Instant::now();
-        let budgeted = self.settings.step_budget.is_limited();
+        let budgeted = self.settings.step.budget.is_limited();
         let mut i = 0;
         while i < self.patches.len() {
             let state = self.patches[i].state;
@@ -993,7 +881,7 @@ impl<B: GranularBackend> TerrainManager<B> {
                 PatchState::Settling if report.frames > 0 => {
                     let t_settle = Instant::now();
                     let r = self.settle(i, now, report.frames, &mut slice, &mut report);
-                    report.settle_ms += t_settle.elapsed().as_secs_f64() * 1e3;
+                    report.timings.settle_ms += t_settle.elapsed().as_secs_f64() * 1e3;
                     r
                 }
                 PatchState::Settling => Ok(()),
@@ -1014,11 +902,12 @@ impl<B: GranularBackend> TerrainManager<B> {
             self.step_within_budget(hf, now, frame_start, &mut report);
         }
         // Hidden settling is conversion work: it counts in convert_ms, not step_ms.
-        report.step_ms = (t.elapsed().as_secs_f64() * 1e3 - report.settle_ms).max(0.0);
-        report.convert_ms += report.settle_ms;
+        report.timings.step_ms =
+            (t.elapsed().as_secs_f64() * 1e3 - report.timings.settle_ms).max(0.0);
+        report.timings.convert_ms += report.timings.settle_ms;
 
         // Staging: conversion at the first update, then chunks within the budget.
-        let mut budget = self.settings.upload_budget_bytes_per_frame;
+        let mut budget = self.settings.conversion.upload_budget_bytes_per_frame;
         let mut i = 0;
         while i < self.patches.len() {
             if self.patches[i].state != PatchState::Staging {
@@ -1035,7 +924,7 @@ impl<B: GranularBackend> TerrainManager<B> {
         for i in 0..self.patches.len() {
             let p = &self.patches[i];
             let idle = now - p.last_contact_s;
-            if idle < self.settings.revert_after_s {
+            if idle < self.settings.revert.after_s {
                 continue;
             }
             match p.state {
@@ -1043,7 +932,7 @@ impl<B: GranularBackend> TerrainManager<B> {
                     self.transition(i, PatchState::Reverting, now, Reason::Idle);
                 }
                 PatchState::Active
-                    if idle >= self.settings.revert_after_s + self.settings.revert_rest_wait_s =>
+                    if idle >= self.settings.revert.after_s + self.settings.revert.rest_wait_s =>
                 {
                     self.transition(i, PatchState::Reverting, now, Reason::RestTimeout);
                 }
@@ -1110,11 +999,11 @@ impl<B: GranularBackend> TerrainManager<B> {
         let mut at_rest = false;
         for _ in 0..frames {
             let st = self.pool[slot].step_frame().map_err(|e| e.to_string())?;
-            report.patch_frames_stepped += 1;
-            report.step_substeps += st.substeps;
-            report.step_particle_substeps += st.particles as u64 * u64::from(st.substeps);
-            report.history_overflow += st.history_overflow;
-            report.contact_passes = report.contact_passes.max(st.passes);
+            report.step.patch_frames += 1;
+            report.step.substeps += st.substeps;
+            report.step.particle_substeps += st.particles as u64 * u64::from(st.substeps);
+            report.step.history_overflow += st.history_overflow;
+            report.step.contact_passes = report.step.contact_passes.max(st.passes);
             self.check_energy(i, &st)?;
             at_rest = st.at_rest;
         }
@@ -1133,11 +1022,11 @@ impl<B: GranularBackend> TerrainManager<B> {
     /// Under a step budget: patch `i` owes the `frames` due, at most `max_lag_frames` (the
     /// rest are skipped and counted).
     fn owe(&mut self, i: usize, frames: u32, report: &mut FrameReport) {
-        let lag = self.settings.step_budget.max_lag_frames;
+        let lag = self.settings.step.budget.max_lag_frames;
         let p = &mut self.patches[i];
         let owed = p.owed_frames.saturating_add(frames);
         let skipped = owed.saturating_sub(lag);
-        report.step_frames_skipped += skipped;
+        report.step.frames_skipped += skipped;
         p.frames_due += u64::from(frames);
         p.frames_skipped += u64::from(skipped);
         p.owed_frames = owed.min(lag);
@@ -1154,7 +1043,7 @@ impl<B: GranularBackend> TerrainManager<B> {
         frame_start: Instant,
         report: &mut FrameReport,
     ) {
-        let budget = self.settings.step_budget;
+        let budget = self.settings.step.budget;
         let mut ps_left = budget.particle_substeps;
         // Slices after this one are this update's.
         let first_slice = self.slices;
@@ -1235,9 +1124,9 @@ impl<B: GranularBackend> TerrainManager<B> {
                 p.ms_per_substep = Some(p.ms_per_substep.map_or(per, |old| per.max(0.75 * old)));
             }
             p.taken_in_frame += s.substeps;
-            report.step_substeps += s.substeps;
+            report.step.substeps += s.substeps;
             let ps = particles as u64 * u64::from(s.substeps);
-            report.step_particle_substeps += ps;
+            report.step.particle_substeps += ps;
             if let Some(left) = &mut ps_left {
                 *left = left.saturating_sub(ps);
             }
@@ -1248,9 +1137,9 @@ impl<B: GranularBackend> TerrainManager<B> {
             }
             match s.frame {
                 Some(st) => {
-                    report.patch_frames_stepped += 1;
-                    report.history_overflow += st.history_overflow;
-                    report.contact_passes = report.contact_passes.max(st.passes);
+                    report.step.patch_frames += 1;
+                    report.step.history_overflow += st.history_overflow;
+                    report.step.contact_passes = report.step.contact_passes.max(st.passes);
                     if let Err(msg) = self.check_energy(i, &st) {
                         self.abort(i, hf, now, msg, report);
                         continue;
@@ -1278,7 +1167,7 @@ impl<B: GranularBackend> TerrainManager<B> {
             }
             let p = &self.patches[i];
             if matches!(p.state, PatchState::FadingIn | PatchState::Active) {
-                report.step_frames_owed += p.owed_frames;
+                report.step.frames_owed += p.owed_frames;
             }
         }
     }
@@ -1291,7 +1180,7 @@ impl<B: GranularBackend> TerrainManager<B> {
     /// Kinetic energy per particle (mass 1) of a particle of patch `i` at `max_speed_m_s`,
     /// sim units: the fault limit.
     fn ke_limit(&self, i: usize) -> f64 {
-        let v = f64::from(self.settings.max_speed_m_s / self.patches[i].spec.particle_scale_m);
+        let v = f64::from(self.settings.step.max_speed_m_s / self.patches[i].spec.particle_scale_m);
         0.5 * v * v
     }
 
@@ -1320,15 +1209,15 @@ impl<B: GranularBackend> TerrainManager<B> {
                 .step_substeps(n.min(u64::from(u32::MAX)) as u32)
                 .map_err(|e| e.to_string())?;
             slice.spend_settle(particles, s.substeps, t);
-            report.settle_substeps += s.substeps;
-            report.settle_particle_substeps += particles as u64 * u64::from(s.substeps);
+            report.conversion.settle_substeps += s.substeps;
+            report.conversion.settle_particle_substeps += particles as u64 * u64::from(s.substeps);
             stepped |= s.substeps > 0 || s.frame.is_some();
             match s.frame {
                 Some(st) => {
                     frames_left -= 1;
-                    report.patch_frames_stepped += 1;
-                    report.history_overflow += st.history_overflow;
-                    report.contact_passes = report.contact_passes.max(st.passes);
+                    report.step.patch_frames += 1;
+                    report.step.history_overflow += st.history_overflow;
+                    report.step.contact_passes = report.step.contact_passes.max(st.passes);
                     self.check_energy(i, &st)?;
                     at_rest = st.at_rest;
                     self.patches[i].settle_frames += 1;
@@ -1350,7 +1239,7 @@ impl<B: GranularBackend> TerrainManager<B> {
         if settled(
             self.patches[i].settle_frames,
             at_rest,
-            self.settings.settle_frames,
+            self.settings.conversion.settle_frames,
             drag_frames,
         ) {
             self.start_fade(i, now);
@@ -1369,7 +1258,7 @@ impl<B: GranularBackend> TerrainManager<B> {
 
     fn finish_fade(&mut self, i: usize, now: f64) {
         let p = &self.patches[i];
-        if now - p.fade_start_s >= self.settings.fade_in_s {
+        if now - p.fade_start_s >= self.settings.conversion.fade_in_s {
             self.transition(i, PatchState::Active, now, Reason::FadedIn);
         }
     }
@@ -1384,14 +1273,14 @@ impl<B: GranularBackend> TerrainManager<B> {
         report: &mut FrameReport,
     ) -> Result<(), String> {
         if self.patches[i].on_thread.is_none() {
-            let wanted = self.settings.conversion_budget.settle_thread
+            let wanted = self.settings.conversion.budget.settle_thread
                 && self.pool[self.patches[i].slot].can_adopt();
             self.patches[i].on_thread = Some(wanted);
         }
         if self.patches[i].on_thread == Some(true) {
             let t = Instant::now();
             let r = self.stage_on_thread(i, hf, now, report);
-            report.convert_ms += t.elapsed().as_secs_f64() * 1e3;
+            report.timings.convert_ms += t.elapsed().as_secs_f64() * 1e3;
             if r.is_err() || self.patches[i].on_thread == Some(true) {
                 return r;
             }
@@ -1400,7 +1289,7 @@ impl<B: GranularBackend> TerrainManager<B> {
         if self.patches[i].granules.is_none() {
             let t = Instant::now();
             let r = self.convert(i, hf, report);
-            report.convert_ms += t.elapsed().as_secs_f64() * 1e3;
+            report.timings.convert_ms += t.elapsed().as_secs_f64() * 1e3;
             if !r? {
                 // Still converting on the worker thread.
                 return Ok(());
@@ -1423,11 +1312,11 @@ impl<B: GranularBackend> TerrainManager<B> {
                 .upload(&up)
                 .map_err(|e| format!("upload: {e}"))?;
             *budget -= bytes;
-            report.upload_bytes += bytes;
-            report.chunks_uploaded += 1;
+            report.conversion.upload_bytes += bytes;
+            report.conversion.chunks_uploaded += 1;
             self.patches[i].next_chunk += 1;
         }
-        report.upload_ms += t.elapsed().as_secs_f64() * 1e3;
+        report.timings.upload_ms += t.elapsed().as_secs_f64() * 1e3;
         let p = &self.patches[i];
         let done = p.next_chunk >= p.granules.as_ref().map_or(0, |g| g.chunks.len());
         if done {
@@ -1457,28 +1346,28 @@ impl<B: GranularBackend> TerrainManager<B> {
                 spec: self.patches[i].spec,
                 opts,
                 sim: self.patch_sim(),
-                settle_frames: self.settings.settle_frames,
+                settle_frames: self.settings.conversion.settle_frames,
                 drag_frames: self
                     .settings
                     .resolved_calibration()
                     .settling
                     .active_frames(),
                 ke_limit: self.ke_limit(i),
-                free_running: self.settings.conversion_budget.settle_free_running,
+                free_running: self.settings.conversion.budget.settle_free_running,
                 threads: rayon::current_num_threads(),
             };
             match SettleJob::spawn(plan) {
                 Some(job) => {
                     self.patches[i].settle_job = Some(job);
-                    report.settle_threads_started += 1;
+                    report.conversion.settle_threads_started += 1;
                 }
                 None => self.patches[i].on_thread = Some(false),
             }
             return Ok(());
         };
         let waited = job.advance(report.frames);
-        report.settle_wait_ms += waited;
-        report.settle_ms += waited;
+        report.timings.settle_wait_ms += waited;
+        report.timings.settle_ms += waited;
         if !job.is_finished() {
             return Ok(());
         }
@@ -1489,11 +1378,12 @@ impl<B: GranularBackend> TerrainManager<B> {
         self.pool[slot]
             .adopt(s.backend)
             .map_err(|e| format!("adopt: {e}"))?;
-        report.settle_threads_finished += 1;
-        report.settle_substeps = report
+        report.conversion.settle_threads_finished += 1;
+        report.conversion.settle_substeps = report
+            .conversion
             .settle_substeps
             .saturating_add(s.substeps.min(u64::from(u32::MAX)) as u32);
-        report.settle_particle_substeps += s.particle_substeps;
+        report.conversion.settle_particle_substeps += s.particle_substeps;
         let p = &mut self.patches[i];
         p.next_chunk = s.granules.chunks.len();
         p.granules = Some(s.granules);
@@ -1509,7 +1399,7 @@ impl<B: GranularBackend> TerrainManager<B> {
             material: self.settings.resolved_material(),
             body_capacity: self.body_capacity,
             particle_capacity: self.particle_capacity,
-            grid_height_m: self.settings.grid_height_m,
+            grid_height_m: self.settings.pool.grid_height_m,
         }
     }
 
@@ -1528,7 +1418,7 @@ impl<B: GranularBackend> TerrainManager<B> {
             }
             let job = self.patches[i].granules_job.take().ok_or("no job")?;
             let g = job.take()?;
-            report.to_granules_finished += 1;
+            report.conversion.to_granules_finished += 1;
             self.install(i, hf, g)?;
             return Ok(true);
         }
@@ -1536,16 +1426,16 @@ impl<B: GranularBackend> TerrainManager<B> {
         let opts = self.granule_options(i);
         let spec = self.patches[i].spec;
         let field = self.conversion_field(i, hf, &opts)?;
-        if self.settings.conversion_budget.to_granules_thread {
+        if self.settings.conversion.budget.to_granules_thread {
             // Where no thread can be started the conversion runs here instead.
             if let Ok(job) = GranulesJob::spawn(field.clone(), spec, opts.clone()) {
                 self.patches[i].granules_job = Some(job);
-                report.to_granules_started += 1;
+                report.conversion.to_granules_started += 1;
                 return Ok(false);
             }
         }
         let g = to_granules(&field, &spec, &opts).map_err(|e| format!("to granules: {e}"))?;
-        report.to_granules_inline += 1;
+        report.conversion.to_granules_inline += 1;
         self.install(i, hf, g)?;
         Ok(true)
     }
@@ -1590,10 +1480,12 @@ impl<B: GranularBackend> TerrainManager<B> {
             .spec
             .rect(hf)
             .map_err(|e| format!("to granules: {e}"))?;
-        let leased = rect.grown_within(self.settings.border_ring, hf.width(), hf.depth());
+        let leased = self.settings.lease.leased(rect, hf);
         if let Some(other) = self.patches.iter().find(|p| {
             p.id != self.patches[i].id
-                && p.snapshot.as_ref().is_some_and(|(r, _)| r.touches(&leased))
+                && p.snapshot
+                    .as_ref()
+                    .is_some_and(|(r, _)| leases_touch(r, &leased))
         }) {
             return Err(format!(
                 "the leased region {leased:?} touches {}'s",
@@ -1610,9 +1502,12 @@ impl<B: GranularBackend> TerrainManager<B> {
     fn granule_options(&self, i: usize) -> ToGranulesOptions {
         let set = &self.settings;
         ToGranulesOptions {
-            seed: set.seed ^ self.patches[i].id.0.wrapping_mul(0x9e37_79b9_7f4a_7c15),
-            chunk_bytes: set.chunk_bytes.min(set.upload_budget_bytes_per_frame),
-            max_granules: self.body_capacity - set.object_reserve_particles,
+            seed: set.conversion.seed ^ self.patches[i].id.0.wrapping_mul(0x9e37_79b9_7f4a_7c15),
+            chunk_bytes: set
+                .conversion
+                .chunk_bytes
+                .min(set.conversion.upload_budget_bytes_per_frame),
+            max_granules: self.body_capacity - set.pool.object_reserve_particles,
             calibration: set.resolved_calibration(),
             ..Default::default()
         }
@@ -1647,15 +1542,15 @@ impl<B: GranularBackend> TerrainManager<B> {
         // With the settle thread the image is drawn on a worker thread started at the first
         // update and taken in at a later one (waited for in lock step).
         if let Some(job) = self.patches[i].revert_thread.take() {
-            if !job.is_finished() && self.settings.conversion_budget.settle_free_running {
+            if !job.is_finished() && self.settings.conversion.budget.settle_free_running {
                 self.patches[i].revert_thread = Some(job);
                 return Ok(None);
             }
             let t = Instant::now();
             let sampled = job.take()?;
-            report.settle_wait_ms += t.elapsed().as_secs_f64() * 1e3;
-            report.revert_rows += self.settings.revert_resolution[1];
-            report.depth_threads_finished += 1;
+            report.timings.settle_wait_ms += t.elapsed().as_secs_f64() * 1e3;
+            report.conversion.revert_rows += self.settings.revert.resolution[1];
+            report.conversion.depth_threads_finished += 1;
             return self.splice(i, hf, SpliceFrom::Samples(&sampled));
         }
         if self.patches[i].revert_job.is_none() {
@@ -1671,14 +1566,14 @@ impl<B: GranularBackend> TerrainManager<B> {
                 pos.truncate(g.particles());
                 let world = g.frame.positions_to_world(&pos);
                 let radius = g.frame.radius_m();
-                let [w, h] = self.settings.revert_resolution;
+                let [w, h] = self.settings.revert.resolution;
                 let camera = camera_for_patch(hf, &p.spec, &world, radius)
                     .map_err(|e| format!("to heightfield: {e}"))?;
                 Ok((world, radius, camera, [w, h]))
             });
             self.scratch = pos;
             let (mut world, radius, camera, size) = job?;
-            if self.settings.conversion_budget.settle_thread {
+            if self.settings.conversion.budget.settle_thread {
                 // The worker reads the terrain under the image from a window of it, so the
                 // frame loop only writes the samples it hands back.
                 let spec = self.patches[i].spec;
@@ -1722,7 +1617,7 @@ impl<B: GranularBackend> TerrainManager<B> {
             let t = Instant::now();
             let rows = job.render_bands(n);
             slice.spend_rows(rows, t);
-            report.revert_rows += rows as u32;
+            report.conversion.revert_rows += rows as u32;
         }
         if !job.is_done() {
             return Ok(None);
@@ -1745,9 +1640,9 @@ impl<B: GranularBackend> TerrainManager<B> {
     ) -> Result<Option<SpliceReport>, String> {
         let spec = &self.patches[i].spec;
         let opts = ToHeightfieldOptions {
-            resolution: self.settings.revert_resolution,
-            border_ring: self.settings.border_ring,
-            smoothing: self.settings.revert_smoothing,
+            resolution: self.settings.revert.resolution,
+            border_ring: self.settings.lease.border_ring,
+            smoothing: self.settings.revert.smoothing,
         };
         match from {
             SpliceFrom::Image(image) => splice_depth(hf, spec, image, &opts),
@@ -1803,10 +1698,4 @@ impl Patch {
         }
         ((self.now_s - self.fade_start_s) / fade_in_s).clamp(0.0, 1.0) as f32
     }
-}
-
-/// Whether squares `a` and `b` (`(centre, side)`, metres), each grown by `margin`, overlap.
-fn squares_within(a: ([f32; 2], f32), b: ([f32; 2], f32), margin: f32) -> bool {
-    let reach = 0.5 * a.1 + 0.5 * b.1 + 2.0 * margin;
-    (a.0[0] - b.0[0]).abs() < reach && (a.0[1] - b.0[1]).abs() < reach
 }

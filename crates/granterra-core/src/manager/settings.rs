@@ -1,69 +1,60 @@
-//! The manager's settings: plain public fields, each with its units and default.
+//! The manager's settings, grouped by what they govern: the pool, the leases, the conversion
+//! to granules, the stepping and the revert. Plain public fields, each with its units and
+//! default; one [`ManagerSettings::validate`] names a bad field as the scene file spells it.
 
 use crate::convert::Smoothing;
 use crate::convert::calibration::Calibration;
 use crate::granular::Material;
-use crate::scene::ManagerSpec;
 
 use super::ManagerError;
+use super::budget::{ConversionBudget, StepBudget};
 
-/// How the terrain manager leases, stages, settles, fades in, rests and reverts patches.
+/// How the terrain manager leases, stages, settles, fades in, steps, rests and reverts
+/// patches.
 ///
 /// Every field is public and documented with its units and default, in the manner of rapier's
-/// `IntegrationParameters`; [`ManagerSettings::validate`] refuses bad values naming the field.
-#[derive(Debug, Clone, PartialEq)]
+/// `IntegrationParameters`. A scene's `[manager]` table fills them (its keys are named in each
+/// group's fields, e.g. `pool.size` is `pool_size`); [`ManagerSettings::validate`] refuses bad
+/// values naming the scene's key, e.g. `manager.revert_after_s`.
+#[derive(Debug, Clone, Default, PartialEq)]
 pub struct ManagerSettings {
-    /// Number of pooled simulations; the pool handed to [`super::TerrainManager::new`] must
-    /// hold exactly this many backends. (default: 10)
-    pub pool_size: usize,
-    /// Side of a square patch, metres. (default: 16.0)
+    /// The pooled simulations and the patches they hold.
+    pub pool: PoolSettings,
+    /// How far apart the leases of two patches lie.
+    pub lease: LeaseSettings,
+    /// Heightfield -> granules: upload, hidden settling, fade-in.
+    pub conversion: ConversionSettings,
+    /// The stepping of drawn patches: frames per update, rest, blow-ups.
+    pub step: StepSettings,
+    /// Granules -> heightfield.
+    pub revert: RevertSettings,
+    /// The granular material. (default: sand)
+    pub material: Material,
+}
+
+/// The pool of simulations and the patches they hold.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PoolSettings {
+    /// Number of pooled simulations (`pool_size`); the pool handed to
+    /// [`super::TerrainManager::new`] must hold exactly this many backends. (default: 10)
+    pub size: usize,
+    /// Side of a square patch, metres (`patch_size_m`). (default: 16.0)
     pub patch_size_m: f32,
-    /// Depth of sand a patch turns into particles, metres: the bedrock lies this far below the
-    /// heightfield, or deeper where `min_depth_d` asks for it ([`Self::depth_at`]).
-    /// (default: 2.0)
+    /// Depth of sand a patch turns into particles, metres (`patch_depth_m`): the bedrock lies
+    /// this far below the heightfield, or deeper where `min_depth_d` asks for it
+    /// ([`Self::depth_at`]). (default: 2.0)
     pub patch_depth_m: f32,
-    /// Least depth of a patch's sand in particle diameters (see the scene's
-    /// `manager.min_depth_d`; 0 turns it off). (default: 3.0)
+    /// Least depth of a patch's sand in particle diameters (`min_depth_d`): a patch whose
+    /// `patch_depth_m` is thinner at its particle scale (a far patch, a shrunk run) reaches
+    /// down this far instead; beds of one or two granules per column do not pack like the
+    /// calibration's and gain sand (5-11% at 2-2.75 diameters), and under 2 diameters every
+    /// granule is frozen. 0 turns it off. (default: 3.0)
     pub min_depth_d: f32,
-    /// Particle scale `s`: the particle diameter in metres, of a patch requested without a
+    /// Particle scale `s`: the particle diameter in metres of a patch requested without a
     /// scale of its own, and the finest scale the pool's capacity is sized for (a request at a
-    /// finer scale would exceed it and is refused). (default: 0.25)
+    /// finer scale would exceed it and is refused). A scene sets it to the finest of its
+    /// scale bands (or its fixed `particle_scale_m`). (default: 0.25)
     pub particle_scale_m: f32,
-    /// Time without contact after which a patch (active or at rest) is converted back into the
-    /// heightfield, seconds. (default: 120.0)
-    pub revert_after_s: f64,
-    /// Time over which a settled patch's particles fade in, seconds (0: at once).
-    /// (default: 1.0)
-    pub fade_in_s: f64,
-    /// How long past `revert_after_s` a patch that is still moving waits to come to rest before
-    /// it is reverted anyway, seconds (reverting sand before it has settled drifts the terrain
-    /// up). (default: 30.0)
-    pub revert_rest_wait_s: f64,
-    /// Frames (20 ms each) a freshly uploaded patch is stepped hidden before it fades in; the
-    /// settle ends earlier if the backend reports the patch at rest, but not before the
-    /// calibration's settling drag is released (`resolved_calibration().settling.active_frames()`, 60 by
-    /// default). (default: 100, 2 s)
-    pub settle_frames: u32,
-    /// Bytes of granule records uploaded per frame, over all staging patches together; at
-    /// least one 32-byte record. (default: 4 MiB)
-    pub upload_budget_bytes_per_frame: usize,
-    /// Largest upload chunk, bytes; the chunks are cut at `min(chunk_bytes,
-    /// upload_budget_bytes_per_frame)`. (default: 64 KiB)
-    pub chunk_bytes: usize,
-    /// Rest speed override, diameters per `t0` (see `MaterialSpec::rest_speed`); `None` keeps
-    /// the material's. (default: None)
-    pub rest_speed: Option<f32>,
-    /// Rest time override: how long every body must rest for the patch to be at rest, seconds;
-    /// `None` keeps the material's. (default: None)
-    pub rest_time_s: Option<f32>,
-    /// A patch whose kinetic energy per particle exceeds that of a particle moving at this
-    /// speed has blown up and is aborted, m/s. (default: 100.0)
-    pub max_speed_m_s: f32,
-    /// Two live patches whose squares, each grown by this margin, overlap are refused, metres.
-    /// It should cover the frozen boundary ring and the border blend (`border_ring` cells);
-    /// the manager takes at least `border_ring + 1` heightfield cells
-    /// (`TerrainManager::lease_margin_m`). (default: 2.0)
-    pub lease_margin_m: f32,
     /// Height of every pooled simulation's neighbour grid, metres, fixed so that every lease
     /// allocates the same capacity; particles above it are clamped into the top cells (slower,
     /// nothing lost). (default: 6.0)
@@ -71,397 +62,315 @@ pub struct ManagerSettings {
     /// Particles (and one body each) reserved in every pooled simulation for objects entering
     /// the patch. (default: 0)
     pub object_reserve_particles: usize,
-    /// Depth image of the revert (granules -> heightfield), pixels along x and z.
-    /// (default: [1024, 1024], the paper's)
-    pub revert_resolution: [u32; 2],
-    /// Width of the border blend after the splice, heightfield samples. (default: 2)
+}
+
+impl Default for PoolSettings {
+    fn default() -> Self {
+        Self {
+            size: 10,
+            patch_size_m: 16.0,
+            patch_depth_m: 2.0,
+            min_depth_d: 3.0,
+            particle_scale_m: 0.25,
+            grid_height_m: 6.0,
+            object_reserve_particles: 0,
+        }
+    }
+}
+
+/// How far apart the leases of two patches lie (the rules are in [`super::lease`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct LeaseSettings {
+    /// Two live patches whose squares, each grown by this margin, overlap are refused, metres.
+    /// It should cover the frozen boundary ring and the border blend (`border_ring` cells);
+    /// the manager takes at least `border_ring + 1` heightfield cells
+    /// ([`LeaseSettings::margin_m`]). (default: 2.0)
+    pub margin_m: f32,
+    /// Band of heightfield samples around a patch's square that its lease snapshots and the
+    /// revert's border blend smooths, samples. (default: 2)
     pub border_ring: usize,
-    /// What the revert's 3x3 Gaussians smooth: the change the granules made, keeping the
-    /// terrain's own relief, or the heights as the paper does. (default:
-    /// [`Smoothing::Change`])
-    pub revert_smoothing: Smoothing,
+}
+
+impl Default for LeaseSettings {
+    fn default() -> Self {
+        Self {
+            margin_m: 2.0,
+            border_ring: 2,
+        }
+    }
+}
+
+/// Heightfield -> granules: the upload, the hidden settling and the fade-in.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ConversionSettings {
+    /// Bytes of granule records uploaded per frame, over all staging patches together
+    /// (`upload_budget_bytes`); at least one 32-byte record. (default: 4 MiB)
+    pub upload_budget_bytes_per_frame: usize,
+    /// Largest upload chunk, bytes; the chunks are cut at `min(chunk_bytes,
+    /// upload_budget_bytes_per_frame)`. (default: 64 KiB)
+    pub chunk_bytes: usize,
+    /// Frames (20 ms each) a freshly uploaded patch is stepped hidden before it fades in; the
+    /// settle ends earlier if the backend reports the patch at rest, but not before the
+    /// calibration's settling drag is released
+    /// (`resolved_calibration().settling.active_frames()`, 60 by default). (default: 100, 2 s)
+    pub settle_frames: u32,
+    /// Time over which a settled patch's particles fade in, seconds (`fade_in_s`; 0: at
+    /// once). (default: 1.0)
+    pub fade_in_s: f64,
+    /// Seed of the granule placement. (default: 0)
+    pub seed: u64,
+    /// The packing constants of the conversion. (default: none, those measured with the
+    /// material's model, [`Calibration::for_model`]; see
+    /// [`ManagerSettings::resolved_calibration`])
+    pub calibration: Option<Calibration>,
+    /// How much conversion work (to granules, hidden settling, to heightfield) one update may
+    /// do: the stutter budget (see [`ConversionBudget`]). (default: unlimited: each
+    /// conversion whole in one update, settling at one frame per frame due)
+    pub budget: ConversionBudget,
+}
+
+impl Default for ConversionSettings {
+    fn default() -> Self {
+        Self {
+            upload_budget_bytes_per_frame: 4 << 20,
+            chunk_bytes: 64 << 10,
+            settle_frames: 100,
+            fade_in_s: 1.0,
+            seed: 0,
+            calibration: None,
+            budget: ConversionBudget::default(),
+        }
+    }
+}
+
+/// The stepping of the drawn patches: how many frames an update steps, when a patch rests and
+/// when it has blown up.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StepSettings {
     /// Most 20 ms frames stepped in one [`super::TerrainManager::update`]; frames due beyond
     /// it are dropped and counted in the frame report. (default: 2)
     pub max_frames_per_update: u32,
-    /// How much conversion work (to granules, hidden settling, to heightfield) one update may
-    /// do: the stutter budget (see [`ConversionBudget`]). (default: unlimited, the old
-    /// behaviour: each conversion whole in one update, settling at one frame per frame due)
-    pub conversion_budget: ConversionBudget,
+    /// A patch whose kinetic energy per particle exceeds that of a particle moving at this
+    /// speed has blown up and is aborted, m/s. (default: 100.0)
+    pub max_speed_m_s: f32,
+    /// Rest speed override, diameters per `t0` (see `MaterialSpec::rest_speed`); `None` keeps
+    /// the material's. (default: None)
+    pub rest_speed: Option<f32>,
+    /// Rest time override: how long every body must rest for the patch to be at rest, seconds;
+    /// `None` keeps the material's. (default: None)
+    pub rest_time_s: Option<f32>,
     /// How much stepping of the drawn patches (fading in, active) one update may do (see
     /// [`StepBudget`]). (default: unlimited: every drawn patch steps every frame due)
-    pub step_budget: StepBudget,
-    /// Seed of the granule placement. (default: 0)
-    pub seed: u64,
-    /// The granular material. (default: sand)
-    pub material: Material,
-    /// The packing constants of the conversion. (default: none, those measured with the
-    /// material's model, [`Calibration::for_model`]; see [`Self::resolved_calibration`])
-    pub calibration: Option<Calibration>,
+    pub budget: StepBudget,
 }
 
-/// The per-update budget of conversion work, so that no frame stutters while a patch is
-/// converted (issue 6: worst conversion frame at most 1.25 x the median frame).
-///
-/// Three kinds of work are sliced:
-/// - **hidden settling** is stepped in substeps (`GranularBackend::step_substeps`), a frame's
-///   rest detection running with its last substep, so a patch settled in slices is
-///   bit-identical to one settled in whole frames; it never runs ahead of the frames due (at
-///   most that many frames end in an update). Backends that keep the trait's default (the
-///   GPU one: a GPU frame is submitted without waiting) step whole frames;
-/// - **granules -> heightfield**: the revert's depth image is rasterised in bands of
-///   [`super::DEPTH_BAND_ROWS`] rows ([`super::SlicedDepthRender`], bit-identical to
-///   [`crate::convert::depth_render`]); the splice runs in one update once the image is whole,
-///   and the patch stays drawn until then;
-/// - **heightfield -> granules** cannot be cut (`to_granules` is one call): with
-///   `to_granules_thread` it runs on a worker thread over a copy of the heightfield, and its
-///   result is taken in at the first update after it finished.
-///
-/// The unit budgets (`settle_particle_substeps`, `revert_rows`) are deterministic and meant
-/// for tests and reproducible runs; `ms` is the wall-time budget real runs use. Where both are
-/// set, a slice stops at whichever runs out first. Each kind makes at least its smallest step
-/// (one substep of one patch, one band of rows) in an update that did none of it yet, so a
-/// budget below one step still progresses (and is exceeded by that one step).
-#[derive(Debug, Clone, Copy, Default, PartialEq)]
-pub struct ConversionBudget {
-    /// Wall time per update for hidden settling and rasterising together, milliseconds,
-    /// checked after every substep and every band. (default: none, no time limit)
-    pub ms: Option<f64>,
-    /// Particle-substeps (particles x substeps) of hidden settling per update, over all
-    /// settling patches, oldest first. (default: none, no limit)
-    pub settle_particle_substeps: Option<u64>,
-    /// Rows of the revert's depth image rasterised per update, over all reverting patches, in
-    /// whole bands of [`super::DEPTH_BAND_ROWS`]; at least one band. (default: none, the
-    /// whole image in one update)
-    pub revert_rows: Option<u32>,
-    /// Heightfield -> granules on a worker thread (a copy of the heightfield goes with it; a
-    /// panic or error there aborts the patch with its region restored). (default: false,
-    /// in the patch's first staging update)
-    pub to_granules_thread: bool,
-    /// The whole hidden part of a patch's conversion off the frame: heightfield -> granules,
-    /// allocation, upload and settling on a worker thread (lowest scheduling priority, so it
-    /// takes the cores' idle time and yields them to the frame loop), in a CPU simulation of
-    /// its own that the pooled backend adopts settled (`GranularBackend::adopt`); the patch
-    /// then fades in from the update that takes it in. Bit-identical to the patch settled in
-    /// frames. Backends that cannot adopt (the GPU one) settle in their frames as without it.
-    /// A revert's depth image is then drawn on a worker thread too, spliced at a later update.
-    /// (default: false)
-    pub settle_thread: bool,
-    /// With `settle_thread`: the worker settles as fast as it can, on wall time. Without it
-    /// (the default) it keeps step with simulated time: it is given the frames each update
-    /// has due and the update waits while the worker is more than one frame behind, so a
-    /// patch takes the simulated time it takes in frames, however fast the frames run. For
-    /// frame loops paced to wall time (`granterra run --realtime`). (default: false)
-    pub settle_free_running: bool,
-}
-
-/// The per-update budget of the drawn patches' stepping, so that a frame loop paced to the
-/// display keeps its frame time when the patches need more than the machine gives them
-/// (the physics time budget of a real-time engine: a simulation that cannot keep up runs
-/// slower than the world instead of stretching the frame).
-///
-/// Without a budget every drawn patch steps each 20 ms frame due, whole, in the update, and
-/// the frame takes what the stepping takes. With one, the frames due are owed to each
-/// drawn patch and stepped in substeps (`GranularBackend::step_substeps`: a frame stepped in
-/// slices is bit-identical to one stepped whole) while the budget lasts, the patch that owes
-/// the most frames first (the one served longest ago among equals). A frame's rest
-/// detection, energy check and the move to at rest run when its last substep is taken. A
-/// patch owes at most `max_lag_frames` frames: the frames due beyond that are skipped (the
-/// patch's clock falls behind the world's, its sand moves in slow motion) and counted in
-/// [`super::FrameReport::step_frames_skipped`]. Each owing patch takes at least one substep
-/// per update, so every patch progresses (and a budget below one substep is exceeded by it).
-///
-/// `ms` runs from the start of the frame where the caller gives it
-/// ([`super::TerrainManager::update_in_frame`]: the world's objects and the manager's other
-/// work use it up first), else from the start of the update. `particle_substeps` is the
-/// deterministic budget for tests and reproducible runs. Backends that keep the trait's
-/// default `step_substeps` (the GPU one: a frame is submitted without waiting) step whole
-/// frames, and a submission costs little of a wall-time budget.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct StepBudget {
-    /// Wall time for the drawn patches' stepping, milliseconds from the frame's start.
-    /// (default: none, no time limit)
-    pub ms: Option<f64>,
-    /// Particle-substeps (particles x substeps) of the drawn patches' stepping per update.
-    /// (default: none, no limit)
-    pub particle_substeps: Option<u64>,
-    /// Most frames a drawn patch owes before the frames due beyond are skipped; at least 1.
-    /// (default: 2)
-    pub max_lag_frames: u32,
-}
-
-impl Default for StepBudget {
+impl Default for StepSettings {
     fn default() -> Self {
         Self {
-            ms: None,
-            particle_substeps: None,
-            max_lag_frames: 2,
+            max_frames_per_update: 2,
+            max_speed_m_s: 100.0,
+            rest_speed: None,
+            rest_time_s: None,
+            budget: StepBudget::default(),
         }
     }
 }
 
-impl StepBudget {
-    /// No limit: every drawn patch steps every frame due (the default).
-    pub fn unlimited() -> Self {
-        Self::default()
-    }
+/// Granules -> heightfield: when a patch reverts and how its depth image is drawn.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RevertSettings {
+    /// Time without contact after which a patch (active or at rest) is converted back into
+    /// the heightfield, seconds (`revert_after_s`); positive. (default: 120.0)
+    pub after_s: f64,
+    /// How long past `after_s` a patch that is still moving waits to come to rest before it is
+    /// reverted anyway, seconds (reverting sand before it has settled drifts the terrain up).
+    /// (default: 30.0)
+    pub rest_wait_s: f64,
+    /// Depth image of the revert, pixels along x and z. (default: [1024, 1024], the paper's)
+    pub resolution: [u32; 2],
+    /// What the revert's 3x3 Gaussians smooth: the change the granules made, keeping the
+    /// terrain's own relief, or the heights as the paper does. (default:
+    /// [`Smoothing::Change`])
+    pub smoothing: Smoothing,
+}
 
-    /// Whether a limit is set.
-    pub fn is_limited(&self) -> bool {
-        self.ms.is_some() || self.particle_substeps.is_some()
+impl Default for RevertSettings {
+    fn default() -> Self {
+        Self {
+            after_s: 120.0,
+            rest_wait_s: 30.0,
+            resolution: [1024, 1024],
+            smoothing: Smoothing::Change,
+        }
     }
+}
 
-    /// Refuses a non-positive or non-finite time, zero particle-substeps and a lag under one
-    /// frame, naming the field.
-    pub fn validate(&self) -> Result<(), ManagerError> {
-        positive_ms("manager.step_budget_ms", self.ms)?;
-        if self.particle_substeps == Some(0) {
-            return Err(at_least_one("manager.step_budget_particle_substeps"));
-        }
-        if self.max_lag_frames == 0 {
-            return Err(at_least_one("manager.step_max_lag_frames"));
-        }
+/// A bad value of `field`.
+pub(super) fn invalid(field: &'static str, value: f64, reason: &'static str) -> ManagerError {
+    ManagerError::InvalidSetting {
+        field,
+        value,
+        reason,
+    }
+}
+
+/// `v` must be positive and finite.
+pub(super) fn positive(field: &'static str, v: f64) -> Result<(), ManagerError> {
+    if v.is_finite() && v > 0.0 {
+        Ok(())
+    } else {
+        Err(invalid(field, v, "must be positive and finite"))
+    }
+}
+
+/// `v` must be finite and not negative.
+fn non_negative(field: &'static str, v: f64) -> Result<(), ManagerError> {
+    if v.is_finite() && v >= 0.0 {
+        Ok(())
+    } else {
+        Err(invalid(field, v, "must be finite and not negative"))
+    }
+}
+
+/// A count of at least one.
+pub(super) fn at_least_one(field: &'static str, n: u64) -> Result<(), ManagerError> {
+    if n == 0 {
+        Err(invalid(field, 0.0, "must be at least 1"))
+    } else {
         Ok(())
     }
 }
 
-/// A wall-time budget, where set, must be positive and finite.
-fn positive_ms(field: &'static str, ms: Option<f64>) -> Result<(), ManagerError> {
-    match ms {
-        Some(v) if !(v.is_finite() && v > 0.0) => Err(ManagerError::InvalidSetting {
+/// A byte count that holds at least one granule record.
+fn holds_a_record(field: &'static str, bytes: usize) -> Result<(), ManagerError> {
+    if bytes < crate::convert::GRANULE_RECORD_BYTES {
+        Err(invalid(
             field,
-            value: v,
-            reason: "must be positive and finite",
-        }),
-        _ => Ok(()),
+            bytes as f64,
+            "must hold at least one 32-byte granule record",
+        ))
+    } else {
+        Ok(())
     }
 }
 
-/// A count of zero where at least one is needed.
-fn at_least_one(field: &'static str) -> ManagerError {
-    ManagerError::InvalidSetting {
-        field,
-        value: 0.0,
-        reason: "must be at least 1",
-    }
-}
-
-impl ConversionBudget {
-    /// No limit: every conversion whole in one update (the default).
-    pub fn unlimited() -> Self {
-        Self::default()
+impl PoolSettings {
+    /// Depth of sand of a patch at particle scale `particle_scale_m`, metres:
+    /// `patch_depth_m`, or `min_depth_d` diameters where that is deeper.
+    pub fn depth_at(&self, particle_scale_m: f32) -> f32 {
+        self.patch_depth_m.max(self.min_depth_d * particle_scale_m)
     }
 
-    /// Whether any slicing or threading is asked for.
-    pub fn is_sliced(&self) -> bool {
-        self.ms.is_some()
-            || self.settle_particle_substeps.is_some()
-            || self.revert_rows.is_some()
-            || self.to_granules_thread
-            || self.settle_thread
-    }
-
-    /// Refuses a non-positive or non-finite time, zero particle-substeps and fewer rows than
-    /// one band, naming the field.
-    pub fn validate(&self) -> Result<(), ManagerError> {
-        positive_ms("manager.conversion_budget_ms", self.ms)?;
-        if self.settle_particle_substeps == Some(0) {
-            return Err(at_least_one("manager.settle_budget_particle_substeps"));
+    fn validate(&self) -> Result<(), ManagerError> {
+        at_least_one("manager.pool_size", self.size as u64)?;
+        positive("manager.patch_size_m", f64::from(self.patch_size_m))?;
+        positive("manager.patch_depth_m", f64::from(self.patch_depth_m))?;
+        let min_depth = f64::from(self.min_depth_d);
+        if !(min_depth.is_finite() && (0.0..=1000.0).contains(&min_depth)) {
+            return Err(invalid(
+                "manager.min_depth_d",
+                min_depth,
+                "must be finite, not negative and at most 1000 diameters",
+            ));
         }
-        if let Some(r) = self.revert_rows {
-            if (r as usize) < super::DEPTH_BAND_ROWS {
-                return Err(ManagerError::InvalidSetting {
-                    field: "manager.revert_budget_rows",
-                    value: f64::from(r),
-                    reason: "must be at least one band of 8 rows",
-                });
+        positive("manager.particle_scale_m", f64::from(self.particle_scale_m))?;
+        if self.patch_size_m < 2.0 * self.particle_scale_m {
+            return Err(invalid(
+                "manager.patch_size_m",
+                f64::from(self.patch_size_m),
+                "must be at least two particle diameters",
+            ));
+        }
+        positive("manager.grid_height_m", f64::from(self.grid_height_m))
+    }
+}
+
+impl ConversionSettings {
+    fn validate(&self) -> Result<(), ManagerError> {
+        holds_a_record(
+            "manager.upload_budget_bytes",
+            self.upload_budget_bytes_per_frame,
+        )?;
+        holds_a_record("manager.chunk_bytes", self.chunk_bytes)?;
+        non_negative("manager.fade_in_s", self.fade_in_s)?;
+        self.budget.validate()
+    }
+}
+
+impl StepSettings {
+    fn validate(&self) -> Result<(), ManagerError> {
+        at_least_one(
+            "manager.max_frames_per_update",
+            u64::from(self.max_frames_per_update),
+        )?;
+        positive("manager.max_speed_m_s", f64::from(self.max_speed_m_s))?;
+        if let Some(v) = self.rest_speed {
+            positive("manager.rest_speed", f64::from(v))?;
+        }
+        if let Some(v) = self.rest_time_s {
+            positive("manager.rest_time_s", f64::from(v))?;
+        }
+        self.budget.validate()
+    }
+}
+
+impl RevertSettings {
+    fn validate(&self) -> Result<(), ManagerError> {
+        positive("manager.revert_after_s", self.after_s)?;
+        non_negative("manager.revert_rest_wait_s", self.rest_wait_s)?;
+        let fields = [
+            "manager.revert_resolution[0]",
+            "manager.revert_resolution[1]",
+        ];
+        for (field, r) in fields.into_iter().zip(self.resolution) {
+            if r == 0 || r > 16_384 {
+                return Err(invalid(field, f64::from(r), "must be 1 to 16384 pixels"));
             }
         }
         Ok(())
     }
 }
 
-impl Default for ManagerSettings {
-    fn default() -> Self {
-        Self {
-            pool_size: 10,
-            patch_size_m: 16.0,
-            patch_depth_m: 2.0,
-            min_depth_d: 3.0,
-            particle_scale_m: 0.25,
-            revert_after_s: 120.0,
-            revert_rest_wait_s: 30.0,
-            fade_in_s: 1.0,
-            settle_frames: 100,
-            upload_budget_bytes_per_frame: 4 << 20,
-            chunk_bytes: 64 << 10,
-            rest_speed: None,
-            rest_time_s: None,
-            max_speed_m_s: 100.0,
-            lease_margin_m: 2.0,
-            grid_height_m: 6.0,
-            object_reserve_particles: 0,
-            revert_resolution: [1024, 1024],
-            border_ring: 2,
-            revert_smoothing: Smoothing::Change,
-            max_frames_per_update: 2,
-            conversion_budget: ConversionBudget::default(),
-            step_budget: StepBudget::default(),
-            seed: 0,
-            material: Material::default(),
-            calibration: None,
-        }
-    }
-}
-
 impl ManagerSettings {
-    /// The settings of a scene's `[manager]` table (the fields it lacks keep their defaults).
-    pub fn from_spec(spec: &ManagerSpec) -> Self {
-        Self {
-            particle_scale_m: spec.finest_scale(),
-            pool_size: spec.pool_size as usize,
-            patch_size_m: spec.patch_size_m,
-            patch_depth_m: spec.patch_depth_m,
-            min_depth_d: spec.min_depth_d,
-            revert_after_s: f64::from(spec.revert_after_s),
-            fade_in_s: f64::from(spec.fade_in_s),
-            upload_budget_bytes_per_frame: spec.upload_budget_bytes as usize,
-            conversion_budget: ConversionBudget {
-                ms: spec.conversion_budget_ms.map(f64::from),
-                settle_particle_substeps: spec.settle_budget_particle_substeps,
-                revert_rows: spec.revert_budget_rows,
-                to_granules_thread: spec.to_granules_thread,
-                settle_thread: spec.settle_thread,
-                settle_free_running: false,
-            },
-            step_budget: StepBudget {
-                ms: spec.step_budget_ms.map(f64::from),
-                particle_substeps: spec.step_budget_particle_substeps,
-                max_lag_frames: spec.step_max_lag_frames,
-            },
-            ..Self::default()
-        }
+    /// Refuses NaN, infinite, zero or negative numbers where they make no sense, naming the
+    /// field as a scene's `[manager]` table spells it (`manager.revert_after_s`).
+    pub fn validate(&self) -> Result<(), ManagerError> {
+        self.pool.validate()?;
+        non_negative("manager.lease_margin_m", f64::from(self.lease.margin_m))?;
+        self.conversion.validate()?;
+        self.step.validate()?;
+        self.revert.validate()?;
+        self.resolved_material()
+            .validate()
+            .map_err(|e| ManagerError::Material(e.to_string()))
     }
 
     /// The packing constants the conversions use: the given ones, or those measured with the
     /// material's model.
     pub fn resolved_calibration(&self) -> Calibration {
-        self.calibration
+        self.conversion
+            .calibration
             .unwrap_or_else(|| Calibration::for_model(self.material.model))
     }
 
     /// The material with the rest overrides applied.
     pub fn resolved_material(&self) -> Material {
         let mut m = self.material;
-        if let Some(v) = self.rest_speed {
+        if let Some(v) = self.step.rest_speed {
             m.rest_speed = v;
         }
-        if let Some(v) = self.rest_time_s {
+        if let Some(v) = self.step.rest_time_s {
             m.rest_time_s = v;
         }
         m
     }
 
-    /// Refuses NaN, infinite, zero or negative numbers where they make no sense, naming the
-    /// field.
-    pub fn validate(&self) -> Result<(), ManagerError> {
-        let bad = |field: &'static str, value: f64, reason: &'static str| {
-            Err(ManagerError::InvalidSetting {
-                field,
-                value,
-                reason,
-            })
-        };
-        let pos = |field: &'static str, v: f64| {
-            if v.is_finite() && v > 0.0 {
-                Ok(())
-            } else {
-                bad(field, v, "must be positive and finite")
-            }
-        };
-        let non_neg = |field: &'static str, v: f64| {
-            if v.is_finite() && v >= 0.0 {
-                Ok(())
-            } else {
-                bad(field, v, "must be finite and not negative")
-            }
-        };
-        if self.pool_size == 0 {
-            return bad("manager.pool_size", 0.0, "must be at least 1");
-        }
-        pos("manager.patch_size_m", f64::from(self.patch_size_m))?;
-        pos("manager.patch_depth_m", f64::from(self.patch_depth_m))?;
-        let min_depth = f64::from(self.min_depth_d);
-        if !(min_depth.is_finite() && (0.0..=1000.0).contains(&min_depth)) {
-            return bad(
-                "manager.min_depth_d",
-                min_depth,
-                "must be finite, not negative and at most 1000 diameters",
-            );
-        }
-        pos("manager.particle_scale_m", f64::from(self.particle_scale_m))?;
-        if self.patch_size_m < 2.0 * self.particle_scale_m {
-            return bad(
-                "manager.patch_size_m",
-                f64::from(self.patch_size_m),
-                "must be at least two particle diameters",
-            );
-        }
-        non_neg("manager.revert_after_s", self.revert_after_s)?;
-        non_neg("manager.revert_rest_wait_s", self.revert_rest_wait_s)?;
-        non_neg("manager.fade_in_s", self.fade_in_s)?;
-        if self.upload_budget_bytes_per_frame < crate::convert::GRANULE_RECORD_BYTES {
-            return bad(
-                "manager.upload_budget_bytes_per_frame",
-                self.upload_budget_bytes_per_frame as f64,
-                "must hold at least one 32-byte granule record",
-            );
-        }
-        if self.chunk_bytes < crate::convert::GRANULE_RECORD_BYTES {
-            return bad(
-                "manager.chunk_bytes",
-                self.chunk_bytes as f64,
-                "must hold at least one 32-byte granule record",
-            );
-        }
-        if let Some(v) = self.rest_speed {
-            pos("manager.rest_speed", f64::from(v))?;
-        }
-        if let Some(v) = self.rest_time_s {
-            pos("manager.rest_time_s", f64::from(v))?;
-        }
-        pos("manager.max_speed_m_s", f64::from(self.max_speed_m_s))?;
-        non_neg("manager.lease_margin_m", f64::from(self.lease_margin_m))?;
-        pos("manager.grid_height_m", f64::from(self.grid_height_m))?;
-        for (i, r) in self.revert_resolution.iter().enumerate() {
-            if *r == 0 || *r > 16_384 {
-                return bad(
-                    if i == 0 {
-                        "manager.revert_resolution[0]"
-                    } else {
-                        "manager.revert_resolution[1]"
-                    },
-                    f64::from(*r),
-                    "must be 1 to 16384 pixels",
-                );
-            }
-        }
-        self.conversion_budget.validate()?;
-        self.step_budget.validate()?;
-        if self.max_frames_per_update == 0 {
-            return bad("manager.max_frames_per_update", 0.0, "must be at least 1");
-        }
-        self.resolved_material()
-            .validate()
-            .map_err(|e| ManagerError::Material(e.to_string()))?;
-        Ok(())
-    }
-
     /// Granules (live and frozen) every pooled simulation holds at most: the columns of the
     /// patch and its two-column ring, each with the calibrated granules of a column of
-    /// [`Self::depth_at`] plus two (the carried fractions, the frozen base and the ring's
-    /// rounding).
+    /// [`PoolSettings::depth_at`] plus two (the carried fractions, the frozen base and the
+    /// ring's rounding).
     pub fn granule_capacity(&self) -> usize {
-        self.granule_capacity_at(self.particle_scale_m, self.patch_size_m)
+        self.granule_capacity_at(self.pool.particle_scale_m, self.pool.patch_size_m)
     }
 
     /// Bodies and particles every pooled simulation is allocated for: the granules of a
@@ -469,7 +378,7 @@ impl ManagerSettings {
     /// objects (and as many bodies). Saturating, as [`Self::granule_capacity`].
     pub fn capacity(&self) -> (usize, usize) {
         let granules = self.granule_capacity();
-        let reserve = self.object_reserve_particles;
+        let reserve = self.pool.object_reserve_particles;
         (
             granules.saturating_add(reserve),
             granules
@@ -487,7 +396,7 @@ impl ManagerSettings {
         let side =
             n_cols.saturating_add(2 * crate::convert::ToGranulesOptions::default().ring_columns);
         let per_column =
-            (cal.granules_per_column(self.depth_at(s) / s).ceil() as usize).saturating_add(2);
+            (cal.granules_per_column(self.pool.depth_at(s) / s).ceil() as usize).saturating_add(2);
         // Saturating: an absurdly fine scale is refused by the world's memory check, not
         // wrapped.
         side.saturating_mul(side).saturating_mul(per_column)
@@ -501,20 +410,15 @@ impl ManagerSettings {
     /// patch.
     pub fn nominal_ready_s(&self) -> f64 {
         let settle = self
+            .conversion
             .settle_frames
             .max(self.resolved_calibration().settling.active_frames());
         let bytes = self
             .granule_capacity()
             .saturating_mul(crate::convert::GRANULE_RECORD_BYTES);
         let staging = bytes
-            .div_ceil(self.upload_budget_bytes_per_frame.max(1))
+            .div_ceil(self.conversion.upload_budget_bytes_per_frame.max(1))
             .max(1);
         (settle as usize + staging) as f64 * f64::from(crate::granular::FRAME_DT)
-    }
-
-    /// Depth of sand of a patch at particle scale `particle_scale_m`, metres:
-    /// `patch_depth_m`, or `min_depth_d` diameters where that is deeper.
-    pub fn depth_at(&self, particle_scale_m: f32) -> f32 {
-        self.patch_depth_m.max(self.min_depth_d * particle_scale_m)
     }
 }

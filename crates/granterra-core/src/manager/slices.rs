@@ -8,7 +8,7 @@ use std::time::Instant;
 use glam::Vec3;
 use rayon::prelude::*;
 
-use super::settings::ConversionBudget;
+use super::budget::ConversionBudget;
 use super::workers::panic_message;
 use crate::convert::{
     ConvertError, DepthImage, GranulePatch, OrthoCamera, PatchSpec, ToGranulesOptions,

@@ -75,23 +75,24 @@
 //! the paper's scenes on the CPU): every patch's particle scale grows by `shrink^(-1/3)`, so a
 //! patch holds about `shrink` times the particles.
 
+mod build;
 pub mod rigid;
 
-use std::collections::HashMap;
 use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::Instant;
 
 use glam::{Mat3, Mat4, Quat, Vec3};
 
-use crate::granular::{BodyInit, FRAME_DT, GranularBackend, GranularSim};
+use crate::granular::{BodyInit, FRAME_DT, GranularBackend};
 use crate::heightfield::{Heightfield, Rect};
+use crate::manager::lease::Square;
 use crate::manager::{
     FrameReport, ManagerError, ManagerSettings, PatchId, PatchRequest, PatchState, TerrainManager,
 };
-use crate::mesh::{MeshError, ShellCache, ShellOptions, TriMesh, mass_properties};
-use crate::metrics::{Event, host_memory_bytes};
-use crate::scene::{ManagerSpec, ObjectSpawn, PatchSpec, Scene, SceneError};
+use crate::mesh::{MeshError, ShellCache, ShellOptions, TriMesh};
+use crate::metrics::Event;
+use crate::scene::{ObjectSpawn, SceneError, TriggerSpec};
 
 pub use rigid::{
     PredictedContact, PredictedPath, RigidBody, RigidParams, RigidShape, predict_contact,
@@ -173,10 +174,12 @@ pub struct WorldOptions {
     pub objects_per_patch: usize,
     /// The rigid-body contact with the heightfield.
     pub rigid: RigidParams,
-    /// Manager settings used instead of `ManagerSettings::from_spec(&scene.manager)` (e.g. to
-    /// shorten the settle or coarsen the revert's depth image); the world still sets their
-    /// `particle_scale_m` (the finest scale in use), `material` (the scene's) and
-    /// `object_reserve_particles` (at least the objects' shells). (default: none)
+    /// Manager settings used instead of the scene's (`scene.manager.settings`, e.g. to
+    /// shorten the settle or coarsen the revert's depth image); the world still decides on
+    /// top of them (`world::build::manager_settings`): `pool.particle_scale_m` (the finest
+    /// scale in use), `material` (the scene's), the settle threads' pace and the wall-time
+    /// step budget (by `realtime`) and `pool.object_reserve_particles` (at least the
+    /// objects' shells). (default: none)
     pub manager: Option<ManagerSettings>,
     /// Speed of an object on a patch above which it counts as a contact of the patch, m/s.
     /// (default: 0.05)
@@ -490,7 +493,8 @@ fn footprint(orientation: Quat, shape: &RigidShape) -> [f32; 4] {
 pub struct World<B: GranularBackend> {
     manager: TerrainManager<B>,
     hf: Heightfield,
-    spec: ManagerSpec,
+    /// How the world triggers patches (the scene's `[manager]`).
+    trigger: TriggerSpec,
     options: WorldOptions,
     meshes: Vec<TriMesh>,
     models: Vec<Model>,
@@ -501,8 +505,8 @@ pub struct World<B: GranularBackend> {
     objects: Vec<Object>,
     next_object: u64,
     shells: ShellCache,
-    /// `[[patch]]`s not yet requested: (index, centre, size, scale).
-    hand_patches: Vec<(usize, [f32; 2], f32, Option<f32>)>,
+    /// `[[patch]]`s not yet requested.
+    hand_patches: Vec<build::HandPatch>,
     time_s: f64,
     frame: u64,
     events: Vec<Event>,
@@ -529,244 +533,7 @@ fn square_on_heightfield(hf: &Heightfield, center: [f32; 2], half: f32) -> bool 
     (0..2).all(|k| center[k] - half >= o[k] && center[k] + half <= o[k] + e[k])
 }
 
-/// Refuses hand-placed patches that cannot run: a square reaching outside the terrain, or
-/// one too close to an earlier one for both to be leased (the manager's overlap rule).
-fn check_hand_patches<B: GranularBackend>(
-    patches: &[PatchSpec],
-    hf: &Heightfield,
-    manager: &TerrainManager<B>,
-) -> Result<(), WorldError> {
-    let (o, e) = (hf.origin(), hf.extent());
-    for (i, p) in patches.iter().enumerate() {
-        if !square_on_heightfield(hf, p.center, 0.5 * p.size_m) {
-            return Err(WorldError::Patch {
-                index: i,
-                field: "center",
-                reason: format!(
-                    "the {} m square about ({}, {}) reaches outside the terrain \
-                     (x {} to {} m, z {} to {} m)",
-                    p.size_m,
-                    p.center[0],
-                    p.center[1],
-                    o[0],
-                    o[0] + e[0],
-                    o[1],
-                    o[1] + e[1]
-                ),
-            });
-        }
-        let cell = hf.cell_size();
-        if let Some(j) = patches[..i].iter().position(|q| {
-            manager.squares_conflict((p.center, p.size_m), (q.center, q.size_m), cell)
-        }) {
-            return Err(WorldError::Patch {
-                index: i,
-                field: "center",
-                reason: format!(
-                    "its square overlaps patch[{j}]'s (squares grown by the lease margin of \
-                     {} m)",
-                    manager.lease_margin_on(Some(cell))
-                ),
-            });
-        }
-    }
-    Ok(())
-}
-
-/// Refuses a pool whose simulations, allocated at capacity for the finest scale `scale_m`
-/// (set by `field`), need more memory than the machine has: the least the CPU stepper's
-/// state takes ([`GranularSim::min_bytes_at_capacity`] of [`ManagerSettings::capacity`],
-/// before the objects' shells are reserved; the grid and the neighbour lists come on top), against the physical memory
-/// ([`host_memory_bytes`]; no check where unknown). Checked before the objects' shells are
-/// built at that scale.
-fn check_pool_memory(
-    settings: &ManagerSettings,
-    scale_m: f32,
-    field: String,
-) -> Result<(), WorldError> {
-    let Some(have) = host_memory_bytes() else {
-        return Ok(());
-    };
-    let (bodies, particles) = settings.capacity();
-    let pool_size = settings.pool_size;
-    let need = GranularSim::min_bytes_at_capacity(bodies, particles) as f64 * pool_size as f64;
-    if need <= have as f64 {
-        return Ok(());
-    }
-    const GIB: f64 = 1024.0 * 1024.0 * 1024.0;
-    Err(WorldError::PoolMemory {
-        field,
-        scale_m,
-        particles,
-        pool_size,
-        need_gib: need / GIB,
-        have_gib: have as f64 / GIB,
-    })
-}
-
 impl<B: GranularBackend> World<B> {
-    /// A world of `scene` over a pool of backends (as many as `[manager] pool_size`).
-    pub fn from_scene(
-        scene: &Scene,
-        pool: Vec<B>,
-        options: WorldOptions,
-    ) -> Result<World<B>, WorldError> {
-        options.validate()?;
-        let hf = scene.build_heightfield()?;
-        let factor = options.scale_factor();
-        let spec = scene.manager.clone();
-
-        // Meshes, once per (file, scale); mass properties once per (mesh, density).
-        let mut meshes = Vec::new();
-        let mut models: Vec<Model> = Vec::new();
-        let mut mesh_index: HashMap<(PathBuf, u32), usize> = HashMap::new();
-        let mut model_index: HashMap<(usize, u32), usize> = HashMap::new();
-        let mut object_model = Vec::with_capacity(scene.objects.len());
-        for (i, o) in scene.objects.iter().enumerate() {
-            let mesh_err = |source| WorldError::Mesh {
-                object: i,
-                path: o.mesh.clone(),
-                source,
-            };
-            let key = (o.mesh.clone(), o.scale.to_bits());
-            let m = match mesh_index.get(&key) {
-                Some(&m) => m,
-                None => {
-                    let mesh = TriMesh::load(&o.mesh).map_err(mesh_err)?;
-                    // An object is a solid: its mass, inertia and particle shell need a
-                    // closed surface.
-                    let open_edges = mesh.welded().open_edges();
-                    if open_edges > 0 {
-                        return Err(mesh_err(MeshError::NotClosed { open_edges }));
-                    }
-                    meshes.push(mesh.transformed(o.scale, [0.0; 3]));
-                    mesh_index.insert(key, meshes.len() - 1);
-                    meshes.len() - 1
-                }
-            };
-            let mkey = (m, o.density_kg_m3.to_bits());
-            let model = match model_index.get(&mkey) {
-                Some(&k) => k,
-                None => {
-                    let props = mass_properties(&meshes[m], o.density_kg_m3).map_err(mesh_err)?;
-                    let shape = RigidShape::from_mesh(&meshes[m], &props);
-                    models.push(Model {
-                        mesh: m,
-                        density_kg_m3: o.density_kg_m3,
-                        path_shape: shape.with_at_most(PATH_POINTS),
-                        shape: Arc::new(shape),
-                        volume_m3: props.volume_m3 as f32,
-                    });
-                    model_index.insert(mkey, models.len() - 1);
-                    models.len() - 1
-                }
-            };
-            object_model.push(model);
-        }
-
-        // Hand-placed patches and the finest scale in use.
-        let mut finest = spec.finest_scale();
-        let mut finest_field = if spec.particle_scale_m.is_some() {
-            "manager.particle_scale_m".to_owned()
-        } else {
-            "manager.scale_bands".to_owned()
-        };
-        let mut hand_patches = Vec::new();
-        for (i, p) in scene.patches.iter().enumerate() {
-            if p.size_m > spec.patch_size_m {
-                return Err(WorldError::Patch {
-                    index: i,
-                    field: "size_m",
-                    reason: format!(
-                        "{} m is larger than manager.patch_size_m {} m",
-                        p.size_m, spec.patch_size_m
-                    ),
-                });
-            }
-            if let Some(s) = p.particle_scale_m.filter(|&s| s < finest) {
-                finest = s;
-                finest_field = format!("patch[{i}].particle_scale_m");
-            }
-            hand_patches.push((
-                i,
-                p.center,
-                p.size_m,
-                p.particle_scale_m.map(|s| s * factor),
-            ));
-        }
-        let finest = finest * factor;
-        if !(finest.is_finite() && finest > 0.0 && 2.0 * finest <= spec.patch_size_m) {
-            return Err(WorldError::InvalidOption {
-                field: "shrink",
-                value: f64::from(options.shrink),
-                reason: "grows the particle scale beyond half of manager.patch_size_m",
-            });
-        }
-
-        // Settings: the scene's, the caller's overrides, capacity for the finest scale and
-        // room for the objects' shells at it.
-        let mut settings = match &options.manager {
-            Some(m) => m.clone(),
-            None => ManagerSettings::from_spec(&spec),
-        };
-        settings.particle_scale_m = finest;
-        if options.realtime {
-            settings.conversion_budget.settle_free_running = true;
-        } else {
-            // A wall-time step budget is for frame loops paced to a display: unpaced, every
-            // patch steps every frame (deterministic).
-            settings.step_budget.ms = None;
-        }
-        settings.material = scene
-            .material
-            .resolve()
-            .map_err(|e| WorldError::Scene(scene.granular_error(e)))?;
-        check_pool_memory(&settings, finest, finest_field)?;
-        let mut shells = ShellCache::new();
-        let mut largest = 0usize;
-        for (k, model) in models.iter().enumerate() {
-            let object = object_model.iter().position(|&m| m == k).unwrap_or(0);
-            let shell = shells
-                .get_or_build(
-                    &meshes[model.mesh],
-                    &ShellOptions::new(finest, model.density_kg_m3),
-                )
-                .map_err(|source| WorldError::Mesh {
-                    object,
-                    path: scene.objects[object].mesh.clone(),
-                    source,
-                })?;
-            largest = largest.max(shell.len());
-        }
-        settings.object_reserve_particles = settings
-            .object_reserve_particles
-            .max(largest * options.objects_per_patch);
-        let manager = TerrainManager::new(settings, pool)?;
-        check_hand_patches(&scene.patches, &hf, &manager)?;
-
-        Ok(World {
-            manager,
-            hf,
-            spec,
-            options,
-            meshes,
-            models,
-            object_model,
-            spawns: scene.object_spawns(),
-            next_spawn: 0,
-            objects: Vec::new(),
-            next_object: 0,
-            shells,
-            hand_patches,
-            time_s: 0.0,
-            frame: 0,
-            events: Vec::new(),
-            shell_ms: 0.0,
-            paths_predicted: 0,
-            scratch: Vec::new(),
-        })
-    }
-
     /// The authoritative heightfield (its dirty rectangles feed the clipmap).
     pub fn heightfield(&self) -> &Heightfield {
         &self.hf
@@ -815,8 +582,8 @@ impl<B: GranularBackend> World<B> {
     /// (the scene's bands or fixed scale, times the shrink factor).
     pub fn scale_for(&self, eye: Vec3, point: Vec3) -> f32 {
         let d = eye.distance(point);
-        let s = self.spec.scale_for_distance(d) * self.options.scale_factor();
-        s.max(self.manager.settings().particle_scale_m)
+        let s = self.trigger.scale_for_distance(d) * self.options.scale_factor();
+        s.max(self.manager.settings().pool.particle_scale_m)
     }
 
     /// The objects spawned so far.
@@ -1063,10 +830,10 @@ impl<B: GranularBackend> World<B> {
             events: world_events,
             objects_ms,
             manager_ms,
-            convert_ms: report.convert_ms + self.shell_ms,
-            upload_ms: report.upload_ms,
-            step_ms: report.step_ms,
-            upload_bytes: report.upload_bytes,
+            convert_ms: report.timings.convert_ms + self.shell_ms,
+            upload_ms: report.timings.upload_ms,
+            step_ms: report.timings.step_ms,
+            upload_bytes: report.conversion.upload_bytes,
             particles_active: report.particles_active,
             particles_drawn: report.particles_drawn,
             objects: self.objects.len(),
@@ -1117,7 +884,7 @@ impl<B: GranularBackend> World<B> {
             return;
         }
         // Far enough ahead that the patch is ready `lookahead_s` before the object lands.
-        let horizon = f64::from(self.spec.lookahead_s) + self.manager.ready_estimate_s();
+        let horizon = f64::from(self.trigger.lookahead_s) + self.manager.ready_estimate_s();
         let Some(c) = predict_contact(
             &o.body,
             shape,
@@ -1131,7 +898,7 @@ impl<B: GranularBackend> World<B> {
         let scale = self.scale_for(eye, c.point_m);
         let orientation = o.body.orientation;
         // A patch must lie on the heightfield.
-        let half = 0.5 * self.manager.settings().patch_size_m;
+        let half = 0.5 * self.manager.settings().pool.patch_size_m;
         if !square_on_heightfield(&self.hf, [c.center_m.x, c.center_m.z], half) {
             self.objects[i].request = Request::Refused(now);
             let e = self
@@ -1179,14 +946,13 @@ impl<B: GranularBackend> World<B> {
     }
 
     /// The next patch of a travelling object: ahead of it along the side it left through,
-    /// its square (grown by `lease_margin_m`, and its lease by the border ring) clear of the
-    /// patch it left, as near as that allows (the object just inside its near side where the
+    /// its square the lease gap ([`crate::manager::LeaseSettings::placement_gap_m`]) clear of
+    /// the patch it left, as near as that allows (the object just inside its near side where the
     /// patch it left is gone); across, where its velocity takes it by then.
     fn request_ahead(&mut self, i: usize, t: Travel, shape: &RigidShape, eye: Vec3, now: f64) {
         let settings = self.manager.settings();
-        let half = 0.5 * settings.patch_size_m;
-        let lease_margin = settings.lease_margin_m;
-        let ring_m = (2 * settings.border_ring + 2) as f32 * self.hf.cell_size();
+        let half = 0.5 * settings.pool.patch_size_m;
+        let gap = settings.lease.placement_gap_m(self.hf.cell_size());
         let body = &self.objects[i].body;
         let p = xz(body.position);
         let v = xz(body.velocity(shape));
@@ -1200,9 +966,7 @@ impl<B: GranularBackend> World<B> {
         // Nearest: the object just inside the near side.
         let mut ca = p[a] + sg * (half - back - s0 - 1e-3);
         if let Some(old) = self.manager.patch(t.from) {
-            // The squares grown by the lease margin apart, and the leases (the samples of
-            // each square and `border_ring` more) not touching.
-            let gap = (2.0 * lease_margin).max(ring_m) + 1e-3;
+            // The two squares the lease gap apart.
             let clear = old.spec.center_m[a] + sg * (0.5 * old.spec.size_m + half + gap);
             ca = if sg > 0.0 {
                 ca.max(clear)
@@ -1260,7 +1024,7 @@ impl<B: GranularBackend> World<B> {
         } else {
             let towards = v[a] * sg;
             let t_arrive = if towards > 1e-3 {
-                (uc / towards).min(self.spec.lookahead_s.max(0.0))
+                (uc / towards).min(self.trigger.lookahead_s.max(0.0))
             } else {
                 0.0
             };
@@ -1291,15 +1055,14 @@ impl<B: GranularBackend> World<B> {
 
     /// An object that wanted sand and rests on the heightfield: served by a live patch it lies
     /// inside, else it asks for a patch centred on it (kept on the heightfield) once no live
-    /// patch comes within the lease gap of that square (it waits for them to revert or be
+    /// patch comes within the lease gap of that square
+    /// ([`crate::manager::LeaseSettings::placement_gap_m`]) (it waits for them to revert or be
     /// released; an `object_waits_for_patch` event, once per patch), as often as refusals
     /// allow (`retry_after_s`).
     fn request_at_rest(&mut self, i: usize, shape: &RigidShape, eye: Vec3, now: f64) {
         let settings = self.manager.settings();
-        let half = 0.5 * settings.patch_size_m;
-        let gap = (2.0 * settings.lease_margin_m)
-            .max((2 * settings.border_ring + 2) as f32 * self.hf.cell_size())
-            + 1e-3;
+        let half = 0.5 * settings.pool.patch_size_m;
+        let gap = settings.lease.placement_gap_m(self.hf.cell_size());
         let body = &self.objects[i].body;
         let (p, q) = (body.position, body.orientation);
         let patches = self.manager.patches();
@@ -1350,10 +1113,9 @@ impl<B: GranularBackend> World<B> {
             );
             return;
         }
+        let square = Square::new(c, 2.0 * half);
         let blocker = patches.iter().find(|info| {
-            let reach = half + 0.5 * info.spec.size_m + gap;
-            (c[0] - info.spec.center_m[0]).abs() < reach
-                && (c[1] - info.spec.center_m[1]).abs() < reach
+            square.closer_than(Square::new(info.spec.center_m, info.spec.size_m), gap)
         });
         if let Some(info) = blocker {
             if self.objects[i].blocked_by != Some(info.id) {
@@ -1476,7 +1238,7 @@ impl<B: GranularBackend> World<B> {
         let s = info.spec.particle_scale_m;
         let settings = self.manager.settings();
         // The grid starts one particle below the sim origin (the lowest bedrock).
-        let grid_top = origin_m.y + settings.grid_height_m - s;
+        let grid_top = origin_m.y + settings.pool.grid_height_m - s;
         if body.top_y(shape) + 0.5 * s > grid_top {
             return;
         }
@@ -1717,13 +1479,13 @@ impl<B: GranularBackend> World<B> {
             }
         };
         // The objects added after it moved down one body.
-        for (j, o) in self.objects.iter_mut().enumerate() {
+        for o in &mut self.objects {
             if let Phase::OnPatch {
                 patch: p, body: b, ..
             } = &mut o.phase
             {
-                if j != i && *p == patch && *b > body {
-                    *b -= 1;
+                if *p == patch {
+                    *b = gone.body_after_removal(*b);
                 }
             }
         }

@@ -30,17 +30,29 @@ pub fn rolling() -> Heightfield {
 /// The small patch's settings (one slot, reverting after a minute): files override fields.
 pub fn small_patches() -> ManagerSettings {
     ManagerSettings {
-        pool_size: 1,
-        patch_size_m: 5.0,
-        patch_depth_m: 0.75,
-        particle_scale_m: S,
-        settle_frames: 20,
-        fade_in_s: 0.2,
-        revert_after_s: 60.0,
-        revert_resolution: [128, 128],
-        grid_height_m: 2.5,
-        rest_speed: Some(0.05),
-        rest_time_s: Some(0.2),
+        pool: PoolSettings {
+            size: 1,
+            patch_size_m: 5.0,
+            patch_depth_m: 0.75,
+            particle_scale_m: S,
+            grid_height_m: 2.5,
+            ..Default::default()
+        },
+        conversion: ConversionSettings {
+            settle_frames: 20,
+            fade_in_s: 0.2,
+            ..Default::default()
+        },
+        step: StepSettings {
+            rest_speed: Some(0.05),
+            rest_time_s: Some(0.2),
+            ..Default::default()
+        },
+        revert: RevertSettings {
+            after_s: 60.0,
+            resolution: [128, 128],
+            ..Default::default()
+        },
         ..Default::default()
     }
 }

@@ -31,6 +31,10 @@ use crate::granular::{BlockSpec, GranularError, MaterialSpec};
 use crate::heightfield::generate::GeneratorSpec;
 use crate::heightfield::{Heightfield, HeightfieldError, io};
 
+mod manager;
+
+pub use manager::{DEFAULT_SCALE_BANDS, ManagerSpec, TriggerSpec, scale_for_distance};
+
 /// Errors of loading and validating a scene.
 #[derive(Debug, thiserror::Error)]
 pub enum SceneError {
@@ -94,7 +98,7 @@ pub struct Scene {
     pub terrain: TerrainSpec,
     /// The granular material of patches and blocks.
     pub material: MaterialSpec,
-    /// The terrain manager's settings (pool, patch size, revert time).
+    /// The terrain manager's settings and how the world triggers patches (`[manager]`).
     pub manager: ManagerSpec,
     /// The camera: fixed or along a path.
     pub camera: CameraSpec,
@@ -146,134 +150,6 @@ impl Default for TerrainSpec {
             height_range_m: [0.0, 60.0],
             scale_float_heights: false,
             origin_m: [0.0, 0.0],
-        }
-    }
-}
-
-/// `[manager]`: the terrain manager's settings (stored and validated; the manager uses them).
-#[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct ManagerSpec {
-    /// Number of pooled simulations, allocated once. (default: 10)
-    pub pool_size: u32,
-    /// Side of a square patch, metres. (default: 16.0)
-    pub patch_size_m: f32,
-    /// Depth of sand a patch turns into particles, metres. (default: 2.0)
-    pub patch_depth_m: f32,
-    /// Least depth of a patch's sand in particle diameters: a patch whose `patch_depth_m` is
-    /// thinner at its particle scale (a far patch, a shrunk run) reaches down this far
-    /// instead; beds of one or two granules per column do not pack like the calibration's
-    /// and gain sand (5-11% at 2-2.75 diameters), and under 2 diameters every granule is
-    /// frozen. 0 turns it off. (default: 3.0)
-    pub min_depth_d: f32,
-    /// Idle time after which a patch at rest is converted back to heightfield, seconds.
-    /// (default: 120.0)
-    pub revert_after_s: f32,
-    /// Time over which a new patch's particles fade in, seconds. (default: 1.0)
-    pub fade_in_s: f32,
-    /// Upload budget for staged patch uploads, bytes per frame. (default: 4 MiB)
-    pub upload_budget_bytes: u64,
-    /// How long before an object's contact with the terrain its patch should be ready,
-    /// seconds: the contact is predicted (on its ballistic path from the current velocity)
-    /// this far ahead plus the time a patch takes to be ready (its upload and hidden
-    /// settling, or the last patch's measured time); a predicted contact requests a patch
-    /// centred on it. (default: 0.5)
-    pub lookahead_s: f32,
-    /// Particle scale by camera distance: `[[distance_m, particle_scale_m], ...]` with strictly
-    /// ascending distances starting at 0; a triggered patch takes the scale of the last band
-    /// whose distance is <= the camera's distance to the patch centre (the paper's scenario 2).
-    /// (default: [[0.0, 0.1], [60.0, 0.2], [150.0, 0.4]])
-    pub scale_bands: Vec<[f32; 2]>,
-    /// Fixes the particle scale of every triggered patch, metres (the bands are then unused).
-    /// (default: none)
-    pub particle_scale_m: Option<f32>,
-    /// Wall time per frame for conversion work (hidden settling in substeps, the revert's
-    /// depth image in bands of rows), milliseconds; see `ConversionBudget`. (default: none,
-    /// each conversion whole in one frame)
-    pub conversion_budget_ms: Option<f32>,
-    /// Deterministic budget of hidden settling per frame, particle-substeps (particles x
-    /// substeps). (default: none)
-    pub settle_budget_particle_substeps: Option<u64>,
-    /// Deterministic budget of the revert's depth image per frame, rows (at least 8, one
-    /// band). (default: none)
-    pub revert_budget_rows: Option<u32>,
-    /// Heightfield -> granules on a worker thread, taken in at a later frame. (default: false)
-    pub to_granules_thread: bool,
-    /// A patch converted and settled on a worker thread and adopted settled by its pooled
-    /// simulation (`ConversionBudget::settle_thread`). (default: false)
-    pub settle_thread: bool,
-    /// Wall time per frame for stepping the drawn patches, milliseconds from the frame's
-    /// start; patches that need more fall behind the world (`StepBudget`). (default: none,
-    /// every patch steps every frame)
-    pub step_budget_ms: Option<f32>,
-    /// Deterministic budget of the drawn patches' stepping per frame, particle-substeps.
-    /// (default: none)
-    pub step_budget_particle_substeps: Option<u64>,
-    /// Most frames a patch falls behind under a step budget before frames are skipped.
-    /// (default: 2)
-    pub step_max_lag_frames: u32,
-}
-
-/// The default `[manager] scale_bands`.
-pub const DEFAULT_SCALE_BANDS: [[f32; 2]; 3] = [[0.0, 0.1], [60.0, 0.2], [150.0, 0.4]];
-
-impl ManagerSpec {
-    /// The particle scale of a triggered patch whose centre is `distance_m` from the camera:
-    /// the fixed `particle_scale_m` if given, else the last band at or below the distance (the
-    /// first band for a distance below every band).
-    pub fn scale_for_distance(&self, distance_m: f32) -> f32 {
-        if let Some(s) = self.particle_scale_m {
-            return s;
-        }
-        scale_for_distance(&self.scale_bands, distance_m)
-    }
-
-    /// The finest particle scale a triggered patch can get, metres.
-    pub fn finest_scale(&self) -> f32 {
-        match self.particle_scale_m {
-            Some(s) => s,
-            None => self
-                .scale_bands
-                .iter()
-                .map(|b| b[1])
-                .fold(f32::INFINITY, f32::min),
-        }
-    }
-}
-
-/// The scale of the last band whose distance is <= `distance_m` (the first band's below
-/// them all; 0.25 m for no bands).
-pub fn scale_for_distance(bands: &[[f32; 2]], distance_m: f32) -> f32 {
-    let mut s = bands.first().map_or(0.25, |b| b[1]);
-    for b in bands {
-        if b[0] <= distance_m {
-            s = b[1];
-        }
-    }
-    s
-}
-
-impl Default for ManagerSpec {
-    fn default() -> Self {
-        Self {
-            pool_size: 10,
-            patch_size_m: 16.0,
-            patch_depth_m: 2.0,
-            min_depth_d: 3.0,
-            revert_after_s: 120.0,
-            fade_in_s: 1.0,
-            upload_budget_bytes: 4 << 20,
-            lookahead_s: 0.5,
-            scale_bands: DEFAULT_SCALE_BANDS.to_vec(),
-            particle_scale_m: None,
-            conversion_budget_ms: None,
-            settle_budget_particle_substeps: None,
-            revert_budget_rows: None,
-            to_granules_thread: false,
-            settle_thread: false,
-            step_budget_ms: None,
-            step_budget_particle_substeps: None,
-            step_max_lag_frames: 2,
         }
     }
 }
@@ -649,98 +525,7 @@ impl Scene {
         }
         v.finite_all("terrain.origin_m", &t.origin_m)?;
 
-        let m = &self.manager;
-        if m.pool_size == 0 {
-            return Err(self.invalid("manager.pool_size", "must be at least 1"));
-        }
-        v.positive("manager.patch_size_m", m.patch_size_m)?;
-        v.positive("manager.patch_depth_m", m.patch_depth_m)?;
-        v.non_negative("manager.min_depth_d", m.min_depth_d)?;
-        v.positive("manager.revert_after_s", m.revert_after_s)?;
-        v.non_negative("manager.fade_in_s", m.fade_in_s)?;
-        if m.upload_budget_bytes == 0 {
-            return Err(self.invalid("manager.upload_budget_bytes", "must be at least 1"));
-        }
-        v.non_negative("manager.lookahead_s", m.lookahead_s)?;
-        if m.lookahead_s > 60.0 {
-            return Err(self.invalid(
-                "manager.lookahead_s",
-                format!("{} s is longer than a minute", m.lookahead_s),
-            ));
-        }
-        if let Some(ms) = m.conversion_budget_ms {
-            v.positive("manager.conversion_budget_ms", ms)?;
-        }
-        if m.settle_budget_particle_substeps == Some(0) {
-            return Err(self.invalid(
-                "manager.settle_budget_particle_substeps",
-                "must be at least 1",
-            ));
-        }
-        if let Some(ms) = m.step_budget_ms {
-            v.positive("manager.step_budget_ms", ms)?;
-        }
-        if m.step_budget_particle_substeps == Some(0) {
-            return Err(self.invalid(
-                "manager.step_budget_particle_substeps",
-                "must be at least 1",
-            ));
-        }
-        if m.step_max_lag_frames == 0 {
-            return Err(self.invalid("manager.step_max_lag_frames", "must be at least 1"));
-        }
-        if let Some(r) = m.revert_budget_rows {
-            if r < 8 {
-                return Err(self.invalid(
-                    "manager.revert_budget_rows",
-                    format!("{r} is less than one band of 8 rows"),
-                ));
-            }
-        }
-        if m.scale_bands.is_empty() {
-            return Err(self.invalid("manager.scale_bands", "needs at least one band"));
-        }
-        for (i, b) in m.scale_bands.iter().enumerate() {
-            let f = format!("manager.scale_bands[{i}]");
-            v.finite_all(&f, b)?;
-            if b[0] < 0.0 {
-                return Err(self.invalid(f, format!("distance {} is negative", b[0])));
-            }
-            if b[1] <= 0.0 {
-                return Err(self.invalid(f, format!("scale {} is not positive", b[1])));
-            }
-            if b[1] * 2.0 > m.patch_size_m {
-                return Err(self.invalid(
-                    f,
-                    format!(
-                        "scale {} is more than half of manager.patch_size_m {}",
-                        b[1], m.patch_size_m
-                    ),
-                ));
-            }
-            if i > 0 && b[0] <= m.scale_bands[i - 1][0] {
-                return Err(self.invalid(
-                    f,
-                    format!(
-                        "distance {} does not follow {} (distances must increase)",
-                        b[0],
-                        m.scale_bands[i - 1][0]
-                    ),
-                ));
-            }
-        }
-        if let Some(s) = m.particle_scale_m {
-            v.positive("manager.particle_scale_m", s)?;
-            if s * 2.0 > m.patch_size_m {
-                return Err(self.invalid(
-                    "manager.particle_scale_m",
-                    format!(
-                        "{s} is more than half of manager.patch_size_m {}",
-                        m.patch_size_m
-                    ),
-                ));
-            }
-        }
+        self.validate_manager()?;
 
         let c = &self.camera;
         if !(c.fov_deg.is_finite() && c.fov_deg > 1.0 && c.fov_deg < 179.0) {
