@@ -72,7 +72,7 @@ pub struct ConversionBudget {
 /// detection, energy check and the move to at rest run when its last substep is taken. A
 /// patch owes at most `max_lag_frames` frames: the frames due beyond that are skipped (the
 /// patch's clock falls behind the world's, its sand moves in slow motion) and counted in
-/// [`super::FrameReport::step_frames_skipped`]. Each owing patch takes at least one substep
+/// [`super::StepCounts::frames_skipped`]. Each owing patch takes at least one substep
 /// per update, so every patch progresses (and a budget below one substep is exceeded by it).
 ///
 /// `ms` runs from the start of the frame where the caller gives it

@@ -56,7 +56,8 @@
 //!    and the track they hold, stay and revert later as usual. It goes on as a rigid body on
 //!    the heightfield and asks for the next patch ahead of it, beyond the side it crossed:
 //!    the new square clear of the old one by twice `lease_margin_m` and by the two leases'
-//!    border rings (so the manager neither refuses it nor aborts it for a touching lease),
+//!    border rings ([`crate::manager::lease`], the rules the manager refuses by, so it
+//!    neither refuses it nor aborts it for a touching lease),
 //!    moved on so it holds where the object's path on the heightfield stops
 //!    ([`predict_path`] over [`WorldOptions::travel_horizon_s`]; no patch ahead where it
 //!    stops short of the nearest one, it asks once at rest), across the middle of its path
