@@ -462,7 +462,7 @@ fn drive(
 
     println!(
         "{} frames ({:.2} s simulated, {:.1} fps median, stutter ratio {}{} (local {}, \
-         conversion's own {}), {} particles at most{}, {} backend{}) written to {}/",
+         work {}, conversion's own {}), {} particles at most{}, {} backend{}) written to {}/",
         summary.frames,
         summary.sim_time_s,
         summary.median_fps,
@@ -475,6 +475,9 @@ fn drive(
         },
         summary
             .stutter_ratio_local
+            .map_or("none".to_owned(), |r| format!("{r:.2}")),
+        summary
+            .work_ratio
             .map_or("none".to_owned(), |r| format!("{r:.2}")),
         summary
             .conversion_cost_ratio
