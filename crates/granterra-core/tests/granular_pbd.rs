@@ -248,7 +248,7 @@ fn bad_position_based_settings_are_refused_by_name() {
         ("max_travel = nan", "material.max_travel"),
         ("mass_scaling = -1.0", "material.mass_scaling"),
         ("sleep_speed = -0.01", "material.sleep_speed"),
-        ("sleep_speed = 0.5", "material.sleep_speed"),
+        ("sleep_speed = inf", "material.sleep_speed"),
     ] {
         let spec: MaterialSpec = toml::from_str(&format!("model = \"pbd\"\n{text}")).unwrap();
         let e = spec.resolve().unwrap_err().to_string();

@@ -148,7 +148,7 @@ pub struct MaterialSpec {
     /// (diameters per `t0`, as `rest_speed`) for `rest_time_s` sleeps while it stays that
     /// slow: at each frame's end it is put back where the frame found it, with no velocity
     /// (the particle sleeping of Macklin et al. 2014), so a bed at rest does not creep by the
-    /// solve's residual; 0 turns it off, and it is at most `rest_speed`. (default 0.01)
+    /// solve's residual; 0 turns it off. (default 0.01)
     pub sleep_speed: Option<f32>,
 }
 
@@ -549,12 +549,11 @@ impl Material {
         if !(p.mass_scaling.is_finite() && (0.0..=10.0).contains(&p.mass_scaling)) {
             return bad("mass_scaling", p.mass_scaling, "must be between 0 and 10");
         }
-        if !(p.sleep_speed.is_finite() && p.sleep_speed >= 0.0 && p.sleep_speed <= self.rest_speed)
-        {
+        if !(p.sleep_speed.is_finite() && p.sleep_speed >= 0.0) {
             return bad(
                 "sleep_speed",
                 p.sleep_speed,
-                "must be at least 0 and at most rest_speed",
+                "must be finite and not negative",
             );
         }
         Ok(())
