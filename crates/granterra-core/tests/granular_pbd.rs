@@ -337,3 +337,74 @@ fn a_particle_with_eighteen_contacts_keeps_the_history_of_every_one() {
         );
     }
 }
+
+/// Momentum of an isolated collision (no gravity, nothing else in reach): a ball of 33
+/// particles at 2 m/s into a loose lattice of 216 granules at rest, 150 frames. The DEM keeps
+/// it to float rounding (its forces are equal and opposite). Not met: the position-based model
+/// gains 40 % (each body averages its contacts' impulses over its own effective contact count,
+/// so the two sides of a contact do not take equal and opposite impulses).
+#[test]
+#[ignore = "target not met: momentum off by 40 % after 150 frames (bound 1 %)"]
+fn an_isolated_collision_keeps_its_momentum() {
+    let m = pbd().resolve().unwrap();
+    let config = SimConfig {
+        body_capacity: 300,
+        particle_capacity: 1000,
+        particle_scale_m: 0.05,
+        origin_m: Vec3::ZERO,
+        gravity_m_s2: Vec3::ZERO,
+        bounds_min: Vec3::splat(-40.0),
+        bounds_max: Vec3::splat(40.0),
+        bedrock: Bedrock::Flat { height: -39.0 },
+        walls: None,
+        material: m,
+    };
+    let mut sim = GranularSim::new(config).unwrap();
+    for i in 0..6 {
+        for j in 0..6 {
+            for k in 0..6 {
+                let at = Vec3::new(i as f32, j as f32, k as f32) * 2.3 - Vec3::splat(6.0);
+                sim.add_granule(at, Quat::IDENTITY, Vec3::ZERO, false)
+                    .unwrap();
+            }
+        }
+    }
+    let mut offsets = Vec::new();
+    for x in -2..=2 {
+        for y in -2..=2 {
+            for z in -2..=2 {
+                let o = Vec3::new(x as f32, y as f32, z as f32);
+                if o.length() <= 2.0 {
+                    offsets.push(o);
+                }
+            }
+        }
+    }
+    let mass = offsets.len() as f32 * 2.0;
+    sim.add_object(
+        &offsets,
+        mass,
+        Mat3::from_diagonal(Vec3::splat(0.4 * mass * 4.0)),
+        Vec3::new(0.0, 0.0, -14.0),
+        Quat::IDENTITY,
+        Vec3::new(0.0, 0.0, 2.0),
+        Vec3::ZERO,
+    )
+    .unwrap();
+    let momentum = |sim: &GranularSim| {
+        let b = &sim.state().bodies;
+        (0..b.len()).fold(Vec3::ZERO, |a, i| a + b.velocity[i] * b.mass[i])
+    };
+    let p0 = momentum(&sim);
+    for _ in 0..150 {
+        sim.wake();
+        sim.step_frame().unwrap();
+    }
+    let p = momentum(&sim);
+    let error = (p - p0).length() / p0.length();
+    println!(
+        "momentum {p:?} after 150 frames (start {p0:?}): off by {:.2} %",
+        100.0 * error
+    );
+    assert!(error < 0.01, "momentum off by {:.1} %", 100.0 * error);
+}
