@@ -341,8 +341,10 @@ fn a_particle_with_eighteen_contacts_keeps_the_history_of_every_one() {
 /// Momentum of an isolated collision (no gravity, nothing else in reach): a ball of 33
 /// particles at 2 m/s into a loose lattice of 216 granules at rest, 150 frames. The DEM keeps
 /// it to float rounding (its forces are equal and opposite). Not met: the position-based model
-/// gains 40 % (each body averages its contacts' impulses over its own effective contact count,
-/// so the two sides of a contact do not take equal and opposite impulses).
+/// gains 40 %. Measured by switching parts off: without mass scaling 34.9 %; with every body's
+/// impulses scaled alike instead of averaged over its own effective contact count, 23.9 %, and
+/// 0.02 % without mass scaling too. Both make the two sides of a contact take impulses that are
+/// not equal and opposite.
 #[test]
 #[ignore = "target not met: momentum off by 40 % after 150 frames (bound 1 %)"]
 fn an_isolated_collision_keeps_its_momentum() {
