@@ -594,8 +594,20 @@ impl Material {
 
     /// Speed (sim units per second) under which a body rests, at particle scale `s`.
     pub fn rest_speed_sim(&self, particle_scale_m: f32) -> f32 {
-        self.rest_speed * (STANDARD_GRAVITY / particle_scale_m).sqrt()
+        per_t0_to_sim(self.rest_speed, particle_scale_m)
     }
+
+    /// Speed (sim units per second) under which a position-based body counts a slow frame
+    /// towards sleeping, at particle scale `s`.
+    pub fn sleep_speed_sim(&self, particle_scale_m: f32) -> f32 {
+        per_t0_to_sim(self.pbd.sleep_speed, particle_scale_m)
+    }
+}
+
+/// A speed in diameters per `t0 = sqrt(d / g)` as sim units per second at particle scale
+/// `particle_scale_m`.
+fn per_t0_to_sim(v: f32, particle_scale_m: f32) -> f32 {
+    v * (STANDARD_GRAVITY / particle_scale_m).sqrt()
 }
 
 /// Contact constants in sim units, the uniform block of the contact kernel.

@@ -328,9 +328,13 @@ impl PbdScratch {
             });
     }
 
-    /// Starts a frame: the bodies' poses and the contact history now, no rotation yet.
-    pub fn begin_frame(&mut self, bodies: &Bodies, contacts: &ContactList) {
-        self.frame_start_contacts.clone_from(contacts);
+    /// Starts a frame: the bodies' poses now, no rotation yet, and the contact history now
+    /// where it is given (what sleeping puts back, [`Self::sleep`]).
+    pub fn begin_frame(&mut self, bodies: &Bodies, contacts: Option<&ContactList>) {
+        match contacts {
+            Some(c) => self.frame_start_contacts.clone_from(c),
+            None => self.frame_start_contacts.chunks.clear(),
+        }
         self.frame_start.clear();
         self.frame_start.extend_from_slice(&bodies.position);
         self.frame_start_orientation.clear();
@@ -392,17 +396,22 @@ impl PbdScratch {
             return 0;
         }
         let limit2 = limit * limit;
+        let mut any_slow = false;
         for i in 0..n {
             if bodies.inv_mass[i] == 0.0 {
                 continue;
             }
-            let first = bodies.first_particle[i] as usize;
-            let last = first + bodies.particle_count[i] as usize;
-            // The farthest particle centre from the body's centre.
-            let arm2 = particles.offset[first..last]
-                .iter()
-                .map(|o| o.length_squared())
-                .fold(0.0f32, f32::max);
+            // The farthest particle centre from the body's centre: sqrt(3/8) in a granule.
+            let arm2 = if bodies.kind[i] == BodyKind::Granule {
+                GRANULE_ARM2
+            } else {
+                let first = bodies.first_particle[i] as usize;
+                let last = first + bodies.particle_count[i] as usize;
+                particles.offset[first..last]
+                    .iter()
+                    .map(|o| o.length_squared())
+                    .fold(0.0f32, f32::max)
+            };
             let moved = (bodies.position[i] - self.frame_start[i]).length_squared();
             let turned = self.frame_rotation[i].length_squared() * arm2;
             self.slow_frames[i] = if moved < limit2 && turned < limit2 {
@@ -410,6 +419,10 @@ impl PbdScratch {
             } else {
                 0
             };
+            any_slow |= self.slow_frames[i] > frames;
+        }
+        if !any_slow {
+            return 0;
         }
         // Islands: union-find over the contacts between free bodies.
         let island = &mut self.island;
@@ -607,45 +620,45 @@ fn rotate(q: Quat, theta: Vec3) -> Quat {
     .normalize()
 }
 
-/// Particle positions from their bodies (`x = X + R o`, `w` the body id) as
-/// [`super::kernels::particle_update`] computes them, without the velocities: the contact
-/// iterations read positions only.
-pub fn pbd_positions(state: &mut State) {
-    let b = &state.bodies;
-    let p = &mut state.particles;
-    p.position
-        .par_chunks_mut(PARTICLE_CHUNK)
+/// Writes `f(body, R o)` for every particle into `out`, in parallel chunks: what a particle
+/// takes from its body's pose (`R o` its offset turned by the body's orientation).
+fn from_bodies<T: Send>(
+    bodies: &Bodies,
+    body: &[u32],
+    offset: &[Vec3],
+    out: &mut [T],
+    f: impl Fn(usize, Vec3) -> T + Sync,
+) {
+    out.par_chunks_mut(PARTICLE_CHUNK)
         .enumerate()
         .for_each(|(chunk, xs)| {
             let base = chunk * PARTICLE_CHUNK;
             for (k, x) in xs.iter_mut().enumerate() {
                 let i = base + k;
-                let bi = p.body[i] as usize;
-                let r = b.orientation[bi] * p.offset[i];
-                *x = (b.position[bi] + r).extend(bi as f32);
+                let bi = body[i] as usize;
+                *x = f(bi, bodies.orientation[bi] * offset[i]);
             }
         });
+}
+
+/// Particle positions from their bodies (`x = X + R o`, `w` the body id) as
+/// [`super::kernels::particle_update`] computes them, without the velocities: the contact
+/// iterations read positions only.
+pub fn pbd_positions(state: &mut State) {
+    let (b, p) = (&state.bodies, &mut state.particles);
+    from_bodies(b, &p.body, &p.offset, &mut p.position, |bi, r| {
+        (b.position[bi] + r).extend(bi as f32)
+    });
 }
 
 /// Particle velocities from their bodies (`v = V + w x R o`) as
 /// [`super::kernels::particle_update`] computes them, the positions left as they are: after
 /// the last iteration's [`pbd_positions`] they are already the bodies' poses'.
 pub fn pbd_particle_velocities(state: &mut State) {
-    let b = &state.bodies;
-    let p = &mut state.particles;
-    let (body, offset) = (&p.body, &p.offset);
-    p.velocity
-        .par_chunks_mut(PARTICLE_CHUNK)
-        .enumerate()
-        .for_each(|(chunk, vs)| {
-            let base = chunk * PARTICLE_CHUNK;
-            for (k, v) in vs.iter_mut().enumerate() {
-                let i = base + k;
-                let bi = body[i] as usize;
-                let r = b.orientation[bi] * offset[i];
-                *v = (b.velocity[bi] + b.omega[bi].cross(r)).extend(0.0);
-            }
-        });
+    let (b, p) = (&state.bodies, &mut state.particles);
+    from_bodies(b, &p.body, &p.offset, &mut p.velocity, |bi, r| {
+        (b.velocity[bi] + b.omega[bi].cross(r)).extend(0.0)
+    });
 }
 
 /// What the contact stages read of the bodies: centre, inverse mass and world inverse inertia.
@@ -771,6 +784,9 @@ fn pair_slip(di: Vec3, rot_i: Vec3, dj: Vec3, rot_j: Vec3, n: Vec3, carried: Vec
     let rj = rot_j.cross(0.5 * n);
     di + ri - (dj + rj) + carried
 }
+
+/// A granule particle's squared distance from the granule's centre (`3/8`).
+const GRANULE_ARM2: f32 = 3.0 / 8.0;
 
 /// Every boundary slot of [`for_each_boundary`]'s mask.
 const ALL_BOUNDARIES: u8 = (1 << BOUNDARY_SLOTS) - 1;

@@ -6,7 +6,6 @@ use serde::Serialize;
 use super::boundary::{Bedrock, Container, Walls};
 use super::grid::GridParams;
 use super::kernels::{self, ContactCounts, LawInputs};
-use super::material::STANDARD_GRAVITY;
 use super::material::{ContactParams, GranularModel, Material};
 use super::neighbors::{self, NeighbourList};
 use super::pbd::{self, BodyView, PbdBoundaries, PbdParams, PbdScratch};
@@ -697,8 +696,10 @@ impl GranularSim {
                 self.params.dt = FRAME_DT / self.substeps as f32;
             }
             if self.config.material.model == GranularModel::Pbd {
+                let sleeping = self.config.material.pbd.sleep_speed > 0.0;
+                let contacts = &self.state.particles.contacts;
                 self.pbd
-                    .begin_frame(&self.state.bodies, &self.state.particles.contacts);
+                    .begin_frame(&self.state.bodies, sleeping.then_some(contacts));
             }
         }
         let mut taken = 0;
@@ -734,9 +735,7 @@ impl GranularSim {
         self.frame_overflow = 0;
         let m = &self.config.material;
         if m.model == GranularModel::Pbd && stats.substeps > 0 && m.pbd.sleep_speed > 0.0 {
-            let limit = m.pbd.sleep_speed
-                * (STANDARD_GRAVITY / self.config.particle_scale_m).sqrt()
-                * FRAME_DT;
+            let limit = m.sleep_speed_sim(self.config.particle_scale_m) * FRAME_DT;
             if self.pbd.sleep(
                 &mut self.state,
                 limit,
